@@ -1,0 +1,143 @@
+"""One MLS-MPM step in plain PyTorch: the oracle every backend is tested against.
+
+Follows ``shared/PHYSICS.md`` line by line; autograd gives its gradient.
+"""
+from __future__ import annotations
+
+import itertools
+from typing import Optional, Sequence, Union
+
+import torch
+
+from .. import _validate
+from .materials import pk1
+
+
+def _eps(dtype: torch.dtype) -> float:
+    return 1e-30 if dtype == torch.float64 else 1e-20
+
+
+def friction_project(v: torch.Tensor, n: torch.Tensor, friction: float) -> torch.Tensor:
+    """Project grid velocities ``v`` ``[..., dim]`` against a wall of normal ``n`` ``[dim]``."""
+    l_n = (v * n).sum(-1, keepdim=True)
+    if friction == float("inf"):
+        return torch.where(l_n < 0, torch.zeros_like(v), v)
+    v_t = v - l_n * n
+    l_t = torch.sqrt(v_t.square().sum(-1, keepdim=True) + _eps(v.dtype))
+    l_t_star = torch.clamp(l_t + friction * torch.clamp(l_n, max=0.0), min=0.0)
+    return l_t_star * v_t / l_t + torch.clamp(l_n, min=0.0) * n
+
+
+def apply_boundary(v: torch.Tensor, grid_res: Sequence[int], bound: int, friction: float) -> torch.Tensor:
+    """Wall projection of a grid velocity field ``v`` ``[B, *grid_res, dim]``."""
+    dim = len(grid_res)
+    for d in range(dim):
+        idx = torch.arange(grid_res[d], device=v.device)
+        shape = [1] * (dim + 2)
+        shape[d + 1] = grid_res[d]
+        for side, mask in ((+1.0, idx < bound), (-1.0, idx > grid_res[d] - 1 - bound)):
+            if not bool(mask.any()):
+                continue
+            n = torch.zeros(dim, dtype=v.dtype, device=v.device)
+            n[d] = side
+            v = torch.where(mask.view(shape), friction_project(v, n, friction), v)
+    return v
+
+
+def mpm_step(
+    x: torch.Tensor,
+    v: torch.Tensor,
+    C: torch.Tensor,
+    F: torch.Tensor,
+    *,
+    mass: Union[torch.Tensor, float],
+    volume: Union[torch.Tensor, float],
+    mu: Union[torch.Tensor, float],
+    lam: Union[torch.Tensor, float],
+    actuation: Optional[torch.Tensor] = None,
+    dx: float,
+    dt: float,
+    grid_res: Union[int, Sequence[int]],
+    gravity: Sequence[float],
+    bound: int = 3,
+    friction: float = 0.0,
+    material: str = "neo_hookean",
+):
+    """Reference MLS-MPM step; same contract as :func:`torchmpm.mpm_step`.
+
+    Args:
+        x, v: ``[B, N, dim]`` positions and velocities.
+        C, F: ``[B, N, dim, dim]`` affine velocities and deformation gradients.
+        mass, volume, mu, lam: ``[N]`` or ``[B, N]``.
+        actuation: ``[B, N, dim, dim]`` material-space actuation stress, or None.
+    Returns:
+        ``(x, v, C, F)`` after one step, same shapes.
+    """
+    B, N, dim = _validate.check_state(x, v, C, F)
+    cfg = _validate.check_config(dim, B, N, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
+                                 bound=bound, friction=friction, material=material)
+    mass = _validate.per_particle("mass", mass, x)
+    volume = _validate.per_particle("volume", volume, x)
+    mu = _validate.per_particle("mu", mu, x)
+    lam = _validate.per_particle("lam", lam, x)
+    actuation = _validate.check_actuation(actuation, x)
+    res = cfg.grid_res
+    inv_dx = 1.0 / cfg.dx
+    dt = cfg.dt
+
+    # 1. stencil
+    base = torch.floor(x.detach() * inv_dx - 0.5)
+    res_t = torch.tensor(res, dtype=x.dtype, device=x.device)
+    bad = ~torch.isfinite(x.detach()).all(-1) | (base < 0).any(-1) | (base + 2 > res_t - 1).any(-1)
+    if bool(bad.any()):
+        flat = torch.nonzero(bad.reshape(-1))[0, 0].item()
+        raise ValueError(_validate.out_of_grid_message(int(bad.sum()), flat % N, flat // N, res))
+    base = base.long()
+    fx = x * inv_dx - base.to(x.dtype)
+    w = torch.stack((0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2), -2)  # [B,N,3,dim]
+    offsets = torch.tensor(list(itertools.product(range(3), repeat=dim)), device=x.device)  # [K, dim]
+    K = offsets.shape[0]
+    weight = torch.ones(B, N, K, dtype=x.dtype, device=x.device)
+    for d in range(dim):
+        weight = weight * w[:, :, offsets[:, d], d]
+    dpos = (offsets.to(x.dtype) - fx.unsqueeze(2)) * cfg.dx  # [B,N,K,dim]
+    node = base.unsqueeze(2) + offsets  # [B,N,K,dim]
+    lin = torch.zeros(B, N, K, dtype=torch.long, device=x.device)
+    for d in range(dim):
+        lin = lin * res[d] + node[..., d]
+    n_nodes = 1
+    for r in res:
+        n_nodes *= r
+    lin = lin + (torch.arange(B, device=x.device) * n_nodes).view(B, 1, 1)
+
+    # 2-3. stress and affine momentum
+    P = pk1(cfg.material, F, mu, lam)
+    if actuation is not None:
+        P = P + F @ actuation
+    G = (-4.0 * inv_dx * inv_dx * dt) * volume[..., None, None] * (P @ F.mT) + mass[..., None, None] * C
+
+    # 4. P2G
+    mv = mass.unsqueeze(-1) * v
+    mom = weight.unsqueeze(-1) * (mv.unsqueeze(2) + (G.unsqueeze(2) @ dpos.unsqueeze(-1)).squeeze(-1))
+    grid_m = torch.zeros(B * n_nodes, dtype=x.dtype, device=x.device).index_add(
+        0, lin.reshape(-1), (weight * mass.unsqueeze(-1)).reshape(-1))
+    grid_p = torch.zeros(B * n_nodes, dim, dtype=x.dtype, device=x.device).index_add(
+        0, lin.reshape(-1), mom.reshape(-1, dim))
+
+    # 5. grid update
+    g = torch.tensor(cfg.gravity, dtype=x.dtype, device=x.device)
+    has_mass = grid_m > 0
+    safe_m = torch.where(has_mass, grid_m, torch.ones_like(grid_m))
+    grid_v = torch.where(has_mass.unsqueeze(-1), grid_p / safe_m.unsqueeze(-1) + dt * g, torch.zeros_like(grid_p))
+
+    # 6. boundary
+    grid_v = apply_boundary(grid_v.view(B, *res, dim), res, cfg.bound, cfg.friction).reshape(B * n_nodes, dim)
+
+    # 7. G2P
+    vi = grid_v[lin]  # [B,N,K,dim]
+    v_new = (weight.unsqueeze(-1) * vi).sum(2)
+    C_new = (4.0 * inv_dx * inv_dx) * (weight[..., None, None] * (vi.unsqueeze(-1) @ dpos.unsqueeze(-2))).sum(2)
+    eye = torch.eye(dim, dtype=x.dtype, device=x.device)
+    F_new = (eye + dt * C_new) @ F
+    x_new = x + dt * v_new
+    return x_new, v_new, C_new, F_new
