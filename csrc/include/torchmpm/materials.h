@@ -1,0 +1,115 @@
+// Material models: first Piola-Kirchhoff stress P(F; mu, lam) and its
+// vector-Jacobian product (PHYSICS.md "Material models").
+#pragma once
+
+#include <cmath>
+
+#include "linalg.h"
+#include "polar.h"
+
+namespace torchmpm {
+
+enum Material : int { kNeoHookean = 0, kFixedCorotated = 1, kLinear = 2 };
+
+template <typename T, int D>
+TMPM_HD Mat<T, D> neo_hookean_pk1(const Mat<T, D>& F, T mu, T lam) {
+  const T J = determinant(F);
+  const Mat<T, D> A = (T(1) / J) * cofactor(F);  // F^{-T}
+  return mu * F + (lam * log(J) - mu) * A;
+}
+
+// Accumulates into gF, gmu, glam the VJP of neo_hookean_pk1 with cotangent gP:
+// P = mu F + (lam lnJ - mu) A with A = F^{-T}, dA = -A dF^T A, d lnJ = <A, dF>.
+template <typename T, int D>
+TMPM_HD void neo_hookean_pk1_vjp(const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP,
+                                 Mat<T, D>& gF, T& gmu, T& glam) {
+  const T J = determinant(F);
+  const T lnJ = log(J);
+  const Mat<T, D> A = (T(1) / J) * cofactor(F);
+  const T gPA = ddot(gP, A);
+  const Mat<T, D> AgtA = matmul(A, matmul_tn(gP, A));  // A gP^T A
+  const T c = lam * lnJ - mu;
+  for (int i = 0; i < D; ++i)
+    for (int j = 0; j < D; ++j) gF(i, j) += mu * gP(i, j) - c * AgtA(i, j) + lam * gPA * A(i, j);
+  gmu += ddot(gP, F) - gPA;
+  glam += lnJ * gPA;
+}
+
+template <typename T, int D>
+TMPM_HD Mat<T, D> fixed_corotated_pk1(const Mat<T, D>& F, T mu, T lam) {
+  T tr_s;
+  const Mat<T, D> R = polar_rotation(F, &tr_s);
+  const T J = determinant(F);
+  return (T(2) * mu) * (F - R) + (lam * (J - T(1))) * cofactor(F);
+}
+
+// P = 2 mu (F - R) + lam (J - 1) cof(F), with dJ = <cof F, dF>.
+template <typename T, int D>
+TMPM_HD void fixed_corotated_pk1_vjp(const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP,
+                                     Mat<T, D>& gF, T& gmu, T& glam) {
+  T tr_s;
+  const Mat<T, D> R = polar_rotation(F, &tr_s);
+  const T J = determinant(F);
+  const Mat<T, D> cof = cofactor(F);
+  const Mat<T, D> gR = polar_rotation_vjp(F, R, tr_s, gP);  // VJP of R with cotangent gP
+  const Mat<T, D> gcof = cofactor_vjp(F, gP);
+  const T gPc = ddot(gP, cof);
+  for (int i = 0; i < D; ++i)
+    for (int j = 0; j < D; ++j)
+      gF(i, j) += T(2) * mu * (gP(i, j) - gR(i, j)) + lam * (gPc * cof(i, j) + (J - T(1)) * gcof(i, j));
+  gmu += T(2) * ddot(gP, F - R);
+  glam += (J - T(1)) * gPc;
+}
+
+template <typename T, int D>
+TMPM_HD Mat<T, D> linear_pk1(const Mat<T, D>& F, T mu, T lam) {
+  const T tr = trace(F) - T(D);
+  Mat<T, D> P;
+  for (int i = 0; i < D; ++i)
+    for (int j = 0; j < D; ++j)
+      P(i, j) = mu * (F(i, j) + F(j, i) - (i == j ? T(2) : T(0))) + (i == j ? lam * tr : T(0));
+  return P;
+}
+
+template <typename T, int D>
+TMPM_HD void linear_pk1_vjp(const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP, Mat<T, D>& gF,
+                            T& gmu, T& glam) {
+  const T trg = trace(gP);
+  T gm = T(0);
+  for (int i = 0; i < D; ++i)
+    for (int j = 0; j < D; ++j) {
+      gF(i, j) += mu * (gP(i, j) + gP(j, i)) + (i == j ? lam * trg : T(0));
+      gm += gP(i, j) * (F(i, j) + F(j, i) - (i == j ? T(2) : T(0)));
+    }
+  gmu += gm;
+  glam += (trace(F) - T(D)) * trg;
+}
+
+template <typename T, int D>
+TMPM_HD Mat<T, D> pk1(int material, const Mat<T, D>& F, T mu, T lam) {
+  switch (material) {
+    case kFixedCorotated:
+      return fixed_corotated_pk1(F, mu, lam);
+    case kLinear:
+      return linear_pk1(F, mu, lam);
+    default:
+      return neo_hookean_pk1(F, mu, lam);
+  }
+}
+
+template <typename T, int D>
+TMPM_HD void pk1_vjp(int material, const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP,
+                     Mat<T, D>& gF, T& gmu, T& glam) {
+  switch (material) {
+    case kFixedCorotated:
+      fixed_corotated_pk1_vjp(F, mu, lam, gP, gF, gmu, glam);
+      break;
+    case kLinear:
+      linear_pk1_vjp(F, mu, lam, gP, gF, gmu, glam);
+      break;
+    default:
+      neo_hookean_pk1_vjp(F, mu, lam, gP, gF, gmu, glam);
+  }
+}
+
+}  // namespace torchmpm

@@ -1,0 +1,90 @@
+// Quadratic B-spline stencil of MLS-MPM (PHYSICS.md step 1).
+#pragma once
+
+#include <cmath>
+
+#include "linalg.h"
+
+namespace torchmpm {
+
+template <typename T, int D>
+struct Stencil {
+  int base[D];   // lowest stencil node, floor(x / dx - 0.5)
+  T fx[D];       // x / dx - base, in [0.5, 1.5)
+  T w[3][D];     // w[o][d]: weight of offset o on axis d
+};
+
+// Fills `s` from a particle position. Returns false (and leaves `s` unusable) when
+// the position is not finite or its 3^dim stencil would leave the grid of `res`
+// nodes per axis: such a particle must be reported, never scattered.
+template <typename T, int D>
+TMPM_HD bool make_stencil(const T* x, T inv_dx, const int* res, Stencil<T, D>& s) {
+  bool ok = true;
+  for (int d = 0; d < D; ++d) {
+    const T xs = x[d] * inv_dx;
+    if (!(xs == xs) || !(xs - xs == T(0))) return false;  // NaN or inf
+    const T b = floor(xs - T(0.5));
+    // Compare in floating point before the int conversion, which is undefined
+    // for values out of int range.
+    if (!(b >= T(0)) || !(b + T(2) <= T(res[d] - 1))) ok = false;
+    s.base[d] = ok ? static_cast<int>(b) : 0;
+    const T f = xs - b;
+    s.fx[d] = f;
+    s.w[0][d] = T(0.5) * (T(1.5) - f) * (T(1.5) - f);
+    s.w[1][d] = T(0.75) - (f - T(1)) * (f - T(1));
+    s.w[2][d] = T(0.5) * (f - T(0.5)) * (f - T(0.5));
+  }
+  return ok;
+}
+
+// d w[o][d] / d fx[d].
+template <typename T>
+TMPM_HD T bspline_dweight(int o, T f) {
+  return o == 0 ? (f - T(1.5)) : (o == 1 ? T(-2) * (f - T(1)) : (f - T(0.5)));
+}
+
+// Offset o = (o_0, ..., o_{D-1}) in {0,1,2}^D, enumerated with axis 0 slowest
+// (the order the reference uses).
+template <int D>
+TMPM_HD void offset_of(int k, int* o) {
+  for (int d = D - 1; d >= 0; --d) {
+    o[d] = k % 3;
+    k /= 3;
+  }
+}
+
+template <int D>
+struct StencilSize {
+  static constexpr int value = D == 2 ? 9 : 27;
+};
+
+// Weight N_ip of offset o, multiplied in axis order like the reference.
+template <typename T, int D>
+TMPM_HD T stencil_weight(const Stencil<T, D>& s, const int* o) {
+  T n = T(1);
+  for (int d = 0; d < D; ++d) n *= s.w[o[d]][d];
+  return n;
+}
+
+// Gradient of N_ip with respect to the particle position x_p.
+template <typename T, int D>
+TMPM_HD Vec<T, D> stencil_weight_grad(const Stencil<T, D>& s, const int* o, T inv_dx) {
+  Vec<T, D> g;
+  for (int d = 0; d < D; ++d) {
+    T n = inv_dx * bspline_dweight(o[d], s.fx[d]);
+    for (int e = 0; e < D; ++e)
+      if (e != d) n *= s.w[o[e]][e];
+    g[d] = n;
+  }
+  return g;
+}
+
+// dpos = x_i - x_p = (o - fx) dx.
+template <typename T, int D>
+TMPM_HD Vec<T, D> stencil_dpos(const Stencil<T, D>& s, const int* o, T dx) {
+  Vec<T, D> r;
+  for (int d = 0; d < D; ++d) r[d] = (T(o[d]) - s.fx[d]) * dx;
+  return r;
+}
+
+}  // namespace torchmpm

@@ -1,0 +1,213 @@
+// Per-particle pieces of one MLS-MPM step and of its hand-derived backward
+// (PHYSICS.md steps 2-7; ChainQueen supplement sections VIII-X). Grid-side loops
+// differ between backends (gather on the CPU, scatter on CUDA); everything a
+// particle computes is here, once.
+#pragma once
+
+#include "linalg.h"
+#include "materials.h"
+#include "stencil.h"
+#include "step_params.h"
+
+namespace torchmpm {
+
+// Stress including actuation: P = P_mat(F) + F S (PHYSICS.md step 2).
+template <typename T, int D>
+TMPM_HD Mat<T, D> total_pk1(const StepParams<T>& p, const Mat<T, D>& F, T mu, T lam,
+                            const T* S) {
+  Mat<T, D> P = pk1<T, D>(p.material, F, mu, lam);
+  if (S != nullptr) P = P + matmul(F, Mat<T, D>::load(S));
+  return P;
+}
+
+// G_p = -4 inv_dx^2 dt V_p P_p F_p^T + m_p C_p (step 3).
+template <typename T, int D>
+TMPM_HD Mat<T, D> affine_momentum(const StepParams<T>& p, const Mat<T, D>& P, const Mat<T, D>& F,
+                                  const Mat<T, D>& C, T m, T V) {
+  const T k = T(-4) * p.inv_dx * p.inv_dx * p.dt * V;
+  const Mat<T, D> PFt = matmul_nt(P, F);
+  Mat<T, D> G;
+  for (int i = 0; i < D; ++i)
+    for (int j = 0; j < D; ++j) G(i, j) = k * PFt(i, j) + m * C(i, j);
+  return G;
+}
+
+// N_ip (a + M dpos): the momentum a particle gives a node in P2G (a = m v, M = G),
+// and, with a = dL/dv' total and M = 4 inv_dx^2 dL/dC' total, the cotangent a
+// particle gives a node's velocity in the backward of G2P.
+template <typename T, int D>
+TMPM_HD Vec<T, D> affine_contribution(T n, const T* a, const T* M, const Vec<T, D>& dpos) {
+  Vec<T, D> r;
+  for (int i = 0; i < D; ++i) {
+    T s = T(0);
+    for (int k = 0; k < D; ++k) s += M[i * D + k] * dpos[k];
+    r[i] = n * (a[i] + s);
+  }
+  return r;
+}
+
+// Grid update (step 5) of one node with mass m and momentum mom:
+// v_hat = p / m, v_pre = v_hat + dt g; empty nodes keep v = 0.
+template <typename T, int D>
+TMPM_HD Vec<T, D> node_velocity(const StepParams<T>& p, T m, const Vec<T, D>& v_hat) {
+  Vec<T, D> v;
+  for (int d = 0; d < D; ++d) v[d] = v_hat[d] + p.dt * p.gravity[d];
+  return v;
+}
+
+// G2P (step 7) of one particle: gathers v* from its stencil nodes.
+// grid_v: [n_nodes, D] of the particle's batch element.
+template <typename T, int D>
+TMPM_HD void g2p(const StepParams<T>& p, const Stencil<T, D>& s, const T* grid_v, const Vec<T, D>& x,
+                 const Mat<T, D>& F, Vec<T, D>& x_new, Vec<T, D>& v_new, Mat<T, D>& C_new,
+                 Mat<T, D>& F_new) {
+  Vec<T, D> vs = Vec<T, D>::zero();
+  Mat<T, D> Bm = Mat<T, D>::zero();
+  for (int k = 0; k < StencilSize<D>::value; ++k) {
+    int o[D], node[D];
+    offset_of<D>(k, o);
+    for (int d = 0; d < D; ++d) node[d] = s.base[d] + o[d];
+    const T* vi = grid_v + node_index<D>(node, p.res) * D;
+    const T n = stencil_weight(s, o);
+    const Vec<T, D> dpos = stencil_dpos(s, o, p.dx);
+    for (int a = 0; a < D; ++a) {
+      vs[a] += n * vi[a];
+      for (int b = 0; b < D; ++b) Bm(a, b) += n * (vi[a] * dpos[b]);
+    }
+  }
+  const T c = T(4) * p.inv_dx * p.inv_dx;
+  C_new = c * Bm;
+  v_new = vs;
+  Mat<T, D> A = Mat<T, D>::identity();
+  for (int a = 0; a < D; ++a)
+    for (int b = 0; b < D; ++b) A(a, b) += p.dt * C_new(a, b);
+  F_new = matmul(A, F);
+  for (int d = 0; d < D; ++d) x_new[d] = x[d] + p.dt * v_new[d];
+}
+
+// Which input gradients the caller wants; the rest is not computed.
+struct GradMask {
+  bool x, v, C, F, mass, volume, mu, lam, actuation;
+};
+
+// Cotangents of G2P's outputs folded into what flows to the grid (supplement
+// eqs 55, 58): dL/dv' + dt dL/dx' and dL/dC' + dt dL/dF' F^T.
+template <typename T, int D>
+TMPM_HD void g2p_output_cotangents(const StepParams<T>& p, const Mat<T, D>& F, const T* gx, const T* gv,
+                                   const T* gC, const T* gF, Vec<T, D>& gv_tot, Mat<T, D>& gC_tot) {
+  for (int a = 0; a < D; ++a) gv_tot[a] = gv[a] + p.dt * gx[a];
+  const Mat<T, D> gFo = Mat<T, D>::load(gF);
+  const Mat<T, D> gFFt = matmul_nt(gFo, F);
+  for (int a = 0; a < D; ++a)
+    for (int b = 0; b < D; ++b) gC_tot(a, b) = gC[a * D + b] + p.dt * gFFt(a, b);
+}
+
+// Gradients of one particle's inputs, given the grid cotangents g_p (dL/dp_i),
+// g_m (dL/dm_i) and the recomputed grid velocities v* of its stencil nodes.
+// Implements supplement eqs 72, 75, 81, 84, 97, 101, plus the material
+// parameters, mass and volume. grid_*: the particle's batch element.
+template <typename T, int D>
+struct ParticleGrads {
+  Vec<T, D> x, v;
+  Mat<T, D> C, F, S;
+  T mass, volume, mu, lam;
+};
+
+template <typename T, int D>
+TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, const Stencil<T, D>& s,
+                               const T* grid_v, const T* grid_gp, const T* grid_gm,
+                               const Vec<T, D>& v, const Mat<T, D>& C, const Mat<T, D>& F, T m, T V,
+                               T mu, T lam, const T* S, const T* gx_out, const T* gv_out,
+                               const T* gC_out, const T* gF_out, ParticleGrads<T, D>& g) {
+  Vec<T, D> gv_tot;
+  Mat<T, D> gC_tot;
+  g2p_output_cotangents(p, F, gx_out, gv_out, gC_out, gF_out, gv_tot, gC_tot);
+  const T c4 = T(4) * p.inv_dx * p.inv_dx;
+
+  const Mat<T, D> P = total_pk1(p, F, mu, lam, S);
+  const Mat<T, D> G = affine_momentum(p, P, F, C, m, V);
+  Vec<T, D> mv;
+  for (int a = 0; a < D; ++a) mv[a] = m * v[a];
+
+  Vec<T, D> sum_gp = Vec<T, D>::zero();       // sum N g_p
+  Mat<T, D> sum_gp_dpos = Mat<T, D>::zero();  // sum N g_p dpos^T = dL/dG
+  T sum_gm = T(0);                            // sum N g_m
+  Mat<T, D> Bm = Mat<T, D>::zero();           // sum N v* dpos^T (to rebuild C')
+  Vec<T, D> vs = Vec<T, D>::zero();           // sum N v* = v'
+  Vec<T, D> gx = Vec<T, D>::zero();
+
+  for (int k = 0; k < StencilSize<D>::value; ++k) {
+    int o[D], node[D];
+    offset_of<D>(k, o);
+    for (int d = 0; d < D; ++d) node[d] = s.base[d] + o[d];
+    const int64_t lin = node_index<D>(node, p.res);
+    const T* vi = grid_v + lin * D;
+    const T* gpi = grid_gp + lin * D;
+    const T gmi = grid_gm[lin];
+    const T n = stencil_weight(s, o);
+    const Vec<T, D> dpos = stencil_dpos(s, o, p.dx);
+    for (int a = 0; a < D; ++a) {
+      sum_gp[a] += n * gpi[a];
+      vs[a] += n * vi[a];
+      for (int b = 0; b < D; ++b) {
+        sum_gp_dpos(a, b) += n * gpi[a] * dpos[b];
+        Bm(a, b) += n * vi[a] * dpos[b];
+      }
+    }
+    sum_gm += n * gmi;
+    if (need.x) {
+      // Everything this node's N_ip multiplies, in P2G and in G2P.
+      T scal = gmi * m;
+      for (int a = 0; a < D; ++a) {
+        T Gd = T(0), gCd = T(0);
+        for (int b = 0; b < D; ++b) {
+          Gd += G(a, b) * dpos[b];
+          gCd += gC_tot(a, b) * dpos[b];
+        }
+        scal += gpi[a] * (mv[a] + Gd) + gv_tot[a] * vi[a] + c4 * vi[a] * gCd;
+      }
+      const Vec<T, D> dn = stencil_weight_grad(s, o, p.inv_dx);
+      for (int d = 0; d < D; ++d) gx[d] += dn[d] * scal;
+    }
+  }
+
+  if (need.x) {
+    // dpos = x_i - x_p: P2G's G dpos and G2P's v* dpos^T both depend on x_p.
+    const Vec<T, D> Gt_gp = matvec_t(G, sum_gp);
+    const Vec<T, D> gCt_v = matvec_t(gC_tot, vs);
+    for (int d = 0; d < D; ++d) g.x[d] = gx_out[d] + gx[d] - Gt_gp[d] - c4 * gCt_v[d];
+  }
+  if (need.v)
+    for (int a = 0; a < D; ++a) g.v[a] = m * sum_gp[a];
+  if (need.C) g.C = m * sum_gp_dpos;
+  const T kdt = T(-4) * p.inv_dx * p.inv_dx * p.dt;
+  if (need.mass) {
+    T gm = sum_gm;
+    for (int a = 0; a < D; ++a) gm += sum_gp[a] * v[a];
+    g.mass = gm + ddot(sum_gp_dpos, C);
+  }
+  if (need.volume) g.volume = kdt * ddot(sum_gp_dpos, matmul_nt(P, F));
+  const bool need_stress = need.F || need.mu || need.lam || need.actuation;
+  if (need_stress) {
+    // G = k V P F^T + m C: cotangent of M = P F^T, then of P and F.
+    const Mat<T, D> gM = (kdt * V) * sum_gp_dpos;
+    const Mat<T, D> gP = matmul(gM, F);
+    Mat<T, D> gF = Mat<T, D>::zero();
+    if (need.F) {
+      const Mat<T, D> C_new = c4 * Bm;
+      Mat<T, D> A = Mat<T, D>::identity();
+      for (int a = 0; a < D; ++a)
+        for (int b = 0; b < D; ++b) A(a, b) += p.dt * C_new(a, b);
+      gF = matmul_tn(A, Mat<T, D>::load(gF_out)) + matmul_tn(gM, P);
+      if (S != nullptr) gF = gF + matmul_nt(gP, Mat<T, D>::load(S));
+    }
+    T gmu = T(0), glam = T(0);
+    if (need.F || need.mu || need.lam) pk1_vjp<T, D>(p.material, F, mu, lam, gP, gF, gmu, glam);
+    g.F = gF;
+    g.mu = gmu;
+    g.lam = glam;
+    if (need.actuation) g.S = matmul_tn(F, gP);
+  }
+}
+
+}  // namespace torchmpm

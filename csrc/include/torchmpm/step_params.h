@@ -1,0 +1,30 @@
+// The plain parameter struct every step kernel (CPU and CUDA) takes.
+#pragma once
+
+#include <cstdint>
+
+#include "boundary.h"
+
+namespace torchmpm {
+
+template <typename T>
+struct StepParams {
+  T dx, inv_dx, dt;
+  T gravity[3];
+  int res[3];          // nodes per axis
+  int64_t n_nodes;     // prod(res): nodes of one batch element's grid
+  BoundaryParams boundary;
+  int material;        // Material enum
+  int64_t batch, n_particles;
+  bool has_actuation;
+};
+
+// Linear node index, axis 0 slowest (the reference's layout).
+template <int D>
+TMPM_HD int64_t node_index(const int* node, const int* res) {
+  int64_t lin = 0;
+  for (int d = 0; d < D; ++d) lin = lin * res[d] + node[d];
+  return lin;
+}
+
+}  // namespace torchmpm

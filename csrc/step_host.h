@@ -1,0 +1,109 @@
+// Host-side glue shared by the CPU and CUDA drivers: argument checks on the op
+// inputs and the StepParams they describe. Only ATen headers, so nvcc compiles
+// it quickly.
+#pragma once
+
+#include <ATen/core/Tensor.h>
+#include <c10/util/Exception.h>
+
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "torchmpm/step_params.h"
+
+namespace torchmpm {
+
+// What the forward and backward ops get besides tensors.
+struct StepArgs {
+  double dx, dt;
+  std::vector<int64_t> grid_res;
+  std::vector<double> gravity;
+  int64_t bound;
+  double friction;
+  int64_t material;
+};
+
+inline void check_tensor(const at::Tensor& t, const char* name, const at::Tensor& ref,
+                         std::vector<int64_t> shape) {
+  TORCH_CHECK(t.defined(), "torchmpm: ", name, " is undefined");
+  TORCH_CHECK(t.sizes() == at::IntArrayRef(shape), "torchmpm: ", name, " must have shape ",
+              at::IntArrayRef(shape), ", got ", t.sizes());
+  TORCH_CHECK(t.scalar_type() == ref.scalar_type(), "torchmpm: ", name, " has dtype ", t.scalar_type(),
+              " but x has ", ref.scalar_type());
+  TORCH_CHECK(t.device() == ref.device(), "torchmpm: ", name, " is on ", t.device(), " but x is on ",
+              ref.device());
+  TORCH_CHECK(t.is_contiguous(), "torchmpm: ", name, " must be contiguous");
+}
+
+// Checks the step's tensors; returns dim.
+inline int check_step_inputs(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C,
+                             const at::Tensor& F, const at::Tensor& mass, const at::Tensor& volume,
+                             const at::Tensor& mu, const at::Tensor& lam,
+                             const c10::optional<at::Tensor>& actuation) {
+  TORCH_CHECK(x.dim() == 3 && (x.size(2) == 2 || x.size(2) == 3),
+              "torchmpm: x must have shape [B, N, dim] with dim 2 or 3, got ", x.sizes());
+  TORCH_CHECK(x.scalar_type() == at::kFloat || x.scalar_type() == at::kDouble,
+              "torchmpm: x must be float32 or float64, got ", x.scalar_type());
+  const int64_t B = x.size(0), N = x.size(1), D = x.size(2);
+  check_tensor(x, "x", x, {B, N, D});
+  check_tensor(v, "v", x, {B, N, D});
+  check_tensor(C, "C", x, {B, N, D, D});
+  check_tensor(F, "F", x, {B, N, D, D});
+  check_tensor(mass, "mass", x, {B, N});
+  check_tensor(volume, "volume", x, {B, N});
+  check_tensor(mu, "mu", x, {B, N});
+  check_tensor(lam, "lam", x, {B, N});
+  if (actuation.has_value() && actuation->defined()) check_tensor(*actuation, "actuation", x, {B, N, D, D});
+  return static_cast<int>(D);
+}
+
+template <typename T>
+StepParams<T> make_params(const StepArgs& a, int dim, int64_t B, int64_t N, bool has_actuation) {
+  TORCH_CHECK(a.dx > 0 && std::isfinite(a.dx), "torchmpm: dx must be finite and > 0, got ", a.dx);
+  TORCH_CHECK(a.dt > 0 && std::isfinite(a.dt), "torchmpm: dt must be finite and > 0, got ", a.dt);
+  TORCH_CHECK(static_cast<int>(a.grid_res.size()) == dim, "torchmpm: grid_res must have ", dim,
+              " entries, got ", a.grid_res.size());
+  TORCH_CHECK(static_cast<int>(a.gravity.size()) == dim, "torchmpm: gravity must have ", dim,
+              " entries, got ", a.gravity.size());
+  TORCH_CHECK(a.bound >= 0, "torchmpm: bound must be >= 0, got ", a.bound);
+  TORCH_CHECK(a.friction >= 0, "torchmpm: friction must be >= 0, got ", a.friction);
+  TORCH_CHECK(a.material >= 0 && a.material <= 2, "torchmpm: unknown material id ", a.material);
+  StepParams<T> p{};
+  p.dx = T(a.dx);
+  p.inv_dx = T(1.0 / a.dx);
+  p.dt = T(a.dt);
+  p.n_nodes = 1;
+  for (int d = 0; d < 3; ++d) {
+    p.gravity[d] = d < dim ? T(a.gravity[d]) : T(0);
+    p.res[d] = d < dim ? static_cast<int>(a.grid_res[d]) : 1;
+    if (d < dim) {
+      TORCH_CHECK(a.grid_res[d] >= 3 && a.grid_res[d] < (1 << 20), "torchmpm: grid_res must be in [3, 2^20), got ",
+                  a.grid_res[d]);
+      p.n_nodes *= a.grid_res[d];
+    }
+    p.boundary.res[d] = p.res[d];
+  }
+  p.boundary.bound = static_cast<int>(a.bound);
+  p.boundary.friction = std::isinf(a.friction) ? 0.0 : a.friction;
+  p.boundary.sticky = std::isinf(a.friction);
+  p.material = static_cast<int>(a.material);
+  p.batch = B;
+  p.n_particles = N;
+  p.has_actuation = has_actuation;
+  return p;
+}
+
+inline std::string out_of_grid_message(int64_t count, int64_t first_flat, int64_t N,
+                                       const std::vector<int64_t>& res) {
+  std::string r = "(";
+  for (size_t i = 0; i < res.size(); ++i) r += (i ? ", " : "") + std::to_string(res[i]);
+  r += res.size() == 1 ? ",)" : ")";
+  return std::to_string(count) + " particle(s) have a stencil outside the grid of " + r +
+         " nodes (first: particle " + std::to_string(first_flat % N) + " of batch " +
+         std::to_string(first_flat / N) +
+         "); every particle needs 0 <= floor(x/dx - 0.5) and floor(x/dx - 0.5) + 2 <= R - 1 on each axis, "
+         "and a finite position";
+}
+
+}  // namespace torchmpm

@@ -1,0 +1,163 @@
+"""Shared helpers of the builders: argument checks, lattices, jitter, group specs."""
+from __future__ import annotations
+
+import math
+from typing import List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from .robot import KINDS, ActuatorGroup
+
+ActuatorSpec = Union[None, str, ActuatorGroup]
+
+
+def check_dx(dx: float) -> float:
+    """Validate the grid spacing ``dx`` (a finite number > 0)."""
+    if isinstance(dx, bool) or not isinstance(dx, (int, float)) or not math.isfinite(dx) or dx <= 0:
+        raise ValueError(f"dx must be a finite number > 0, got {dx!r}")
+    return float(dx)
+
+
+def spacing(dx: float, particles_per_cell: int) -> float:
+    """Lattice spacing ``h = dx / particles_per_cell`` after validating both."""
+    dx = check_dx(dx)
+    if isinstance(particles_per_cell, bool) or not isinstance(particles_per_cell, int) or particles_per_cell < 1:
+        raise ValueError(f"particles_per_cell must be an int >= 1 (particles per cell per axis), "
+                         f"got {particles_per_cell!r}")
+    return dx / particles_per_cell
+
+
+def check_jitter(jitter: float) -> float:
+    """Validate ``jitter``, a fraction of the lattice spacing in ``[0, 1]``."""
+    if not isinstance(jitter, (int, float)) or not (0.0 <= jitter <= 1.0):
+        raise ValueError(f"jitter must be a number in [0, 1] (fraction of the lattice spacing), got {jitter!r}")
+    return float(jitter)
+
+
+def check_max_particles(estimate: float, max_particles: int, what: str, h: float) -> None:
+    """Refuse before sampling when ``estimate`` exceeds ``max_particles``."""
+    if estimate > max_particles:
+        raise ValueError(
+            f"{what} would make about {int(round(estimate)):,} particles at lattice spacing {h:.4g}, "
+            f"above max_particles={max_particles:,}; use a larger dx or fewer particles_per_cell, "
+            f"or raise max_particles")
+
+
+def vector(name: str, value, dim: Optional[int] = None) -> np.ndarray:
+    """A 1-d float64 vector of ``dim`` (2 or 3 if None) finite components."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a sequence of numbers, got {value!r}") from exc
+    ok = arr.ndim == 1 and (arr.shape[0] == dim if dim is not None else arr.shape[0] in (2, 3))
+    if not ok:
+        want = f"{dim}" if dim is not None else "2 or 3"
+        raise ValueError(f"{name} must have {want} components, got {value!r}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return arr
+
+
+def centred_axis(lo: float, hi: float, h: float) -> np.ndarray:
+    """Lattice coordinates of spacing ``h`` covering ``[lo, hi]``, symmetric about its middle.
+
+    Points sit at cell centres, so a symmetric object gets a symmetric sampling.
+    """
+    n = max(1, int(math.ceil((hi - lo) / h - 1e-9)))
+    mid = 0.5 * (lo + hi)
+    return mid + (np.arange(n) + 0.5 - 0.5 * n) * h
+
+
+def grid_points(axes: Sequence[np.ndarray]) -> np.ndarray:
+    """All lattice points ``[M, dim]`` of the per-axis coordinates, C order (last axis fastest)."""
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.reshape(-1) for m in mesh], 1)
+
+
+def jitter_points(points: np.ndarray, h: Union[float, np.ndarray], jitter: float, seed: int) -> np.ndarray:
+    """Move each point by a seeded uniform offset in ``[-jitter/2, jitter/2] * h`` per axis.
+
+    Breaking the lattice's regularity avoids the aliasing artefacts regular MPM
+    samplings can show; the offset stays within the particle's own lattice cell.
+    """
+    if jitter == 0.0:
+        return points
+    rng = np.random.default_rng(seed)
+    return points + (rng.random(points.shape) - 0.5) * jitter * np.asarray(h)
+
+
+def default_fiber(dim: int) -> Tuple[float, ...]:
+    """``e_y`` (the vertical axis), the fibre of the DiffTaichi and ChainQueen walkers."""
+    return (0.0, 1.0) if dim == 2 else (0.0, 1.0, 0.0)
+
+
+def actuator_group(actuator: ActuatorSpec, fiber, kind: str, dim: int) -> List[ActuatorGroup]:
+    """The group list (empty for passive) of a builder's ``actuator``/``fiber``/``kind`` arguments."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    if actuator is None:
+        return []
+    if isinstance(actuator, ActuatorGroup):
+        if len(actuator.fiber) != dim:
+            raise ValueError(f"actuator {actuator.name!r} has a {len(actuator.fiber)}-d fiber, expected {dim}")
+        return [actuator]
+    if isinstance(actuator, str):
+        fib = default_fiber(dim) if fiber is None else tuple(vector("fiber", fiber, dim))
+        return [ActuatorGroup(actuator, fib, kind)]
+    raise TypeError(f"actuator must be None (passive), a group name or an ActuatorGroup, got {actuator!r}")
+
+
+def principal_axis(points: np.ndarray) -> Tuple[float, ...]:
+    """Unit largest-variance direction ``[dim]`` of ``points [M, dim]``.
+
+    The sign is fixed (largest component positive) so results are reproducible;
+    fewer than two points fall back to :func:`default_fiber`.
+    """
+    dim = points.shape[1]
+    if points.shape[0] < 2:
+        return default_fiber(dim)
+    cov = np.cov(points.T)
+    w, v = np.linalg.eigh(cov)
+    axis = v[:, int(np.argmax(w))]
+    if axis[int(np.argmax(np.abs(axis)))] < 0:
+        axis = -axis
+    # Snap rounding noise so axis-aligned parts get exactly axis-aligned fibres.
+    axis = np.where(np.abs(axis) < 1e-12, 0.0, axis)
+    return tuple(float(a) for a in axis / np.linalg.norm(axis))
+
+
+def kmeans(points: np.ndarray, k: int, seed: int = 0, iters: int = 100) -> np.ndarray:
+    """Seeded k-means (k-means++ start, Lloyd iterations): labels ``[M]`` in ``0..k-1``.
+
+    Clusters are renumbered by their centroids' coordinates (x, then y, then z)
+    so the numbering is stable and readable.
+    """
+    m = points.shape[0]
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"the number of groups k must be an int >= 1, got {k!r}")
+    if k > m:
+        raise ValueError(f"cannot split {m} particles into k={k} groups")
+    rng = np.random.default_rng(seed)
+    centres = [points[rng.integers(m)]]
+    d2 = ((points - centres[0]) ** 2).sum(1)
+    for _ in range(1, k):
+        p = d2 / d2.sum() if d2.sum() > 0 else np.full(m, 1.0 / m)
+        centres.append(points[rng.choice(m, p=p)])
+        d2 = np.minimum(d2, ((points - centres[-1]) ** 2).sum(1))
+    c = np.stack(centres)
+    labels = np.zeros(m, dtype=np.int64)
+    for it in range(iters):
+        # Chunked distance computation keeps memory at O(chunk * k).
+        new = np.concatenate([((points[s:s + 65536, None, :] - c[None]) ** 2).sum(-1).argmin(1)
+                              for s in range(0, m, 65536)])
+        if it > 0 and np.array_equal(new, labels):
+            break
+        labels = new
+        for j in range(k):
+            sel = labels == j
+            if sel.any():
+                c[j] = points[sel].mean(0)
+    order = np.lexsort(tuple(np.round(c[:, d], 9) for d in reversed(range(points.shape[1]))))
+    rank = np.empty(k, dtype=np.int64)
+    rank[order] = np.arange(k)
+    return rank[labels]

@@ -1,0 +1,634 @@
+"""The :class:`Robot`: the particles, materials and actuator groups of one soft robot.
+
+A robot is plain data (float64 tensors on the CPU) plus the few functions that
+turn it into what :func:`torchmpm.mpm_step` takes: per-particle mass, volume and
+Lamé parameters, an initial state, and the actuation stress ``S_p`` of
+PHYSICS.md "Actuation" built from per-group activations.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+
+from ..reference.materials import MATERIALS
+
+KINDS = ("uniaxial", "three_axis", "pneumatic")
+"""Actuator kinds: ``S = s a d d^T``, ``S = s diag(a_x, a_y[, a_z])``, ``S = s a I``."""
+
+_FILE_VERSION = 1
+
+ArrayLike = Union[torch.Tensor, np.ndarray, Sequence[float], float]
+
+
+def _shape_str(shape: Sequence[int]) -> str:
+    return "[" + ", ".join(str(int(s)) for s in shape) + "]"
+
+
+def _as_array(name: str, value: ArrayLike) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a number or an array of numbers, got {type(value).__name__}") from exc
+    return arr
+
+
+def _per_particle(name: str, value: ArrayLike, n: int) -> torch.Tensor:
+    """A per-particle float parameter (a number or ``[N]``) as a float64 tensor ``[N]``."""
+    arr = _as_array(name, value)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    elif arr.shape != (n,):
+        raise ValueError(f"{name} must be a number or have shape [{n}] (one value per particle), "
+                         f"got shape {_shape_str(arr.shape)}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name} must be finite for every particle, got {name}[{i}] = {arr[i]}")
+    return torch.from_numpy(arr.copy())
+
+
+def _first_bad(name: str, t: torch.Tensor, bad: torch.Tensor, expected: str) -> None:
+    if bool(bad.any()):
+        i = int(torch.nonzero(bad)[0, 0])
+        raise ValueError(f"{name} must be {expected} for every particle, got {name}[{i}] = {float(t[i])!r}"
+                         f" ({int(bad.sum())} particle(s) out of range)")
+
+
+@dataclass(frozen=True)
+class ActuatorGroup:
+    """One actuator: a set of particles driven by the same activation channel(s).
+
+    Attributes:
+        name: unique name within a robot (e.g. ``"leg_left"``).
+        fiber: unit fibre direction ``d`` in material space, ``dim`` floats; it is
+            normalised on construction. Only ``"uniaxial"`` uses it in the stress;
+            the others keep it as metadata (e.g. for rendering).
+        kind: ``"uniaxial"`` (1 channel, ``S = s a d d^T``), ``"three_axis"``
+            (``dim`` channels, ``S = s diag(a)``) or ``"pneumatic"`` (1 channel,
+            ``S = s a I``).
+    """
+
+    name: str
+    fiber: Tuple[float, ...]
+    kind: str = "uniaxial"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"ActuatorGroup name must be a non-empty string, got {self.name!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"ActuatorGroup {self.name!r}: kind must be one of {KINDS}, got {self.kind!r}")
+        fib = _as_array(f"fiber of group {self.name!r}", self.fiber)
+        if fib.ndim != 1 or fib.shape[0] not in (2, 3):
+            raise ValueError(f"ActuatorGroup {self.name!r}: fiber must be 2 or 3 numbers, "
+                             f"got shape {_shape_str(fib.shape)} ({self.fiber!r})")
+        norm = float(np.linalg.norm(fib))
+        if not math.isfinite(norm) or norm < 1e-12:
+            raise ValueError(f"ActuatorGroup {self.name!r}: fiber must be a finite non-zero vector, got {self.fiber!r}")
+        # Only rescale when needed, so that a saved unit fibre reloads bit for bit.
+        if abs(norm - 1.0) > 1e-12:
+            fib = fib / norm
+        object.__setattr__(self, "fiber", tuple(float(f) for f in fib))
+
+    def n_channels(self, dim: int) -> int:
+        """Number of activation channels: ``dim`` for three_axis, else 1."""
+        return dim if self.kind == "three_axis" else 1
+
+
+def make_group(group: Union[ActuatorGroup, dict, tuple]) -> ActuatorGroup:
+    """Coerce an :class:`ActuatorGroup`, a ``dict`` of its fields or a ``(name, fiber[, kind])`` tuple."""
+    if isinstance(group, ActuatorGroup):
+        return group
+    if isinstance(group, dict):
+        unknown = set(group) - {"name", "fiber", "kind"}
+        if unknown:
+            raise ValueError(f"actuator group dict has unknown keys {sorted(unknown)}; expected name, fiber, kind")
+        return ActuatorGroup(group["name"], tuple(group["fiber"]), group.get("kind", "uniaxial"))
+    if isinstance(group, (tuple, list)) and len(group) in (2, 3):
+        return ActuatorGroup(*group)
+    raise TypeError(f"actuator group must be an ActuatorGroup, a dict or a (name, fiber, kind) tuple, got {group!r}")
+
+
+class Robot:
+    """Particles of one soft robot with materials and actuator groups.
+
+    Attributes:
+        positions: ``[N, dim]`` float64 initial particle positions (world units).
+        E, nu, density, particle_volume: ``[N]`` float64 Young's modulus, Poisson's
+            ratio, density and initial particle volume ``V_p``.
+        material: the constitutive model, one of ``"neo_hookean"``,
+            ``"fixed_corotated"``, ``"linear"`` (one per robot: a step takes one).
+        group: ``[N]`` int64 actuator group id per particle, ``-1`` for passive.
+        groups: the :class:`ActuatorGroup` of each id, in id order.
+        fixed: ``[N]`` bool, particles the scene should hold in place (e.g. a
+            clamped base). The robot only records it; a simulator decides how to
+            enforce it (for instance by resetting their velocity every step).
+    """
+
+    def __init__(
+        self,
+        positions: ArrayLike,
+        *,
+        particle_volume: ArrayLike,
+        E: ArrayLike = 1000.0,
+        nu: ArrayLike = 0.3,
+        density: ArrayLike = 1.0,
+        group: Optional[ArrayLike] = None,
+        groups: Iterable[Union[ActuatorGroup, dict, tuple]] = (),
+        material: str = "neo_hookean",
+        fixed: Optional[ArrayLike] = None,
+    ) -> None:
+        """Build and validate a robot.
+
+        Args:
+            positions: ``[N, dim]`` (dim 2 or 3) particle positions.
+            particle_volume, E, nu, density: a number or ``[N]``; ``> 0`` except
+                ``nu`` which must lie in ``(-1, 0.5)``.
+            group: ``[N]`` ints in ``[-1, len(groups))``; default all passive.
+            groups: the actuator groups, see :func:`make_group`.
+            material: one of ``MATERIALS``.
+            fixed: ``[N]`` bools; default all False.
+        """
+        pos = _as_array("positions", positions)
+        if pos.ndim != 2 or pos.shape[1] not in (2, 3):
+            raise ValueError(f"positions must have shape [N, dim] with dim 2 or 3, got {_shape_str(pos.shape)}")
+        n, dim = pos.shape
+        if n == 0:
+            raise ValueError("positions is empty: a robot needs at least one particle")
+        if not np.isfinite(pos).all():
+            i = int(np.flatnonzero(~np.isfinite(pos).all(1))[0])
+            raise ValueError(f"positions must be finite, got positions[{i}] = {pos[i].tolist()}")
+        self.positions = torch.from_numpy(pos.copy())
+        self.E = _per_particle("E", E, n)
+        self.nu = _per_particle("nu", nu, n)
+        self.density = _per_particle("density", density, n)
+        self.particle_volume = _per_particle("particle_volume", particle_volume, n)
+        _first_bad("E", self.E, self.E <= 0, "> 0")
+        _first_bad("nu", self.nu, (self.nu <= -1) | (self.nu >= 0.5), "in (-1, 0.5)")
+        _first_bad("density", self.density, self.density <= 0, "> 0")
+        _first_bad("particle_volume", self.particle_volume, self.particle_volume <= 0, "> 0")
+        if material not in MATERIALS:
+            raise ValueError(f"material must be one of {MATERIALS}, got {material!r}")
+        self.material = material
+
+        self.groups: List[ActuatorGroup] = [make_group(g) for g in groups]
+        names = [g.name for g in self.groups]
+        dup = sorted({x for x in names if names.count(x) > 1})
+        if dup:
+            raise ValueError(f"actuator group names must be unique, got duplicates {dup}")
+        for g in self.groups:
+            if len(g.fiber) != dim:
+                raise ValueError(f"group {g.name!r} has a {len(g.fiber)}-d fiber {g.fiber} but the robot is {dim}-d")
+
+        if group is None:
+            grp = np.full(n, -1, dtype=np.int64)
+        else:
+            if isinstance(group, torch.Tensor):
+                group = group.detach().cpu().numpy()
+            raw = np.asarray(group)
+            if raw.shape != (n,):
+                raise ValueError(f"group must have shape [{n}] (one id per particle), got {_shape_str(raw.shape)}")
+            if raw.dtype.kind not in "iu" and not (raw.dtype.kind == "f" and np.all(raw == np.round(raw))):
+                raise TypeError(f"group must hold integer ids, got dtype {raw.dtype}")
+            grp = raw.astype(np.int64)
+        bad = (grp < -1) | (grp >= len(self.groups))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"group ids must be in [-1, {len(self.groups) - 1}] (-1 = passive, "
+                             f"{len(self.groups)} groups), got group[{i}] = {grp[i]}")
+        self.group = torch.from_numpy(grp.copy())
+
+        if fixed is None:
+            fx = np.zeros(n, dtype=bool)
+        else:
+            if isinstance(fixed, torch.Tensor):
+                fixed = fixed.detach().cpu().numpy()
+            fx = np.asarray(fixed)
+            if fx.ndim == 0:
+                fx = np.full(n, bool(fx))
+            if fx.shape != (n,):
+                raise ValueError(f"fixed must be a bool or have shape [{n}], got {_shape_str(fx.shape)}")
+            fx = fx.astype(bool)
+        self.fixed = torch.from_numpy(fx.copy())
+        self._index_cache: Dict[str, tuple] = {}
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def dim(self) -> int:
+        """Spatial dimension, 2 or 3."""
+        return int(self.positions.shape[1])
+
+    @property
+    def n_particles(self) -> int:
+        """Number of particles ``N``."""
+        return int(self.positions.shape[0])
+
+    def __len__(self) -> int:
+        return self.n_particles
+
+    @property
+    def mass(self) -> torch.Tensor:
+        """``[N]`` float64 particle mass ``density * particle_volume``."""
+        return self.density * self.particle_volume
+
+    @property
+    def n_groups(self) -> int:
+        """Number of actuator groups."""
+        return len(self.groups)
+
+    @property
+    def n_actuators(self) -> int:
+        """Number of activation channels: 1 per uniaxial/pneumatic group, ``dim`` per three_axis group."""
+        return sum(g.n_channels(self.dim) for g in self.groups)
+
+    def actuator_slices(self) -> List[slice]:
+        """Channel range of each group: ``activation[:, robot.actuator_slices()[g]]`` drives group ``g``."""
+        out, start = [], 0
+        for g in self.groups:
+            k = g.n_channels(self.dim)
+            out.append(slice(start, start + k))
+            start += k
+        return out
+
+    def channel_groups(self) -> torch.Tensor:
+        """``[n_actuators]`` int64: the group id each activation channel belongs to."""
+        ids = [gi for gi, g in enumerate(self.groups) for _ in range(g.n_channels(self.dim))]
+        return torch.tensor(ids, dtype=torch.long)
+
+    def group_id(self, name: str) -> int:
+        """Id of the group called ``name``."""
+        for i, g in enumerate(self.groups):
+            if g.name == name:
+                return i
+        raise KeyError(f"no actuator group named {name!r}; groups are {[g.name for g in self.groups]}")
+
+    def group_mask(self, name_or_id: Union[str, int]) -> torch.Tensor:
+        """``[N]`` bool mask of the particles of one group (by name or id; ``-1`` = passive)."""
+        gid = self.group_id(name_or_id) if isinstance(name_or_id, str) else int(name_or_id)
+        return self.group == gid
+
+    def group_counts(self) -> Dict[str, int]:
+        """Particles per group name, in id order (passive particles are not included)."""
+        counts = torch.bincount(self.group[self.group >= 0], minlength=self.n_groups)
+        return {g.name: int(c) for g, c in zip(self.groups, counts)}
+
+    @property
+    def n_passive(self) -> int:
+        """Number of particles in no actuator group."""
+        return int((self.group < 0).sum())
+
+    # --------------------------------------------------------------- physics
+    def lame(self) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Lamé parameters ``(mu [N], lam [N])`` (float64) from ``E`` and ``nu``."""
+        mu = self.E / (2.0 * (1.0 + self.nu))
+        lam = self.E * self.nu / ((1.0 + self.nu) * (1.0 - 2.0 * self.nu))
+        return mu, lam
+
+    def _basis(self) -> torch.Tensor:
+        # One dim x dim matrix per channel, so the stress is a single weighted sum.
+        dim = self.dim
+        mats = []
+        for g in self.groups:
+            if g.kind == "uniaxial":
+                d = torch.tensor(g.fiber, dtype=torch.float64)
+                mats.append(torch.outer(d, d))
+            elif g.kind == "pneumatic":
+                mats.append(torch.eye(dim, dtype=torch.float64))
+            else:
+                for k in range(dim):
+                    e = torch.zeros(dim, dim, dtype=torch.float64)
+                    e[k, k] = 1.0
+                    mats.append(e)
+        if not mats:
+            return torch.zeros(0, dim, dim, dtype=torch.float64)
+        return torch.stack(mats)
+
+    def _particle_index(self, device: torch.device) -> torch.Tensor:
+        # Passive particles point at an extra all-zero slot. Cached per device (keyed on
+        # the group tensor's identity and version) because a simulator calls this each step.
+        key = str(device)
+        hit = self._index_cache.get(key)
+        if hit is not None and hit[0] is self.group and hit[1] == self.group._version and hit[2] == self.n_groups:
+            return hit[3]
+        idx = torch.where(self.group >= 0, self.group, torch.full_like(self.group, self.n_groups)).to(device)
+        self._index_cache[key] = (self.group, self.group._version, self.n_groups, idx)
+        return idx
+
+    def actuation_stress(self, activation: torch.Tensor,
+                         strength: Union[float, torch.Tensor] = 1.0) -> torch.Tensor:
+        """Material-space actuation stress ``S_p`` of every particle (PHYSICS.md "Actuation").
+
+        Args:
+            activation: ``[B, n_actuators]`` (or ``[n_actuators]``) activations, channels
+                laid out as :meth:`actuator_slices`.
+            strength: a number, or ``[n_groups]`` per-group strengths (may require grad).
+        Returns:
+            ``[B, N, dim, dim]`` (``[N, dim, dim]`` for 1-d ``activation``), dtype and device
+            of ``activation``: ``s a d d^T`` (uniaxial), ``s diag(a)`` (three_axis),
+            ``s a I`` (pneumatic), zero for passive particles. Differentiable in
+            ``activation`` and ``strength``.
+        """
+        if not isinstance(activation, torch.Tensor):
+            raise TypeError(f"activation must be a torch.Tensor of shape [B, {self.n_actuators}], "
+                            f"got {type(activation).__name__}")
+        if not activation.is_floating_point():
+            raise TypeError(f"activation must be a floating point tensor, got dtype {activation.dtype}")
+        single = activation.dim() == 1
+        act = activation.unsqueeze(0) if single else activation
+        if act.dim() != 2 or act.shape[1] != self.n_actuators:
+            raise ValueError(f"activation must have shape [B, {self.n_actuators}] (n_actuators = {self.n_actuators}"
+                             f" for groups {[(g.name, g.kind) for g in self.groups]}), got {_shape_str(activation.shape)}")
+        dtype, device = act.dtype, act.device
+        G = self.n_groups
+        if isinstance(strength, torch.Tensor):
+            s = strength.to(dtype=dtype, device=device)
+            if s.dim() == 0:
+                s = s.expand(G)
+            elif tuple(s.shape) != (G,):
+                raise ValueError(f"strength must be a number or a tensor of shape [{G}] (one per group), "
+                                 f"got {_shape_str(strength.shape)}")
+        elif isinstance(strength, (int, float)) and math.isfinite(strength):
+            s = torch.full((G,), float(strength), dtype=dtype, device=device)
+        else:
+            raise TypeError(f"strength must be a finite number or a [{G}] tensor, got {strength!r}")
+        B = act.shape[0]
+        dim = self.dim
+        basis = self._basis().to(dtype=dtype, device=device)  # [C, dim, dim]
+        chan = self.channel_groups().to(device)  # [C]
+        coef = act * s[chan]  # [B, C]
+        per_channel = coef[:, :, None, None] * basis  # [B, C, dim, dim]
+        per_group = torch.zeros(B, G + 1, dim, dim, dtype=dtype, device=device).index_add(1, chan, per_channel)
+        out = per_group[:, self._particle_index(device)]  # [B, N, dim, dim]
+        return out[0] if single else out
+
+    def step_kwargs(self, dtype: torch.dtype = torch.float32, device: Union[str, torch.device] = "cpu",
+                    batch_size: Optional[int] = None) -> Dict[str, torch.Tensor]:
+        """Per-particle arguments of :func:`torchmpm.mpm_step`.
+
+        Returns:
+            ``{"mass", "volume", "mu", "lam"}``, each ``[N]`` (or ``[batch_size, N]``
+            when given, an expanded view) in ``dtype`` on ``device``. The material
+            name is :attr:`material` (pass it as ``material=``).
+        """
+        mu, lam = self.lame()
+        out = {"mass": self.mass, "volume": self.particle_volume, "mu": mu, "lam": lam}
+        out = {k: v.to(dtype=dtype, device=device) for k, v in out.items()}
+        if batch_size is not None:
+            if not isinstance(batch_size, int) or batch_size < 1:
+                raise ValueError(f"batch_size must be an int >= 1 or None, got {batch_size!r}")
+            out = {k: v.unsqueeze(0).expand(batch_size, -1) for k, v in out.items()}
+        return out
+
+    def initial_state(self, batch_size: int = 1, dtype: torch.dtype = torch.float32,
+                      device: Union[str, torch.device] = "cpu",
+                      velocity: Optional[ArrayLike] = None) -> Tuple[torch.Tensor, ...]:
+        """Rest state ``(x, v, C, F)`` for a batch of ``batch_size`` copies.
+
+        Args:
+            velocity: initial velocity, ``[dim]`` (all particles), ``[N, dim]`` or
+                ``[B, N, dim]``; default zero.
+        Returns:
+            ``x [B, N, dim]``, ``v [B, N, dim]``, ``C [B, N, dim, dim]`` (zeros),
+            ``F [B, N, dim, dim]`` (identity), fresh contiguous tensors.
+        """
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        B, N, dim = batch_size, self.n_particles, self.dim
+        x = self.positions.to(dtype=dtype, device=device).unsqueeze(0).repeat(B, 1, 1)
+        if velocity is None:
+            v = torch.zeros(B, N, dim, dtype=dtype, device=device)
+        else:
+            vt = velocity if isinstance(velocity, torch.Tensor) else torch.as_tensor(np.asarray(velocity, dtype=np.float64))
+            vt = vt.to(dtype=dtype, device=device)
+            if tuple(vt.shape) not in ((dim,), (N, dim), (B, N, dim)):
+                raise ValueError(f"velocity must have shape [{dim}], [{N}, {dim}] or [{B}, {N}, {dim}], "
+                                 f"got {_shape_str(vt.shape)}")
+            v = vt.expand(B, N, dim).clone()
+        C = torch.zeros(B, N, dim, dim, dtype=dtype, device=device)
+        F = torch.eye(dim, dtype=dtype, device=device).expand(B, N, dim, dim).clone()
+        return x, v, C, F
+
+    # ------------------------------------------------------------- geometry
+    def bounding_box(self) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(lower [dim], upper [dim])`` float64 corners of the particle positions."""
+        return self.positions.min(0).values, self.positions.max(0).values
+
+    def _replace(self, **changes) -> "Robot":
+        fields = dict(positions=self.positions, particle_volume=self.particle_volume, E=self.E, nu=self.nu,
+                      density=self.density, group=self.group, groups=list(self.groups),
+                      material=self.material, fixed=self.fixed)
+        fields.update(changes)
+        return Robot(fields.pop("positions"), **fields)
+
+    def copy(self) -> "Robot":
+        """An independent copy."""
+        return self._replace()
+
+    def translate(self, offset: ArrayLike) -> "Robot":
+        """A new robot moved by ``offset`` (``dim`` numbers)."""
+        off = _as_array("offset", offset)
+        if off.shape != (self.dim,):
+            raise ValueError(f"offset must have {self.dim} components, got shape {_shape_str(off.shape)} ({offset!r})")
+        return self._replace(positions=self.positions + torch.from_numpy(off))
+
+    def scale(self, factor: float, about: Optional[ArrayLike] = None) -> "Robot":
+        """A new robot scaled uniformly by ``factor`` about ``about`` (default: the
+        bounding box's lower corner, so a robot standing on the floor stays there).
+
+        Particle volumes scale by ``factor**dim`` so that the mass per volume (and
+        the total mass over the total volume) is unchanged.
+        """
+        if not isinstance(factor, (int, float)) or not math.isfinite(factor) or factor <= 0:
+            raise ValueError(f"factor must be a finite number > 0, got {factor!r}")
+        if about is None:
+            centre = self.bounding_box()[0]
+        else:
+            c = _as_array("about", about)
+            if c.shape != (self.dim,):
+                raise ValueError(f"about must have {self.dim} components, got shape {_shape_str(c.shape)}")
+            centre = torch.from_numpy(c)
+        return self._replace(positions=centre + (self.positions - centre) * factor,
+                             particle_volume=self.particle_volume * factor ** self.dim)
+
+    def check_inside(self, dx: float, grid_res: Union[int, Sequence[int]], bound: int = 3) -> None:
+        """Raise ``ValueError`` unless every particle lies inside the simulation domain.
+
+        The domain of a grid of ``grid_res`` nodes per axis and spacing ``dx`` with
+        walls ``bound`` cells thick is ``max(bound, 0.5) dx <= x <= (R - 1 - bound) dx`` and
+        ``x < (R - 1.5) dx`` per axis: inside the walls, and far enough from the
+        edge that the particle's 3^dim stencil stays on the grid (PHYSICS.md, step 1).
+        """
+        dim = self.dim
+        if not (isinstance(dx, (int, float)) and math.isfinite(dx) and dx > 0):
+            raise ValueError(f"dx must be a finite number > 0, got {dx!r}")
+        res = (grid_res,) * dim if isinstance(grid_res, int) else tuple(int(r) for r in grid_res)
+        if len(res) != dim:
+            raise ValueError(f"grid_res must be an int or {dim} ints, got {grid_res!r}")
+        if not isinstance(bound, int) or bound < 0:
+            raise ValueError(f"bound must be an int >= 0, got {bound!r}")
+        lo = torch.tensor([max(bound, 0.5) * dx] * dim, dtype=torch.float64)
+        # Stencil rule: floor(x/dx - 0.5) + 2 <= R - 1  <=>  x < (R - 1.5) dx.
+        hi = torch.tensor([(r - 1 - bound) * dx for r in res], dtype=torch.float64)
+        stencil_hi = torch.tensor([(r - 1.5) * dx for r in res], dtype=torch.float64)
+        x = self.positions
+        bad = ((x < lo) | (x > hi) | (x >= stencil_hi) | ~torch.isfinite(x)).any(1)
+        if bool(bad.any()):
+            i = int(torch.nonzero(bad)[0, 0])
+            blo, bhi = self.bounding_box()
+            raise ValueError(
+                f"{int(bad.sum())} of {self.n_particles} particles lie outside the simulation domain "
+                f"{[round(float(v), 6) for v in lo]} .. {[round(float(v), 6) for v in hi]} "
+                f"(grid_res={res}, dx={dx}, bound={bound}); first: particle {i} at "
+                f"{[round(float(v), 6) for v in x[i]]}; robot bounding box is "
+                f"{[round(float(v), 6) for v in blo]} .. {[round(float(v), 6) for v in bhi]}. "
+                f"Move it with translate() or shrink it with scale()")
+
+    # ---------------------------------------------------------- combination
+    @staticmethod
+    def combine(robots: Sequence["Robot"], merge_groups: bool = False) -> "Robot":
+        """Concatenate robots into one.
+
+        Group ids are renumbered in order. A group name that was already used gets
+        a ``_1``, ``_2``... suffix, unless ``merge_groups`` is true: then groups
+        with the same name become one group (their kind and fibre must agree).
+        All robots must share ``dim`` and ``material``.
+        """
+        robots = list(robots)
+        if not robots:
+            raise ValueError("combine needs at least one robot, got none")
+        for r in robots:
+            if not isinstance(r, Robot):
+                raise TypeError(f"combine takes Robot objects, got {type(r).__name__}")
+        dim, material = robots[0].dim, robots[0].material
+        for i, r in enumerate(robots):
+            if r.dim != dim:
+                raise ValueError(f"cannot combine a {dim}-d robot with a {r.dim}-d one (robot {i})")
+            if r.material != material:
+                raise ValueError(f"cannot combine robots of different materials: {material!r} and "
+                                 f"{r.material!r} (robot {i}); a step uses one material model")
+        groups: List[ActuatorGroup] = []
+        by_name: Dict[str, int] = {}
+        ids = []
+        for r in robots:
+            remap = []
+            for g in r.groups:
+                if g.name in by_name and merge_groups:
+                    prev = groups[by_name[g.name]]
+                    if prev.kind != g.kind or not np.allclose(prev.fiber, g.fiber, atol=1e-12):
+                        raise ValueError(f"cannot merge groups named {g.name!r}: {prev} differs from {g}")
+                    remap.append(by_name[g.name])
+                    continue
+                name = g.name
+                k = 1
+                while name in by_name:
+                    name = f"{g.name}_{k}"
+                    k += 1
+                by_name[name] = len(groups)
+                remap.append(len(groups))
+                groups.append(ActuatorGroup(name, g.fiber, g.kind))
+            table = torch.tensor(remap + [-1], dtype=torch.long)  # index -1 -> passive
+            ids.append(table[r.group])
+        cat = lambda attr: torch.cat([getattr(r, attr) for r in robots])  # noqa: E731
+        return Robot(cat("positions"), particle_volume=cat("particle_volume"), E=cat("E"), nu=cat("nu"),
+                     density=cat("density"), group=torch.cat(ids), groups=groups, material=material,
+                     fixed=cat("fixed"))
+
+    def __add__(self, other: "Robot") -> "Robot":
+        if not isinstance(other, Robot):
+            return NotImplemented
+        return Robot.combine([self, other])
+
+    def __radd__(self, other):
+        # Lets sum(robots) work (it starts from 0).
+        if isinstance(other, int) and other == 0:
+            return self
+        return NotImplemented
+
+    # ------------------------------------------------------------------ I/O
+    def save(self, path: Union[str, os.PathLike]) -> str:
+        """Write the robot to an ``.npz`` file (no pickles); returns the path written.
+
+        ``numpy`` adds the ``.npz`` suffix when ``path`` lacks it.
+        """
+        path = os.fspath(path)
+        if not path.endswith(".npz"):
+            path += ".npz"
+        G = self.n_groups
+        np.savez(
+            path,
+            format=np.array("torchmpm.robot"),
+            version=np.array(_FILE_VERSION),
+            material=np.array(self.material),
+            positions=self.positions.numpy(),
+            E=self.E.numpy(), nu=self.nu.numpy(), density=self.density.numpy(),
+            particle_volume=self.particle_volume.numpy(),
+            group=self.group.numpy(), fixed=self.fixed.numpy(),
+            group_names=np.array([g.name for g in self.groups], dtype=str),
+            group_kinds=np.array([g.kind for g in self.groups], dtype=str),
+            group_fibers=np.array([g.fiber for g in self.groups], dtype=np.float64).reshape(G, self.dim),
+        )
+        return path
+
+    @classmethod
+    def load(cls, path: Union[str, os.PathLike]) -> "Robot":
+        """Read a robot written by :meth:`save` (exact round trip)."""
+        path = os.fspath(path)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"robot file not found: {path!r}")
+        try:
+            data = np.load(path, allow_pickle=False)
+        except Exception as exc:  # numpy raises several types for non-npz files
+            raise ValueError(f"cannot read {path!r} as a .npz robot file: {exc}") from exc
+        with data:
+            need = ("format", "version", "material", "positions", "E", "nu", "density", "particle_volume",
+                    "group", "fixed", "group_names", "group_kinds", "group_fibers")
+            missing = [k for k in need if k not in data.files]
+            if missing or str(data["format"]) != "torchmpm.robot":
+                raise ValueError(f"{path!r} is not a torchmpm robot file (missing {missing or ['format']})")
+            if int(data["version"]) > _FILE_VERSION:
+                raise ValueError(f"{path!r} has robot file version {int(data['version'])}, newer than "
+                                 f"this torchmpm reads ({_FILE_VERSION})")
+            groups = [ActuatorGroup(str(n), tuple(float(v) for v in f), str(k))
+                      for n, k, f in zip(data["group_names"], data["group_kinds"], data["group_fibers"])]
+            return cls(data["positions"], particle_volume=data["particle_volume"], E=data["E"], nu=data["nu"],
+                       density=data["density"], group=data["group"], groups=groups,
+                       material=str(data["material"]), fixed=data["fixed"])
+
+    # ------------------------------------------------------------- builders
+    @classmethod
+    def from_mesh(cls, source, dx: float, **kwargs) -> "Robot":
+        """Voxelise a mesh file or trimesh object; see :func:`torchmpm.robot.mesh.from_mesh`."""
+        from .mesh import from_mesh
+        return from_mesh(source, dx, **kwargs)
+
+    @classmethod
+    def from_image(cls, path, dx: float, **kwargs) -> "Robot":
+        """Sample a 2D robot from a picture; see :func:`torchmpm.robot.image.from_image`."""
+        from .image import from_image
+        return from_image(path, dx, **kwargs)
+
+    # ------------------------------------------------------------------ misc
+    def summary(self) -> str:
+        """Multi-line human-readable description: counts per group, materials, extent."""
+        lo, hi = self.bounding_box()
+        fmt = lambda t: "(" + ", ".join(f"{float(v):.4g}" for v in t) + ")"  # noqa: E731
+        lines = [f"{self.n_particles} particles, dim {self.dim}, material {self.material}, "
+                 f"{self.n_groups} actuator groups ({self.n_actuators} channels), "
+                 f"{self.n_passive} passive, {int(self.fixed.sum())} fixed",
+                 f"bounding box {fmt(lo)} .. {fmt(hi)}, total mass {float(self.mass.sum()):.6g}, "
+                 f"total volume {float(self.particle_volume.sum()):.6g}"]
+        for g, (name, c) in zip(self.groups, self.group_counts().items()):
+            lines.append(f"  {name}: {c} particles ({g.kind}, fiber {fmt(g.fiber)})")
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        counts = ", ".join(f"{k}: {v}" for k, v in self.group_counts().items())
+        return (f"Robot(dim={self.dim}, particles={self.n_particles}, material={self.material!r}, "
+                f"groups={self.n_groups} {{{counts}}}, actuators={self.n_actuators}, "
+                f"passive={self.n_passive}, fixed={int(self.fixed.sum())})")

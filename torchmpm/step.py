@@ -1,0 +1,121 @@
+"""The public step, :func:`mpm_step`: validation, then the compiled kernels."""
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Optional, Sequence, Tuple, Union
+
+import torch
+
+from . import _validate
+from ._ops import mpm_step_function
+
+_check_finite = False
+_cfl_seen: dict = {}
+
+
+def set_check_finite(enabled: bool) -> None:
+    """Opt in (or out) of checking every step's output for non-finite or inverted state.
+
+    When enabled, :func:`mpm_step` raises ``FloatingPointError`` naming how many
+    particles and the first one whose new state has a NaN/inf, or (Neo-Hookean)
+    ``det F <= 0``. It costs a device synchronisation per step.
+    """
+    global _check_finite
+    _check_finite = bool(enabled)
+
+
+def _cfl_check(dt: float, dx: float, mass, volume, mu, lam) -> None:
+    # dt must stay below dx * sqrt(rho / E). Cached per parameter tensors (and their
+    # in-place versions), so a rollout pays for it once, not every step.
+    key = tuple((id(t), t._version) for t in (mass, volume, mu, lam)) + (dt, dx)
+    if key in _cfl_seen:
+        return
+    if len(_cfl_seen) > 64:
+        _cfl_seen.clear()
+    with torch.no_grad():
+        rho = mass / volume
+        E = mu * (3 * lam + 2 * mu) / (lam + mu)
+        bound = float((dx * torch.sqrt(rho / E)).min())
+    _cfl_seen[key] = bound
+    if math.isfinite(bound) and dt > bound:
+        warnings.warn(f"dt={dt:g} exceeds the CFL bound dx*sqrt(rho/E)={bound:.3g} of the stiffest particle; "
+                      f"the simulation is likely to blow up", RuntimeWarning, stacklevel=3)
+
+
+def _finite_check(material: str, x, v, C, F) -> None:
+    with torch.no_grad():
+        bad = ~(torch.isfinite(x).all(-1) & torch.isfinite(v).all(-1) & torch.isfinite(C).flatten(-2).all(-1)
+                & torch.isfinite(F).flatten(-2).all(-1))
+        what = "non-finite state"
+        if material == "neo_hookean":
+            bad |= ~(torch.linalg.det(F) > 0)
+            what = "non-finite state or det F <= 0 (inverted)"
+        if bool(bad.any()):
+            N = x.shape[1]
+            flat = int(torch.nonzero(bad.reshape(-1))[0, 0])
+            raise FloatingPointError(f"torchmpm.mpm_step: {int(bad.sum())} particle(s) have {what} after the step "
+                                     f"(first: particle {flat % N} of batch {flat // N})")
+
+
+def mpm_step(
+    x: torch.Tensor,
+    v: torch.Tensor,
+    C: torch.Tensor,
+    F: torch.Tensor,
+    *,
+    mass: Union[torch.Tensor, float],
+    volume: Union[torch.Tensor, float],
+    mu: Union[torch.Tensor, float],
+    lam: Union[torch.Tensor, float],
+    actuation: Optional[torch.Tensor] = None,
+    dx: float,
+    dt: float,
+    grid_res: Union[int, Sequence[int]],
+    gravity: Sequence[float],
+    bound: int = 3,
+    friction: float = 0.0,
+    material: str = "neo_hookean",
+) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One differentiable MLS-MPM step (shared/PHYSICS.md), on the CPU or CUDA.
+
+    Args:
+        x: ``[B, N, dim]`` particle positions, dim 2 or 3.
+        v: ``[B, N, dim]`` particle velocities.
+        C: ``[B, N, dim, dim]`` affine velocity fields.
+        F: ``[B, N, dim, dim]`` deformation gradients.
+        mass, volume: ``[N]`` or ``[B, N]`` particle mass and initial volume.
+        mu, lam: ``[N]`` or ``[B, N]`` Lamé parameters.
+        actuation: ``[B, N, dim, dim]`` material-space actuation stress S_p, or None.
+        dx: grid spacing; node i sits at ``i * dx``.
+        dt: time step.
+        grid_res: nodes per axis (int or dim ints).
+        gravity: dim floats.
+        bound: wall thickness in cells.
+        friction: wall friction coefficient >= 0; ``float("inf")`` for sticky walls.
+        material: ``"neo_hookean"``, ``"fixed_corotated"`` or ``"linear"``.
+
+    Returns:
+        ``(x, v, C, F)`` after the step, same shapes. Gradients flow to every
+        tensor input through the hand-derived backward, which recomputes the grid
+        from the saved inputs.
+
+    Raises:
+        ValueError: bad shapes or parameters, or a particle whose stencil leaves
+            the grid (with how many and which).
+    """
+    B, N, dim = _validate.check_state(x, v, C, F)
+    cfg = _validate.check_config(dim, B, N, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity, bound=bound,
+                                 friction=friction, material=material)
+    mass = _validate.per_particle("mass", mass, x)
+    volume = _validate.per_particle("volume", volume, x)
+    mu = _validate.per_particle("mu", mu, x)
+    lam = _validate.per_particle("lam", lam, x)
+    actuation = _validate.check_actuation(actuation, x)
+    _cfl_check(cfg.dt, cfg.dx, mass, volume, mu, lam)
+    params = (cfg.dx, cfg.dt, cfg.grid_res, cfg.gravity, cfg.bound, cfg.friction, cfg.material_id)
+    c = lambda t: None if t is None else t.contiguous()  # noqa: E731
+    out = mpm_step_function(c(x), c(v), c(C), c(F), c(mass), c(volume), c(mu), c(lam), c(actuation), params)
+    if _check_finite:
+        _finite_check(cfg.material, *out)
+    return out
