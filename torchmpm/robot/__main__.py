@@ -1,0 +1,128 @@
+"""Command line: ``python -m torchmpm.robot {voxelize,design,info} ...``.
+
+- ``voxelize FILE --dx DX``: a mesh (3D) or an image (2D) to particles.
+- ``design NAME``: one of the ready-made robots (walker2d, crawler3d, ...).
+- ``info FILE.npz``: summarise a saved robot.
+
+Each prints the particle count and per-group counts and can write the robot
+(``--out robot.npz``) and a PNG scatter (``--preview robot.png``).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+from typing import List, Optional
+
+from .designs import DESIGNS
+from .image import from_image
+from .mesh import IMAGE_SUFFIXES, from_mesh
+from .preview import save_preview
+from .robot import KINDS, MATERIALS, Robot
+
+
+def _groups_arg(mode: str, is_image: bool):
+    if mode == "none":
+        return None
+    if mode == "auto":
+        return "colors" if is_image else "auto"
+    if mode in ("parts", "colors"):
+        return mode
+    m = re.fullmatch(r"kmeans:(\d+)", mode)
+    if m:
+        return int(m.group(1))
+    if mode.startswith("regex:"):
+        return re.compile(mode[len("regex:"):])
+    raise ValueError(f"--groups must be auto, none, parts, colors, kmeans:K or regex:PATTERN, got {mode!r}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m torchmpm.robot", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def outputs(q):
+        q.add_argument("--out", help="write the robot to this .npz file")
+        q.add_argument("--preview", help="write a PNG scatter of the particles")
+        q.add_argument("--preview-size", type=int, default=512, help="preview panel size in pixels")
+
+    v = sub.add_parser("voxelize", help="fill a mesh (3D) or an image (2D) with particles")
+    v.add_argument("file", help="mesh file (glb, obj, stl, ply, ...) or image (png, ...)")
+    v.add_argument("--dx", type=float, required=True, help="grid spacing")
+    v.add_argument("--ppc", type=int, default=2, help="particles per cell per axis (default 2)")
+    v.add_argument("--jitter", type=float, default=0.0, help="random offset, fraction of the lattice spacing")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--groups", default="auto",
+                   help="auto (mesh: parts if several, else none; image: colors), none, parts, colors, "
+                        "kmeans:K or regex:PATTERN (parts whose name matches)")
+    v.add_argument("--kind", default="uniaxial", choices=KINDS, help="actuator kind of the groups")
+    v.add_argument("--scale", type=float, default=1.0, help="mesh units -> world units")
+    v.add_argument("--lower", type=float, nargs="+", help="move the object's lower corner here")
+    v.add_argument("--pixel-size", type=float, help="image: world size of one pixel")
+    v.add_argument("--width", type=float, help="image: world width of the whole image")
+    v.add_argument("--material", default="neo_hookean", choices=MATERIALS)
+    v.add_argument("--E", type=float, default=1000.0, help="Young's modulus")
+    v.add_argument("--nu", type=float, default=0.3, help="Poisson's ratio")
+    v.add_argument("--density", type=float, default=1.0)
+    v.add_argument("--max-particles", type=int, default=5_000_000)
+    outputs(v)
+
+    d = sub.add_parser("design", help="build a ready-made robot")
+    d.add_argument("name", choices=sorted(DESIGNS))
+    d.add_argument("--dx", type=float, help="grid spacing (default: the design's)")
+    d.add_argument("--ppc", type=int, help="particles per cell per axis (default: the design's)")
+    outputs(d)
+
+    i = sub.add_parser("info", help="summarise a saved robot (.npz)")
+    i.add_argument("file")
+    outputs(i)
+    return p
+
+
+def _voxelize(a: argparse.Namespace) -> Robot:
+    is_image = os.path.splitext(a.file.lower())[1] in IMAGE_SUFFIXES
+    groups = _groups_arg(a.groups, is_image)
+    common = dict(particles_per_cell=a.ppc, jitter=a.jitter, seed=a.seed, kind=a.kind, material=a.material,
+                  E=a.E, nu=a.nu, density=a.density, max_particles=a.max_particles)
+    if is_image:
+        if groups not in (None, "colors"):
+            raise ValueError(f"--groups {a.groups} is for meshes; images take colors or none")
+        if a.pixel_size is None and a.width is None:
+            raise ValueError("images need --pixel-size or --width (world size of a pixel or of the image)")
+        return from_image(a.file, a.dx, pixel_size=a.pixel_size, width=a.width,
+                          origin=a.lower if a.lower else (0.0, 0.0),
+                          colors=None if groups == "colors" else "passive", **common)
+    if groups == "auto":
+        from .mesh import load_parts
+        groups = "parts" if len(load_parts(a.file, a.scale)) > 1 else None
+    return from_mesh(a.file, a.dx, groups=groups, scale=a.scale, lower=a.lower, **common)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the CLI; returns the exit status (0 ok, 1 bad input)."""
+    a = _parser().parse_args(argv)
+    try:
+        if a.command == "voxelize":
+            robot = _voxelize(a)
+        elif a.command == "design":
+            kw = {}
+            if a.dx is not None:
+                kw["dx"] = a.dx
+            if a.ppc is not None:
+                kw["particles_per_cell"] = a.ppc
+            robot = DESIGNS[a.name](**kw)
+        else:
+            robot = Robot.load(a.file)
+        print(robot.summary())
+        if a.out:
+            print(f"wrote {robot.save(a.out)}")
+        if a.preview:
+            print(f"wrote {save_preview(robot, a.preview, a.preview_size)}")
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

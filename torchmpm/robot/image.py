@@ -1,0 +1,175 @@
+"""2D robots from pictures: each non-background colour of the image is a part."""
+from __future__ import annotations
+
+import os
+from typing import Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import _groups
+from ._sampling import (centred_axis, check_jitter, check_max_particles, grid_points, jitter_points, spacing,
+                        vector)
+from .robot import Robot
+
+ImageSource = Union[str, os.PathLike, np.ndarray]
+
+
+def read_rgba(source: ImageSource) -> np.ndarray:
+    """An image file (or array) as ``[H, W, 4]`` uint8 RGBA.
+
+    Grey, grey+alpha, RGB and RGBA; 8 or 16 bit or float in ``[0, 1]``; the
+    first frame of an animation.
+    """
+    if isinstance(source, np.ndarray):
+        img = source
+        label = "image array"
+    else:
+        path = os.fspath(source)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"image file not found: {path!r}")
+        import imageio.v3 as iio
+        try:
+            img = iio.imread(path)
+        except Exception as exc:
+            raise ValueError(f"cannot read {path!r} as an image: {type(exc).__name__}: {exc}") from exc
+        label = repr(path)
+    img = np.asarray(img)
+    if img.ndim == 4:
+        img = img[0]
+    if img.dtype == bool:
+        img = img.astype(np.uint8) * 255
+    elif img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype.kind == "f":
+        img = np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise ValueError(f"{label}: unsupported pixel type {img.dtype}")
+    if img.ndim == 2:
+        img = img[..., None]
+    if img.ndim != 3 or img.shape[2] not in (1, 2, 3, 4) or 0 in img.shape[:2]:
+        raise ValueError(f"{label}: expected an [H, W] or [H, W, 1-4] image, got shape {list(img.shape)}")
+    c = img.shape[2]
+    if c in (1, 2):
+        rgb = np.repeat(img[..., :1], 3, axis=2)
+        alpha = img[..., 1:2] if c == 2 else np.full(img.shape[:2] + (1,), 255, np.uint8)
+    else:
+        rgb = img[..., :3]
+        alpha = img[..., 3:4] if c == 4 else np.full(img.shape[:2] + (1,), 255, np.uint8)
+    return np.concatenate([rgb, alpha], 2)
+
+
+def background_mask(rgba: np.ndarray, background, tolerance: int = 0) -> np.ndarray:
+    """``[H, W]`` bool, True where the pixel is background.
+
+    ``background``: ``"auto"`` (transparent or white), ``"white"``,
+    ``"transparent"`` (alpha < 128), an ``(r, g, b)`` colour (plus transparent
+    pixels), or None (no background).
+    """
+    transparent = rgba[..., 3] < 128
+    rgb = rgba[..., :3].astype(np.int64)
+
+    def near(color):
+        return (np.abs(rgb - np.asarray(color, dtype=np.int64)).max(-1) <= tolerance)
+
+    if background is None:
+        return np.zeros(rgba.shape[:2], dtype=bool)
+    if isinstance(background, str):
+        if background == "auto":
+            return transparent | near((255, 255, 255))
+        if background == "white":
+            return near((255, 255, 255))
+        if background == "transparent":
+            return transparent
+        raise ValueError(f"background must be 'auto', 'white', 'transparent', an (r, g, b) colour or None, "
+                         f"got {background!r}")
+    return transparent | near(_groups.color_key(background, "background"))
+
+
+def from_image(source: ImageSource, dx: float, *, pixel_size: Optional[float] = None,
+               width: Optional[float] = None, origin: Sequence[float] = (0.0, 0.0), particles_per_cell: int = 2,
+               jitter: float = 0.0, seed: int = 0, colors: Union[None, str, dict] = None,
+               background: Union[str, Tuple[int, int, int], None] = "auto", color_tolerance: int = 0,
+               kind: str = "uniaxial", fiber: Optional[Sequence[float]] = None, material: str = "neo_hookean",
+               E: float = 1000.0, nu: float = 0.3, density: float = 1.0,
+               max_particles: int = 5_000_000) -> Robot:
+    """A 2D robot from a picture (PNG, ...): every non-background pixel is material.
+
+    The image's bottom-left corner sits at ``origin`` and y points up (row 0 is
+    the top). Particles sit on a lattice of spacing ``h = dx /
+    particles_per_cell`` wherever the pixel under them is not background; each
+    has volume ``h^2``.
+
+    Args:
+        source: image path, or an ``[H, W(, C)]`` array.
+        dx: grid spacing. pixel_size / width: world size of one pixel, or of the
+            whole image width (give exactly one).
+        colors: ``None``: every distinct colour is its own group ``color_rrggbb``
+            (kind ``kind``); or ``{(r, g, b) or '#rrggbb': spec}`` with spec
+            ``"passive"``, a group name, an :class:`ActuatorGroup` or
+            ``{"name":.., "kind":.., "fiber":..}``; colours not listed are passive,
+            listed colours that do not occur are an error; ``"passive"``: no actuators.
+        background: see :func:`background_mask`.
+        color_tolerance: max channel difference for a pixel to match a key (or the background).
+        kind, fiber: defaults for groups; fibre default = principal axis of the group.
+        jitter, seed, material, E, nu, density, max_particles: as :func:`torchmpm.robot.from_mesh`.
+    Returns:
+        A 2D :class:`Robot`.
+    """
+    h = spacing(dx, particles_per_cell)
+    check_jitter(jitter)
+    if isinstance(max_particles, bool) or not isinstance(max_particles, int) or max_particles < 1:
+        raise ValueError(f"max_particles must be an int >= 1, got {max_particles!r}")
+    _groups.check_kind(kind)
+    if fiber is not None:
+        fiber = tuple(vector("fiber", fiber, 2))
+    org = vector("origin", origin, 2)
+    rgba = read_rgba(source)
+    H, W = rgba.shape[:2]
+    if (pixel_size is None) == (width is None):
+        raise ValueError(f"give exactly one of pixel_size (world size of a pixel) or width (world width of "
+                         f"the {W}-pixel image), got pixel_size={pixel_size!r}, width={width!r}")
+    s = float(pixel_size) if pixel_size is not None else float(width) / W
+    if not np.isfinite(s) or s <= 0:
+        raise ValueError(f"pixel_size/width must be > 0, got pixel_size={pixel_size!r}, width={width!r}")
+    label = "the image" if isinstance(source, np.ndarray) else repr(os.fspath(source))
+    fg = ~background_mask(rgba, background, color_tolerance)
+    if not fg.any():
+        raise ValueError(f"{label} has no foreground pixel (background={background!r}): nothing to fill")
+    rows, cols = np.nonzero(fg)
+    extent = np.array([cols.max() - cols.min() + 1, rows.max() - rows.min() + 1]) * s
+    if dx > extent.max():
+        raise ValueError(f"dx={dx} is larger than the object in {label} (extents "
+                         f"{np.round(extent, 6).tolist()}); use dx well below {extent.max():.4g}")
+    check_max_particles(fg.sum() * s * s / (h * h), max_particles, f"{label} ({int(fg.sum())} pixels)", h)
+
+    pts = grid_points([centred_axis(org[0], org[0] + W * s, h), centred_axis(org[1], org[1] + H * s, h)])
+    c = np.floor((pts[:, 0] - org[0]) / s).astype(np.int64)
+    r = H - 1 - np.floor((pts[:, 1] - org[1]) / s).astype(np.int64)
+    ok = (c >= 0) & (c < W) & (r >= 0) & (r < H)
+    pts, c, r = pts[ok], c[ok], r[ok]
+    keep = fg[r, c]
+    pts, c, r = pts[keep], c[keep], r[keep]
+    if pts.shape[0] == 0:
+        raise ValueError(f"no particle lies inside the foreground of {label} at lattice spacing {h:.4g}; "
+                         f"use a smaller dx")
+    rgb = rgba[r, c, :3].astype(np.int64)
+    present, idx = np.unique(rgb, axis=0, return_inverse=True)
+    idx = idx.reshape(-1)
+    if isinstance(colors, str) and colors == "passive":
+        group, grps = np.full(pts.shape[0], -1, dtype=np.int64), []
+    elif colors is None:
+        group, grps = _groups.assign(pts, idx, [(_groups.color_name(p), kind, fiber) for p in present])
+    elif isinstance(colors, dict):
+        # Keys are checked against every foreground pixel, not only sampled ones, so a
+        # thin region that got no particle is not reported as a typo.
+        pix_colors = np.unique(rgba[fg][:, :3].astype(np.int64), axis=0)
+        _groups.match_colors(pix_colors, colors, color_tolerance, "colors")
+        key_of, keys, values = _groups.match_colors(present, colors, color_tolerance, "colors", require_all=False)
+        specs = [_groups.parse_spec(v, f"colors[{k}]", _groups.color_name(k), kind, fiber, 2)
+                 for k, v in zip(keys, values)]
+        group, grps = _groups.assign(pts, key_of[idx], specs)
+    else:
+        raise TypeError(f"colors must be None, 'passive' or a dict {{(r, g, b): spec}}, got {colors!r}")
+    pts = jitter_points(pts, h, jitter, seed)
+    return Robot(pts, particle_volume=h * h, E=E, nu=nu, density=density, group=group, groups=grps,
+                 material=material)

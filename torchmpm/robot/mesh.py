@@ -1,0 +1,342 @@
+"""Robots from triangle meshes (trimesh): fill the inside with lattice particles.
+
+The inside of every (closed) part is found exactly on the particle lattice
+(:mod:`._inside`); actuator groups come from the file's named parts, its face
+colours, a function of position, or k-means (see :func:`from_mesh`).
+"""
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from typing import Callable, List, Optional, Sequence, Union
+
+import numpy as np
+import trimesh
+
+from . import _groups
+from ._inside import inside_indices
+from ._sampling import (centred_axis, check_dx, check_jitter, check_max_particles, jitter_points, spacing,
+                        vector)
+from .robot import Robot
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".tif", ".tiff", ".webp")
+
+MeshSource = Union[str, os.PathLike, trimesh.Trimesh, trimesh.Scene]
+
+
+@dataclass
+class Part:
+    """One named closed part of a mesh file, in world units.
+
+    ``name`` is the scene node name (what GLB and OBJ ``o``/``g`` names become),
+    ``geometry`` the name of the geometry it instances.
+    """
+
+    name: str
+    geometry: str
+    mesh: trimesh.Trimesh
+
+
+def mesh_formats() -> List[str]:
+    """File suffixes (without the dot) trimesh can load here."""
+    return sorted(trimesh.available_formats())
+
+
+def _load(path: str) -> trimesh.Scene:
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"mesh file not found: {path!r}")
+    lower = path.lower()
+    suffix = os.path.splitext(lower)[1]
+    if suffix in IMAGE_SUFFIXES:
+        raise ValueError(f"{path!r} is an image, not a mesh; use Robot.from_image for 2D robots from pictures")
+    formats = mesh_formats()
+    if suffix.lstrip(".") not in formats and not any(lower.endswith("." + f) for f in formats):
+        raise ValueError(f"unsupported mesh format {suffix or '(no suffix)'!r} for {path!r}; "
+                         f"trimesh reads: {', '.join(formats)}")
+    # OBJ objects ('o') and groups ('g') are the parts; trimesh merges them unless asked.
+    kwargs = {"split_objects": True, "split_groups": True} if suffix == ".obj" else {}
+    try:
+        return trimesh.load(path, force="scene", **kwargs)
+    except Exception as exc:
+        raise ValueError(f"trimesh could not read {path!r}: {type(exc).__name__}: {exc}") from exc
+
+
+def load_parts(source: MeshSource, scale: float = 1.0) -> List[Part]:
+    """The triangle-mesh parts of a file, Trimesh or Scene, transformed to world units.
+
+    Scene nodes become parts (with their transforms applied); non-mesh
+    geometry (points, paths) is skipped. Parts are sorted by name so that
+    group numbering is reproducible.
+    """
+    if not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+        raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
+    if isinstance(source, trimesh.Trimesh):
+        name = str(source.metadata.get("name") or "mesh")
+        parts = [Part(name, name, source.copy())]
+    else:
+        scene = source if isinstance(source, trimesh.Scene) else _load(os.fspath(source))
+        if not isinstance(scene, trimesh.Scene):
+            raise TypeError(f"source must be a path, trimesh.Trimesh or trimesh.Scene, got {type(source).__name__}")
+        parts = []
+        for node in scene.graph.nodes_geometry:
+            transform, geom_name = scene.graph[node]
+            geom = scene.geometry[geom_name]
+            if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+                continue
+            mesh = geom.copy()
+            mesh.apply_transform(transform)
+            parts.append(Part(str(node), str(geom_name), mesh))
+    label = source if isinstance(source, (str, os.PathLike)) else type(source).__name__
+    if not parts:
+        raise ValueError(f"{label!s} holds no triangle mesh (no faces)")
+    for p in parts:
+        if scale != 1.0:
+            p.mesh.apply_scale(scale)
+    parts.sort(key=lambda p: p.name)
+    return parts
+
+
+def closed(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
+    """A copy of ``mesh`` that bounds a volume, repaired if needed, else a ValueError.
+
+    Tries ``merge_vertices`` (files often split vertices along UV or normal
+    seams) and ``trimesh.repair.fill_holes``. A surface where every edge has an
+    even number of faces (e.g. two boxes touching along an edge) is accepted
+    too: the parity inside test only needs that.
+    """
+    if mesh.is_watertight:
+        return mesh
+    m = mesh.copy()
+    m.merge_vertices(merge_tex=True, merge_norm=True)
+    if not m.is_watertight:
+        trimesh.repair.fill_holes(m)
+    if m.is_watertight:
+        return m
+    _, counts = np.unique(m.edges_sorted, axis=0, return_counts=True)
+    odd = int((counts % 2 == 1).sum())
+    if odd == 0:
+        return m
+    raise ValueError(f"{label} is not watertight: {odd} edges border a hole even after "
+                     f"merge_vertices and trimesh.repair.fill_holes, so its inside is undefined; "
+                     f"close the surface (make it manifold) and retry")
+
+
+def _face_colors(mesh: trimesh.Trimesh) -> np.ndarray:
+    visual = mesh.visual
+    if visual.kind == "texture":
+        visual = visual.to_color()
+    return np.asarray(visual.face_colors)[:, :3].astype(np.int64)
+
+
+def nearest_faces(triangles: np.ndarray, points: np.ndarray, h: float, seed: int = 0) -> np.ndarray:
+    """Index of the triangle nearest to each point.
+
+    Args:
+        triangles: ``[T, 3, 3]``; points: ``[M, 3]``; h: the lattice spacing, which
+            sets how densely the surface is sampled for candidate search.
+    Returns:
+        ``[M]`` int64 face indices. Candidates are the faces of the 8 nearest
+        surface samples (a KD-tree; trimesh's own proximity query needs rtree),
+        then the exact point-triangle distance picks among them.
+    """
+    from scipy.spatial import cKDTree
+
+    tri = np.asarray(triangles, dtype=np.float64)
+    T = tri.shape[0]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    n_random = int(min(2_000_000, max(10 * T, 4.0 * area.sum() / (h * h))))
+    rng = np.random.default_rng(seed)
+    face = rng.choice(T, size=n_random, p=area / area.sum()) if area.sum() > 0 else rng.integers(T, size=n_random)
+    r = rng.random((n_random, 2))
+    flip = r.sum(1) > 1
+    r[flip] = 1 - r[flip]
+    samples = tri[face, 0] + r[:, :1] * (tri[face, 1] - tri[face, 0]) + r[:, 1:] * (tri[face, 2] - tri[face, 0])
+    # Centroids make sure even tiny faces have a sample.
+    samples = np.concatenate([samples, tri.mean(1)])
+    face = np.concatenate([face, np.arange(T)])
+    k = min(8, samples.shape[0])
+    _, nn = cKDTree(samples).query(points, k=k)
+    cand = face[nn.reshape(points.shape[0], k)]  # [M, k]
+    best = np.empty(points.shape[0], dtype=np.int64)
+    step = max(1, 1_000_000 // k)
+    for s in range(0, points.shape[0], step):
+        c = cand[s:s + step]
+        p = np.repeat(points[s:s + step], k, axis=0)
+        q = trimesh.triangles.closest_point(tri[c.reshape(-1)], p)
+        d = ((q - p) ** 2).sum(1).reshape(-1, k)
+        best[s:s + step] = c[np.arange(c.shape[0]), d.argmin(1)]
+    return best
+
+
+def _find_part(parts: List[Part], key: str) -> Optional[int]:
+    for i, p in enumerate(parts):
+        if p.name == key:
+            return i
+    # A geometry name is accepted when it names a single part.
+    idx = [i for i, p in enumerate(parts) if p.geometry == key]
+    return idx[0] if len(idx) == 1 else None
+
+
+def _part_keys(parts: List[Part], part_of: np.ndarray, groups, kind: str, fiber, dim: int):
+    """Per-particle keys and per-key specs for the part-based group modes."""
+    names = [p.name for p in parts]
+    if isinstance(groups, str):  # "parts"
+        return part_of, [(n, kind, fiber) for n in names]
+    if isinstance(groups, re.Pattern):
+        specs = [(n, kind, fiber) if groups.search(n) else None for n in names]
+        if not any(specs):
+            raise ValueError(f"no part name matches {groups.pattern!r}; the mesh has parts {names}")
+        return part_of, specs
+    found = {key: _find_part(parts, key) for key in groups}
+    unknown = [key for key, i in found.items() if i is None]
+    if unknown:
+        raise ValueError(f"unknown part name(s) {unknown} in groups; the mesh has parts {names}")
+    # Keys are renumbered in mapping order, so the user's listing order is the channel order.
+    order: List[int] = []
+    specs = []
+    for key, value in groups.items():
+        i = found[key]
+        if i in order:
+            raise ValueError(f"groups names part {names[i]!r} twice")
+        order.append(i)
+        specs.append(_groups.parse_spec(value, f"groups[{key!r}]", key, kind, fiber, dim))
+    key_of_part = np.full(len(parts), -1, dtype=np.int64)
+    key_of_part[np.array(order, dtype=np.int64)] = np.arange(len(order))
+    return key_of_part[part_of], specs
+
+
+def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jitter: float = 0.0,
+              seed: int = 0,
+              groups: Union[None, str, int, dict, "re.Pattern", Callable[[np.ndarray], np.ndarray]] = None,
+              kind: str = "uniaxial", fiber: Optional[Sequence[float]] = None, scale: float = 1.0,
+              lower: Optional[Sequence[float]] = None, color_tolerance: int = 0,
+              material: str = "neo_hookean", E: float = 1000.0, nu: float = 0.3, density: float = 1.0,
+              max_particles: int = 5_000_000) -> Robot:
+    """A 3D robot filling a closed mesh with lattice particles.
+
+    Particles sit on the lattice of spacing ``h = dx / particles_per_cell``
+    (centred on the mesh's bounding box) wherever the point is inside the mesh;
+    each has volume ``h^3``, so the count is about ``mesh volume / h^3``. A point
+    inside several parts belongs to the first by name.
+
+    Args:
+        source: a mesh file (anything trimesh loads: GLB/GLTF, OBJ, STL, PLY, OFF...),
+            a ``trimesh.Trimesh`` or a ``trimesh.Scene``.
+        dx: grid spacing; particles_per_cell: lattice points per cell per axis.
+        jitter, seed: seeded random offsets (fraction of ``h``) applied after the
+            inside test.
+        groups: how particles become actuators --
+            ``None``: all passive;
+            ``"parts"``: every named part (scene node, OBJ ``o``/``g``) is a group;
+            ``re.compile(pattern)``: parts whose name matches (``re.search``) are groups;
+            ``{part_name: spec}``: the listed parts, in that order (others passive);
+            a spec is ``"passive"``, a group name, an :class:`ActuatorGroup` or
+            ``{"name":.., "kind":.., "fiber":..}`` (parts sharing a name merge);
+            ``"colors"``: each distinct face colour is a group ``color_rrggbb``;
+            ``{(r, g, b): spec}``: the listed face colours (others passive);
+            a particle takes the colour of its nearest face;
+            a callable ``f(points [M, 3] ndarray) -> int ndarray [M]``: group ids
+            (``-1`` passive), groups ``group_0..group_max``;
+            an int ``K``: seeded k-means of the positions into ``cluster_0..K-1``.
+        kind: kind of groups the spec doesn't give; fiber: their fibre (default:
+            the group's principal axis, its particles' largest-variance direction).
+        scale: multiply mesh coordinates by this first (mesh units -> world units).
+        lower: if given, move the result so that the mesh's bounding-box lower
+            corner lands there.
+        color_tolerance: a face colour within this max channel difference of a
+            mapping key counts as that key.
+        material, E, nu, density: material of all particles.
+        max_particles: refuse (before sampling) when the estimate exceeds it.
+    Returns:
+        A 3D :class:`Robot`.
+    Raises:
+        FileNotFoundError: missing file. ValueError: unsupported format, a part
+        that is not watertight after repair, ``dx`` larger than the object, no
+        particle inside, too many particles, unknown part names or colours.
+    """
+    h = spacing(dx, particles_per_cell)
+    check_jitter(jitter)
+    if isinstance(max_particles, bool) or not isinstance(max_particles, int) or max_particles < 1:
+        raise ValueError(f"max_particles must be an int >= 1, got {max_particles!r}")
+    _groups.check_kind(kind)
+    if fiber is not None:
+        fiber = tuple(vector("fiber", fiber, 3))
+    label = f"{os.fspath(source)!r}" if isinstance(source, (str, os.PathLike)) else "the mesh"
+    parts = load_parts(source, scale)
+    solids = [closed(p.mesh, f"part {p.name!r} of {label}") for p in parts]
+
+    lo = np.min([m.bounds[0] for m in solids], 0)
+    hi = np.max([m.bounds[1] for m in solids], 0)
+    extent = hi - lo
+    if dx > extent.max():
+        raise ValueError(f"dx={dx} is larger than the object (extents {np.round(extent, 6).tolist()}); "
+                         f"use dx well below {extent.max():.4g}")
+    volume = float(sum(abs(m.volume) for m in solids))
+    check_max_particles(volume / h ** 3, max_particles, f"{label} (volume {volume:.4g})", h)
+
+    axes = [centred_axis(lo[d], hi[d], h) for d in range(3)]
+    counts = [a.size for a in axes]
+    origin = np.array([a[0] for a in axes])
+    flat, owner = [], []
+    for i, m in enumerate(solids):
+        idx = inside_indices(m.triangles, origin, h, counts)
+        flat.append(idx)
+        owner.append(np.full(idx.size, i, dtype=np.int64))
+    flat_all = np.concatenate(flat)
+    owner_all = np.concatenate(owner)
+    if flat_all.size == 0:
+        raise ValueError(f"no particle lies inside {label} (extents {np.round(extent, 6).tolist()}) at lattice "
+                         f"spacing {h:.4g} (dx={dx}, particles_per_cell={particles_per_cell}); "
+                         f"use a smaller dx")
+    # np.unique returns the first occurrence, i.e. the part listed first.
+    flat_u, first = np.unique(flat_all, return_index=True)
+    part_of = owner_all[first]
+    ijk = np.stack(np.unravel_index(flat_u, counts), 1)
+    points = origin + ijk * h
+
+    if groups is None:
+        group, grps = np.full(points.shape[0], -1, dtype=np.int64), []
+    elif (isinstance(groups, str) and groups == "parts") or isinstance(groups, re.Pattern) or (
+            isinstance(groups, dict) and all(isinstance(k, str) and not k.startswith("#") for k in groups)):
+        keys, specs = _part_keys(parts, part_of, groups, kind, fiber, 3)
+        group, grps = _groups.assign(points, keys, specs)
+    elif (isinstance(groups, str) and groups == "colors") or isinstance(groups, dict):
+        tri = np.concatenate([p.mesh.triangles for p in parts])
+        colors = np.concatenate([_face_colors(p.mesh) for p in parts])
+        face = nearest_faces(tri, points, h, seed)
+        present, color_idx = np.unique(colors[face], axis=0, return_inverse=True)
+        color_idx = color_idx.reshape(-1)
+        if isinstance(groups, str):
+            specs = [(_groups.color_name(c), kind, fiber) for c in present]
+            group, grps = _groups.assign(points, color_idx, specs)
+        else:
+            key_of, keys, values = _groups.match_colors(present, groups, color_tolerance, "groups")
+            specs = [_groups.parse_spec(v, f"groups[{k}]", _groups.color_name(k), kind, fiber, 3)
+                     for k, v in zip(keys, values)]
+            group, grps = _groups.assign(points, key_of[color_idx], specs)
+    elif callable(groups):
+        ids = np.asarray(groups(points.copy()))
+        if ids.shape != (points.shape[0],):
+            raise ValueError(f"the groups function must return one id per point, shape [{points.shape[0]}], "
+                             f"got shape {list(ids.shape)}")
+        if ids.dtype.kind not in "iu" and not (ids.dtype.kind == "f" and np.all(ids == np.round(ids))):
+            raise TypeError(f"the groups function must return integer ids, got dtype {ids.dtype}")
+        ids = ids.astype(np.int64)
+        if (ids < -1).any():
+            raise ValueError(f"the groups function returned id {int(ids.min())}; ids must be >= -1 (-1 = passive)")
+        n = int(ids.max()) + 1 if ids.size else 0
+        group, grps = _groups.assign(points, ids, [(f"group_{k}", kind, fiber) for k in range(n)])
+    elif isinstance(groups, int) and not isinstance(groups, bool):
+        from ._sampling import kmeans
+        labels = kmeans(points, groups, seed)
+        group, grps = _groups.assign(points, labels, [(f"cluster_{k}", kind, fiber) for k in range(groups)])
+    else:
+        raise TypeError(f"groups must be None, 'parts', 'colors', a dict, a compiled regex, a function of "
+                        f"position or an int (k-means), got {groups!r}")
+
+    points = jitter_points(points, h, jitter, seed)
+    if lower is not None:
+        points = points + (vector("lower", lower, 3) - lo)
+    return Robot(points, particle_volume=h ** 3, E=E, nu=nu, density=density, group=group, groups=grps,
+                 material=material)
