@@ -62,8 +62,10 @@ def centred_axis(lo: float, hi: float, h: float) -> np.ndarray:
     """Lattice coordinates of spacing ``h`` covering ``[lo, hi]``, symmetric about its middle.
 
     Points sit at cell centres, so a symmetric object gets a symmetric sampling.
+    The tolerance absorbs float32 noise in mesh files (an extent of 0.30000001
+    must give 30 points of spacing 0.01, not 31 shifted onto the faces).
     """
-    n = max(1, int(math.ceil((hi - lo) / h - 1e-9)))
+    n = max(1, int(math.ceil((hi - lo) / h - 1e-4)))
     mid = 0.5 * (lo + hi)
     return mid + (np.arange(n) + 0.5 - 0.5 * n) * h
 
