@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -29,7 +30,10 @@ def read_rgba(source: ImageSource) -> np.ndarray:
             raise FileNotFoundError(f"image file not found: {path!r}")
         import imageio.v3 as iio
         try:
-            img = iio.imread(path)
+            # imageio probes every plugin on a bad file; some warn that they are deprecated.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                img = iio.imread(path)
         except Exception as exc:
             raise ValueError(f"cannot read {path!r} as an image: {type(exc).__name__}: {exc}") from exc
         label = repr(path)
