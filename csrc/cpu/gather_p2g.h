@@ -12,36 +12,46 @@
 namespace torchmpm {
 namespace cpu {
 
-// What a particle contributes, stored in sorted order for the gather:
-// node mass += N s (when kMass), node vector += N (a + M dpos).
+// What one particle gives the nodes of its stencil, in sorted order:
+//   node[c] += N_ip (q[0][c] + sum_d o_d q[1 + d][c]),  c = 0 (mass), 1..D (vector).
+// That is N (s, a + M dpos) with dpos = (o - fx) dx folded into q, so the inner
+// loop is a few (D+1)-wide multiply-adds per particle and node.
 template <typename T, int D>
 struct ScatterRecord {
-  T fx[D];
   T w[3][D];
-  T s;
-  T a[D];
-  T M[D * D];
+  T q[D + 1][D + 1];
 };
 
+// Fills a record for node values N (s, a + M dpos). M: row-major D x D.
 template <typename T, int D>
-void set_stencil(ScatterRecord<T, D>& r, const Stencil<T, D>& s) {
+void make_record(ScatterRecord<T, D>& r, const Stencil<T, D>& st, T s, const T* a, const T* M, T dx) {
+  for (int d = 0; d < D; ++d)
+    for (int o = 0; o < 3; ++o) r.w[o][d] = st.w[o][d];
+  r.q[0][0] = s;
+  for (int i = 0; i < D; ++i) {
+    T mf = T(0);
+    for (int k = 0; k < D; ++k) mf += M[i * D + k] * st.fx[k];
+    r.q[0][1 + i] = a[i] - mf * dx;
+  }
   for (int d = 0; d < D; ++d) {
-    r.fx[d] = s.fx[d];
-    for (int o = 0; o < 3; ++o) r.w[o][d] = s.w[o][d];
+    r.q[1 + d][0] = T(0);
+    for (int i = 0; i < D; ++i) r.q[1 + d][1 + i] = M[i * D + d] * dx;
   }
 }
 
-// For every node near a particle calls node_op(b, node[D], lin, mass, vec).
-// Nodes no particle reaches are not visited.
-template <typename T, int D, bool kMass, typename NodeOp>
-void gather_to_grid(const StepParams<T>& p, const Bins& bins, const ScatterRecord<T, D>* rec,
-                    NodeOp node_op) {
+// For every node near a particle calls node_op(node[D], lin, mass, vec), lin the
+// flat node index including the batch offset. Nodes no particle reaches are not
+// visited (nor written).
+template <typename T, int D, typename NodeOp>
+void gather_to_grid(const StepParams<T>& p, const Bins& bins, const ScatterRecord<T, D>* rec, NodeOp node_op) {
+  constexpr int kC = D + 1;
+  constexpr int kRows = D == 2 ? 3 : 9;  // cell rows whose stencils reach a node row
   const int R_last = p.res[D - 1];
   const int64_t n_rows = bins.n_rows;
   at::parallel_for(0, p.batch * n_rows, 4, [&](int64_t lo, int64_t hi) {
     for (int64_t br = lo; br < hi; ++br) {
       const int64_t b = br / n_rows, r = br % n_rows;
-      int rc[D > 1 ? D - 1 : 1];  // coordinates of the node row
+      int rc[D - 1];  // coordinates of the node row
       {
         int64_t t = r;
         for (int d = D - 2; d >= 0; --d) {
@@ -49,20 +59,18 @@ void gather_to_grid(const StepParams<T>& p, const Bins& bins, const ScatterRecor
           t /= p.res[d];
         }
       }
-      // Cell rows reaching this node row, with their offsets.
-      constexpr int kRows = D == 2 ? 3 : 9;
       int64_t src_row[kRows];
-      int src_off[kRows][D > 1 ? D - 1 : 1];
+      int src_off[kRows][D - 1];
       int n_src = 0, k_lo = INT_MAX, k_hi = -1;
       for (int q = 0; q < kRows; ++q) {
         int o[D - 1];
         int t = q;
-        bool ok = true;
-        int64_t row = 0;
         for (int d = D - 2; d >= 0; --d) {
           o[d] = t % 3;
           t /= 3;
         }
+        bool ok = true;
+        int64_t row = 0;
         for (int d = 0; d < D - 1; ++d) {
           const int c = rc[d] - o[d];
           if (c < 0) ok = false;
@@ -80,35 +88,39 @@ void gather_to_grid(const StepParams<T>& p, const Bins& bins, const ScatterRecor
       if (n_src == 0) continue;
       k_hi = std::min(k_hi, R_last - 1);
       for (int k = k_lo; k <= k_hi; ++k) {
-        T mass = T(0);
-        Vec<T, D> vec = Vec<T, D>::zero();
+        T acc[kC];
+        for (int c = 0; c < kC; ++c) acc[c] = T(0);
         for (int q = 0; q < n_src; ++q) {
-          const int row_lo = bins.row_lo[src_row[q]], row_hi = bins.row_hi[src_row[q]];
+          const int64_t row = src_row[q];
+          const int lo_c = bins.row_lo[row], hi_c = bins.row_hi[row];
           for (int ol = 0; ol < 3; ++ol) {
-            const int c = k - ol;
-            if (c < row_lo || c > row_hi) continue;
-            const int64_t cell = src_row[q] * R_last + c;
+            const int cc = k - ol;
+            if (cc < lo_c || cc > hi_c) continue;
+            const int64_t cell = row * R_last + cc;
             int o[D];
             for (int d = 0; d < D - 1; ++d) o[d] = src_off[q][d];
             o[D - 1] = ol;
-            for (int64_t j = bins.cell_start[cell]; j < bins.cell_start[cell + 1]; ++j) {
+            const int64_t j_end = bins.cell_start[cell + 1];
+            for (int64_t j = bins.cell_start[cell]; j < j_end; ++j) {
               const ScatterRecord<T, D>& pr = rec[j];
-              T n = T(1);
-              Vec<T, D> dpos;
+              T n = pr.w[o[0]][0];
+              for (int d = 1; d < D; ++d) n *= pr.w[o[d]][d];
+              T val[kC];
+              for (int c = 0; c < kC; ++c) val[c] = pr.q[0][c];
               for (int d = 0; d < D; ++d) {
-                n *= pr.w[o[d]][d];
-                dpos[d] = (T(o[d]) - pr.fx[d]) * p.dx;
+                const T od = T(o[d]);
+                for (int c = 0; c < kC; ++c) val[c] += od * pr.q[1 + d][c];
               }
-              if (kMass) mass += n * pr.s;
-              const Vec<T, D> c_ = affine_contribution<T, D>(n, pr.a, pr.M, dpos);
-              for (int d = 0; d < D; ++d) vec[d] += c_[d];
+              for (int c = 0; c < kC; ++c) acc[c] += n * val[c];
             }
           }
         }
         int node[D];
         for (int d = 0; d < D - 1; ++d) node[d] = rc[d];
         node[D - 1] = k;
-        node_op(b, node, b * p.n_nodes + r * R_last + k, mass, vec);
+        Vec<T, D> vec;
+        for (int d = 0; d < D; ++d) vec[d] = acc[1 + d];
+        node_op(node, b * p.n_nodes + r * R_last + k, acc[0], vec);
       }
     }
   });

@@ -11,6 +11,7 @@
 #include "../step_host.h"
 #include "binning.h"
 #include "gather_p2g.h"
+#include "workspace.h"
 #include "torchmpm/step_math.h"
 
 namespace torchmpm {
@@ -47,25 +48,23 @@ Bins bin_or_throw(const StepParams<T>& p, const T* x, const StepArgs& a) {
   return bins;
 }
 
-// P2G records in sorted order: fx, weights, m, m v, G.
+// P2G records in sorted order: N (m, m v + G dpos) for every stencil node.
 template <typename T, int D>
-std::vector<ScatterRecord<T, D>> p2g_records(const StepParams<T>& p, const Bins& bins, const Inputs<T>& in) {
-  std::vector<ScatterRecord<T, D>> rec(bins.order.size());
-  at::parallel_for(0, static_cast<int64_t>(rec.size()), 1024, [&](int64_t lo, int64_t hi) {
+ScatterRecord<T, D>* p2g_records(const StepParams<T>& p, const Bins& bins, const Inputs<T>& in) {
+  ScatterRecord<T, D>* rec = workspace<ScatterRecord<T, D>>(kRecords, bins.size);
+  at::parallel_for(0, bins.size, 1024, [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {
       const int64_t i = bins.order[j];
       Stencil<T, D> s;
       make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
-      ScatterRecord<T, D>& r = rec[j];
-      set_stencil(r, s);
       const Mat<T, D> F = Mat<T, D>::load(in.F + i * D * D);
       const Mat<T, D> C = Mat<T, D>::load(in.C + i * D * D);
       const T m = in.mass[i];
       const Mat<T, D> P = total_pk1<T, D>(p, F, in.mu[i], in.lam[i], in.S ? in.S + i * D * D : nullptr);
       const Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i]);
-      r.s = m;
-      for (int d = 0; d < D; ++d) r.a[d] = m * in.v[i * D + d];
-      G.store(r.M);
+      T mv[D];
+      for (int d = 0; d < D; ++d) mv[d] = m * in.v[i * D + d];
+      make_record<T, D>(rec[j], s, m, mv, &G.a[0][0], p.dx);
     }
   });
   return rec;
@@ -76,8 +75,8 @@ std::vector<ScatterRecord<T, D>> p2g_records(const StepParams<T>& p, const Bins&
 template <typename T, int D>
 void p2g_grid(const StepParams<T>& p, const Bins& bins, const Inputs<T>& in, T* grid_v, T* grid_m,
               T* grid_vhat) {
-  const auto rec = p2g_records<T, D>(p, bins, in);
-  gather_to_grid<T, D, true>(p, bins, rec.data(), [&](int64_t, const int* node, int64_t lin, T m,
+  const ScatterRecord<T, D>* rec = p2g_records<T, D>(p, bins, in);
+  gather_to_grid<T, D>(p, bins, rec, [&](const int* node, int64_t lin, T m,
                                                       const Vec<T, D>& mom) {
     Vec<T, D> v = Vec<T, D>::zero(), vhat = Vec<T, D>::zero();
     if (m > T(0)) {
@@ -96,10 +95,9 @@ template <typename T, int D>
 void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, T* xo, T* vo, T* Co,
                   T* Fo) {
   const Bins bins = bin_or_throw<T, D>(p, in.x, a);
-  at::Tensor grid_v_t = at::empty({p.batch * p.n_nodes * D}, at::TensorOptions().dtype(c10::CppTypeToScalarType<T>::value));
-  T* grid_v = grid_v_t.data_ptr<T>();
+  T* grid_v = workspace<T>(kGrid, p.batch * p.n_nodes * D);
   p2g_grid<T, D>(p, bins, in, grid_v, nullptr, nullptr);
-  const int64_t BN = static_cast<int64_t>(bins.order.size());
+  const int64_t BN = bins.size;
   at::parallel_for(0, BN, 1024, [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {
       const int64_t i = bins.order[j];
@@ -123,12 +121,10 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
                    const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF,
                    T* gmass, T* gvol, T* gmu, T* glam, T* gS) {
   const Bins bins = bin_or_throw<T, D>(p, in.x, a);
-  const auto opts = at::TensorOptions().dtype(c10::CppTypeToScalarType<T>::value);
   const int64_t G = p.batch * p.n_nodes;
-  // One allocation for the recomputed grid and its cotangents; pages of nodes no
-  // particle reaches are never touched.
-  at::Tensor grid = at::empty({G * (3 * D + 2)}, opts);
-  T* grid_v = grid.data_ptr<T>();
+  // One buffer for the recomputed grid and its cotangents; nodes no particle
+  // reaches are never touched.
+  T* grid_v = workspace<T>(kGrid, G * (3 * D + 2));
   T* grid_vhat = grid_v + G * D;
   T* grid_gp = grid_vhat + G * D;
   T* grid_m = grid_gp + G * D;
@@ -136,27 +132,24 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
   p2g_grid<T, D>(p, bins, in, grid_v, grid_m, grid_vhat);
 
   // Backward of G2P onto the grid: dL/dv*_i = sum_p N (gv_tot + 4/dx^2 gC_tot dpos).
-  const int64_t BN = static_cast<int64_t>(bins.order.size());
-  std::vector<ScatterRecord<T, D>> rec(BN);
+  const int64_t BN = bins.size;
+  ScatterRecord<T, D>* rec = workspace<ScatterRecord<T, D>>(kRecords, BN);
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
   at::parallel_for(0, BN, 1024, [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {
       const int64_t i = bins.order[j];
       Stencil<T, D> s;
       make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
-      ScatterRecord<T, D>& r = rec[j];
-      set_stencil(r, s);
       Vec<T, D> gv_tot;
       Mat<T, D> gC_tot;
       g2p_output_cotangents<T, D>(p, Mat<T, D>::load(in.F + i * D * D), gxo + i * D, gvo + i * D,
                                   gCo + i * D * D, gFo + i * D * D, gv_tot, gC_tot);
-      gv_tot.store(r.a);
-      (c4 * gC_tot).store(r.M);
-      r.s = T(0);
+      const Mat<T, D> K = c4 * gC_tot;
+      make_record<T, D>(rec[j], s, T(0), gv_tot.a, &K.a[0][0], p.dx);
     }
   });
   // Grid backward (supplement D, E, L): through the boundary, then v = p/m + dt g.
-  gather_to_grid<T, D, false>(p, bins, rec.data(), [&](int64_t, const int* node, int64_t lin, T,
+  gather_to_grid<T, D>(p, bins, rec, [&](const int* node, int64_t lin, T,
                                                        const Vec<T, D>& g_vstar) {
     const T m = grid_m[lin];
     Vec<T, D> gp = Vec<T, D>::zero();
@@ -174,8 +167,6 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     gp.store(grid_gp + lin * D);
     grid_gm[lin] = gm;
   });
-  rec.clear();
-  rec.shrink_to_fit();
 
   at::parallel_for(0, BN, 512, [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {

@@ -53,6 +53,27 @@ TMPM_HD void offset_of(int k, int* o) {
   }
 }
 
+// Calls fn(o) for every offset o in {0,1,2}^D, axis 0 slowest. Nested loops
+// rather than decoding a flat index: the divisions that decoding costs dominated
+// G2P.
+template <int D, typename Fn>
+TMPM_HD void for_each_offset(Fn&& fn) {
+  if constexpr (D == 2) {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) {
+        const int o[2] = {i, j};
+        fn(o);
+      }
+  } else {
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        for (int k = 0; k < 3; ++k) {
+          const int o[3] = {i, j, k};
+          fn(o);
+        }
+  }
+}
+
 template <int D>
 struct StencilSize {
   static constexpr int value = D == 2 ? 9 : 27;

@@ -61,20 +61,23 @@ template <typename T, int D>
 TMPM_HD void g2p(const StepParams<T>& p, const Stencil<T, D>& s, const T* grid_v, const Vec<T, D>& x,
                  const Mat<T, D>& F, Vec<T, D>& x_new, Vec<T, D>& v_new, Mat<T, D>& C_new,
                  Mat<T, D>& F_new) {
+  // sum N v* dpos^T = dx (sum N v* o^T - (sum N v*) fx^T): no dpos per node.
   Vec<T, D> vs = Vec<T, D>::zero();
-  Mat<T, D> Bm = Mat<T, D>::zero();
-  for (int k = 0; k < StencilSize<D>::value; ++k) {
-    int o[D], node[D];
-    offset_of<D>(k, o);
+  Mat<T, D> So = Mat<T, D>::zero();
+  for_each_offset<D>([&](const int* o) {
+    int node[D];
     for (int d = 0; d < D; ++d) node[d] = s.base[d] + o[d];
     const T* vi = grid_v + node_index<D>(node, p.res) * D;
     const T n = stencil_weight(s, o);
-    const Vec<T, D> dpos = stencil_dpos(s, o, p.dx);
     for (int a = 0; a < D; ++a) {
-      vs[a] += n * vi[a];
-      for (int b = 0; b < D; ++b) Bm(a, b) += n * (vi[a] * dpos[b]);
+      const T nv = n * vi[a];
+      vs[a] += nv;
+      for (int b = 0; b < D; ++b) So(a, b) += T(o[b]) * nv;
     }
-  }
+  });
+  Mat<T, D> Bm;
+  for (int a = 0; a < D; ++a)
+    for (int b = 0; b < D; ++b) Bm(a, b) = (So(a, b) - vs[a] * s.fx[b]) * p.dx;
   const T c = T(4) * p.inv_dx * p.inv_dx;
   C_new = c * Bm;
   v_new = vs;
@@ -136,9 +139,8 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
   Vec<T, D> vs = Vec<T, D>::zero();           // sum N v* = v'
   Vec<T, D> gx = Vec<T, D>::zero();
 
-  for (int k = 0; k < StencilSize<D>::value; ++k) {
-    int o[D], node[D];
-    offset_of<D>(k, o);
+  for_each_offset<D>([&](const int* o) {
+    int node[D];
     for (int d = 0; d < D; ++d) node[d] = s.base[d] + o[d];
     const int64_t lin = node_index<D>(node, p.res);
     const T* vi = grid_v + lin * D;
@@ -169,7 +171,7 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
       const Vec<T, D> dn = stencil_weight_grad(s, o, p.inv_dx);
       for (int d = 0; d < D; ++d) gx[d] += dn[d] * scal;
     }
-  }
+  });
 
   if (need.x) {
     // dpos = x_i - x_p: P2G's G dpos and G2P's v* dpos^T both depend on x_p.

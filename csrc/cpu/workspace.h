@@ -1,0 +1,38 @@
+// Grow-only scratch buffers reused across steps on the calling thread.
+//
+// Why: a fresh multi-megabyte allocation per step is an mmap, and first-touching
+// its pages from several worker threads serialises on the kernel's page-fault
+// lock; on a 2-core VM that made 2 threads slower than 1. Reusing the pages
+// removes the faults. Memory stays reserved until the thread exits.
+#pragma once
+
+#include <cstddef>
+#include <memory>
+#include <vector>
+
+namespace torchmpm {
+namespace cpu {
+
+enum WorkspaceSlot : int { kCells, kCellStart, kRows, kOrder, kRecords, kGrid, kFill, kNumSlots };
+
+template <typename T>
+T* workspace(WorkspaceSlot slot, size_t n) {
+  struct Buffer {
+    std::unique_ptr<char[]> data;
+    size_t bytes = 0;
+  };
+  thread_local Buffer buffers[kNumSlots];
+  Buffer& b = buffers[slot];
+  const size_t need = n * sizeof(T) + 64;
+  if (b.bytes < need) {
+    b.data.reset(new char[need]);
+    b.bytes = need;
+  }
+  // 64-byte alignment keeps records on cache-line boundaries.
+  char* p = b.data.get();
+  const size_t mis = reinterpret_cast<size_t>(p) % 64;
+  return reinterpret_cast<T*>(p + (mis ? 64 - mis : 0));
+}
+
+}  // namespace cpu
+}  // namespace torchmpm
