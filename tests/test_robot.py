@@ -11,7 +11,8 @@ from torchmpm.robot import (ActuatorGroup, Robot, arm2d, arm3d, box, crawler3d, 
 
 def small_robot(dim=2):
     pos = np.random.default_rng(0).random((5, dim))
-    groups = [ActuatorGroup("a", (1.0,) * dim, "uniaxial"), ActuatorGroup("b", (0.0,) * (dim - 1) + (1.0,), "pneumatic")]
+    groups = [ActuatorGroup("a", (1.0,) * dim, "uniaxial"),
+              ActuatorGroup("b", (0.0,) * (dim - 1) + (1.0,), "pneumatic")]
     return Robot(pos, particle_volume=0.01, E=[100, 200, 300, 400, 500], nu=0.3, density=2.0,
                  group=[0, -1, 1, 0, 1], groups=groups)
 

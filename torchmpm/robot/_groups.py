@@ -102,7 +102,8 @@ def color_key(key, label: str) -> Tuple[int, int, int]:
         arr = np.asarray(key)
     except Exception:  # pragma: no cover - numpy accepts almost anything
         arr = np.zeros(0)
-    if arr.ndim != 1 or arr.shape[0] not in (3, 4) or arr.dtype.kind not in "iuf" or (arr < 0).any() or (arr > 255).any():
+    bad = arr.ndim != 1 or arr.shape[0] not in (3, 4) or arr.dtype.kind not in "iuf"
+    if bad or (arr < 0).any() or (arr > 255).any():
         raise ValueError(f"{label}: colour keys must be (r, g, b) or (r, g, b, a) with 0-255 values, "
                          f"or '#rrggbb', got {key!r}")
     return tuple(int(c) for c in arr[:3])

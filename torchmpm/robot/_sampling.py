@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -13,7 +14,7 @@ ActuatorSpec = Union[None, str, ActuatorGroup]
 
 def check_dx(dx: float) -> float:
     """Validate the grid spacing ``dx`` (a finite number > 0)."""
-    if isinstance(dx, bool) or not isinstance(dx, (int, float)) or not math.isfinite(dx) or dx <= 0:
+    if isinstance(dx, bool) or not isinstance(dx, numbers.Real) or not math.isfinite(dx) or dx <= 0:
         raise ValueError(f"dx must be a finite number > 0, got {dx!r}")
     return float(dx)
 

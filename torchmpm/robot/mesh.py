@@ -16,7 +16,7 @@ import trimesh
 
 from . import _groups
 from ._inside import inside_indices
-from ._sampling import (centred_axis, check_dx, check_jitter, check_max_particles, jitter_points, spacing,
+from ._sampling import (centred_axis, check_jitter, check_max_particles, jitter_points, spacing,
                         vector)
 from .robot import Robot
 
@@ -156,16 +156,17 @@ def nearest_faces(triangles: np.ndarray, points: np.ndarray, h: float, seed: int
     samples = np.concatenate([samples, tri.mean(1)])
     face = np.concatenate([face, np.arange(T)])
     k = min(8, samples.shape[0])
-    _, nn = cKDTree(samples).query(points, k=k)
-    cand = face[nn.reshape(points.shape[0], k)]  # [M, k]
+    tree = cKDTree(samples)
     best = np.empty(points.shape[0], dtype=np.int64)
-    step = max(1, 1_000_000 // k)
+    step = max(1, 1_000_000 // k)  # bounds the [chunk, k] candidate arrays
     for s in range(0, points.shape[0], step):
-        c = cand[s:s + step]
-        p = np.repeat(points[s:s + step], k, axis=0)
-        q = trimesh.triangles.closest_point(tri[c.reshape(-1)], p)
+        pts = points[s:s + step]
+        _, nn = tree.query(pts, k=k)
+        cand = face[nn.reshape(pts.shape[0], k)]  # [m, k]
+        p = np.repeat(pts, k, axis=0)
+        q = trimesh.triangles.closest_point(tri[cand.reshape(-1)], p)
         d = ((q - p) ** 2).sum(1).reshape(-1, k)
-        best[s:s + step] = c[np.arange(c.shape[0]), d.argmin(1)]
+        best[s:s + step] = cand[np.arange(cand.shape[0]), d.argmin(1)]
     return best
 
 
@@ -234,7 +235,7 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
             a spec is ``"passive"``, a group name, an :class:`ActuatorGroup` or
             ``{"name":.., "kind":.., "fiber":..}`` (parts sharing a name merge);
             ``"colors"``: each distinct face colour is a group ``color_rrggbb``;
-            ``{(r, g, b): spec}``: the listed face colours (others passive);
+            ``{(r, g, b) or '#rrggbb': spec}``: the listed face colours (others passive);
             a particle takes the colour of its nearest face;
             a callable ``f(points [M, 3] ndarray) -> int ndarray [M]``: group ids
             (``-1`` passive), groups ``group_0..group_max``;

@@ -8,6 +8,7 @@ PHYSICS.md "Actuation" built from per-group activations.
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from dataclasses import dataclass
 from typing import Dict, Iterable, List, Optional, Sequence, Tuple, Union
@@ -343,7 +344,8 @@ class Robot:
         act = activation.unsqueeze(0) if single else activation
         if act.dim() != 2 or act.shape[1] != self.n_actuators:
             raise ValueError(f"activation must have shape [B, {self.n_actuators}] (n_actuators = {self.n_actuators}"
-                             f" for groups {[(g.name, g.kind) for g in self.groups]}), got {_shape_str(activation.shape)}")
+                             f" for groups {[(g.name, g.kind) for g in self.groups]}), "
+                             f"got {_shape_str(activation.shape)}")
         dtype, device = act.dtype, act.device
         G = self.n_groups
         if isinstance(strength, torch.Tensor):
@@ -353,7 +355,7 @@ class Robot:
             elif tuple(s.shape) != (G,):
                 raise ValueError(f"strength must be a number or a tensor of shape [{G}] (one per group), "
                                  f"got {_shape_str(strength.shape)}")
-        elif isinstance(strength, (int, float)) and math.isfinite(strength):
+        elif isinstance(strength, numbers.Real) and not isinstance(strength, bool) and math.isfinite(strength):
             s = torch.full((G,), float(strength), dtype=dtype, device=device)
         else:
             raise TypeError(f"strength must be a finite number or a [{G}] tensor, got {strength!r}")
@@ -404,7 +406,10 @@ class Robot:
         if velocity is None:
             v = torch.zeros(B, N, dim, dtype=dtype, device=device)
         else:
-            vt = velocity if isinstance(velocity, torch.Tensor) else torch.as_tensor(np.asarray(velocity, dtype=np.float64))
+            if isinstance(velocity, torch.Tensor):
+                vt = velocity
+            else:
+                vt = torch.as_tensor(np.asarray(velocity, dtype=np.float64))
             vt = vt.to(dtype=dtype, device=device)
             if tuple(vt.shape) not in ((dim,), (N, dim), (B, N, dim)):
                 raise ValueError(f"velocity must have shape [{dim}], [{N}, {dim}] or [{B}, {N}, {dim}], "
@@ -444,7 +449,7 @@ class Robot:
         Particle volumes scale by ``factor**dim`` so that the mass per volume (and
         the total mass over the total volume) is unchanged.
         """
-        if not isinstance(factor, (int, float)) or not math.isfinite(factor) or factor <= 0:
+        if not isinstance(factor, numbers.Real) or not math.isfinite(factor) or factor <= 0:
             raise ValueError(f"factor must be a finite number > 0, got {factor!r}")
         if about is None:
             centre = self.bounding_box()[0]
@@ -465,7 +470,7 @@ class Robot:
         edge that the particle's 3^dim stencil stays on the grid (PHYSICS.md, step 1).
         """
         dim = self.dim
-        if not (isinstance(dx, (int, float)) and math.isfinite(dx) and dx > 0):
+        if not (isinstance(dx, numbers.Real) and math.isfinite(dx) and dx > 0):
             raise ValueError(f"dx must be a finite number > 0, got {dx!r}")
         res = (grid_res,) * dim if isinstance(grid_res, int) else tuple(int(r) for r in grid_res)
         if len(res) != dim:
