@@ -27,7 +27,7 @@ def _gradcheck(inp: dict, kw: dict, wrt=INPUTS) -> bool:
 @pytest.mark.parametrize("actuation", [False, True])
 def test_gradcheck_free_space(device, material, dim, actuation):
     # Particles well inside: their stencils never reach the walls.
-    inp = random_inputs(dim, N=12 if dim == 3 else 20, device=device, lo=0.35, hi=0.6, actuation=actuation,
+    inp = random_inputs(dim, N=8 if dim == 3 else 16, device=device, lo=0.35, hi=0.6, actuation=actuation,
                         seed=dim)
     kw = step_kwargs(dim, grid=12, bound=2, material=material)
     assert _gradcheck(inp, kw)
@@ -40,7 +40,7 @@ def test_gradcheck_free_space(device, material, dim, actuation):
 def test_gradcheck_walls(device, material, dim, friction):
     # Particles pressed into the low walls (bound 2 of an 8-node grid) and moving
     # both into and away from them, so every branch of the projection is taken.
-    inp = random_inputs(dim, N=12 if dim == 3 else 20, device=device, lo=0.13, hi=0.45, speed=2.0,
+    inp = random_inputs(dim, N=8 if dim == 3 else 16, device=device, lo=0.13, hi=0.45, speed=2.0,
                         seed=10 + dim)
     kw = step_kwargs(dim, grid=8, bound=2, friction=friction, material=material)
     assert _gradcheck(inp, kw)

@@ -25,13 +25,20 @@ NVCC_FLAGS = ["-O3", "--expt-relaxed-constexpr", "-lineinfo", "-DTORCHMPM_SOURCE
 DEFAULT_CUDA_ARCHS = "8.0;9.0"
 
 
-def source_hash(root: Path = ROOT) -> str:
-    """Hash of every file under csrc/: a build stamped with another hash is stale."""
+def source_hash(with_cuda: bool, root: Path = ROOT) -> str:
+    """Hash of the csrc/ files a build compiles (csrc/cuda only when it has CUDA).
+
+    A loaded extension stamped with another hash is stale.
+    """
     h = hashlib.sha256()
     for path in sorted((root / "csrc").rglob("*")):
-        if path.is_file() and path.suffix in {".h", ".cpp", ".cu", ".cuh"}:
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
+        rel = path.relative_to(root)
+        if not path.is_file() or path.suffix not in {".h", ".cpp", ".cu", ".cuh"}:
+            continue
+        if rel.parts[1] == "cuda" and not with_cuda:
+            continue
+        h.update(str(rel).encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -61,7 +68,7 @@ def configure_cuda_archs() -> None:
 
 def flags(with_cuda: bool) -> dict:
     """Compiler flags with the source hash filled in."""
-    hsh = source_hash()
+    hsh = source_hash(with_cuda)
     cxx = [f.format(hash=hsh) for f in CXX_FLAGS]
     nvcc = [f.format(hash=hsh) for f in NVCC_FLAGS]
     if os.environ.get("TORCHMPM_NATIVE") == "1":

@@ -29,7 +29,7 @@ def load() -> None:
     # Only a source checkout has csrc/ next to the package; an installed wheel is
     # what it is.
     if _build_config.CSRC.is_dir():
-        current = _build_config.source_hash()
+        current = _build_config.source_hash(built_with_cuda())
         if built != current:
             raise ExtensionError(
                 f"torchmpm._C is stale: it was built from csrc/ sources with hash {built}, but csrc/ now "

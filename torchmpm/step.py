@@ -29,7 +29,7 @@ def _cfl_check(dt: float, dx: float, mass, volume, mu, lam) -> None:
     # dt must stay below dx * sqrt(rho / E). Cached per parameter tensors (and their
     # in-place versions), so a rollout pays for it once, not every step.
     key = tuple((id(t), t._version) for t in (mass, volume, mu, lam)) + (dt, dx)
-    if key in _cfl_seen:
+    if key in _cfl_seen or mass.numel() == 0:
         return
     if len(_cfl_seen) > 64:
         _cfl_seen.clear()

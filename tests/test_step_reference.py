@@ -1,0 +1,62 @@
+"""The kernels agree with the pure-PyTorch reference, forward and backward."""
+import pytest
+import torch
+
+import torchmpm
+from helpers import MATERIALS, devices, random_inputs, relative_error, rollout, step_kwargs
+
+STEPS = 50
+
+
+def _scene(dim, dtype, device, actuation, material):
+    # A deforming block that hits the floor within 50 steps: stress, contact and
+    # non-uniform grid velocities all matter.
+    inp = random_inputs(dim, B=2, N=60 if dim == 2 else 40, dtype=dtype, device=device, lo=0.25, hi=0.5,
+                        speed=0.3, actuation=actuation, seed=dim, deform=0.05)
+    inp["C"] = inp["C"] * 0.1
+    if inp["actuation"] is not None:
+        inp["actuation"] = inp["actuation"] * 0.5
+    kw = step_kwargs(dim, grid=16, dt=2e-3, bound=3, friction=0.3, material=material)
+    params = {k: inp[k] for k in ("mass", "volume", "mu", "lam", "actuation")}
+    state = tuple(inp[k] for k in ("x", "v", "C", "F"))
+    return state, params, kw
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("material", MATERIALS)
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("actuation", [False, True])
+def test_forward_matches_reference(device, dtype, material, dim, actuation):
+    state, params, kw = _scene(dim, dtype, device, actuation, material)
+    with torch.no_grad():
+        ours = rollout(torchmpm.mpm_step, state, params, kw, STEPS)
+        ref = rollout(torchmpm.reference.mpm_step, state, params, kw, STEPS)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    for name, a, b in zip("xvCF", ours, ref):
+        assert relative_error(a, b) < tol, name
+    # the scene really moved and deformed
+    assert relative_error(ours[0], state[0]) > 1e-3
+    assert (ours[3] - state[3]).abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("material", MATERIALS)
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rollout_gradients_match_reference(device, material, dim):
+    state, params, kw = _scene(dim, torch.float64, device, True, material)
+    weights = [torch.randn(t.shape, dtype=t.dtype, generator=torch.Generator().manual_seed(i)).to(device)
+               for i, t in enumerate(state)]
+
+    def grads(step):
+        leaves = [t.clone().requires_grad_() for t in state]
+        p = {k: v.clone().requires_grad_() for k, v in params.items()}
+        out = rollout(step, tuple(leaves), p, kw, STEPS)
+        loss = sum((w * o).sum() for w, o in zip(weights, out))
+        loss.backward()
+        return [t.grad for t in leaves] + [p[k].grad for k in sorted(p)]
+
+    ours, ref = grads(torchmpm.mpm_step), grads(torchmpm.reference.mpm_step)
+    for a, b in zip(ours, ref):
+        assert torch.isfinite(a).all()
+        assert relative_error(a, b) < 1e-8
