@@ -36,7 +36,12 @@ setup(
     packages=find_packages(include=["torchmpm", "torchmpm.*"]),
     python_requires=">=3.9",
     install_requires=["torch", "numpy"],
-    extras_require={"mesh": ["trimesh", "scipy"], "video": ["imageio", "imageio-ffmpeg"]},
+    extras_require={
+        "mesh": ["trimesh", "scipy"],
+        "video": ["imageio", "imageio-ffmpeg"],
+        "test": ["pytest", "trimesh", "scipy", "imageio", "imageio-ffmpeg"],
+        "all": ["ninja", "pytest", "trimesh", "scipy", "imageio", "imageio-ffmpeg"],
+    },
     ext_modules=[ext],
     cmdclass={"build_ext": BuildExtension.with_options(use_ninja=True)},
 )
