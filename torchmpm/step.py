@@ -28,7 +28,9 @@ def set_check_finite(enabled: bool) -> None:
 def _cfl_check(dt: float, dx: float, mass, volume, mu, lam) -> None:
     # dt must stay below dx * sqrt(rho / E). Cached per parameter tensors (and their
     # in-place versions), so a rollout pays for it once, not every step.
-    key = tuple((id(t), t._version) for t in (mass, volume, mu, lam)) + (dt, dx)
+    # Keyed on the storage, not the tensor object: per_particle() hands a fresh
+    # expanded view of the caller's tensor every step.
+    key = tuple((t.data_ptr(), tuple(t.stride()), t._version) for t in (mass, volume, mu, lam)) + (dt, dx)
     if key in _cfl_seen or mass.numel() == 0:
         return
     if len(_cfl_seen) > 64:

@@ -48,7 +48,11 @@ void gather_to_grid(const StepParams<T>& p, const Bins& bins, const ScatterRecor
   constexpr int kRows = D == 2 ? 3 : 9;  // cell rows whose stencils reach a node row
   const int R_last = p.res[D - 1];
   const int64_t n_rows = bins.n_rows;
-  at::parallel_for(0, p.batch * n_rows, 4, [&](int64_t lo, int64_t hi) {
+  // Small scenes run on the calling thread: a parallel region costs more than
+  // the work.
+  const int64_t total = p.batch * n_rows;
+  const int64_t grain = bins.size < 4096 ? total : 4;
+  at::parallel_for(0, total, grain, [&](int64_t lo, int64_t hi) {
     for (int64_t br = lo; br < hi; ++br) {
       const int64_t b = br / n_rows, r = br % n_rows;
       int rc[D - 1];  // coordinates of the node row
