@@ -129,11 +129,13 @@ def principal_axis(points: np.ndarray) -> Tuple[float, ...]:
     return tuple(float(a) for a in axis / np.linalg.norm(axis))
 
 
-def kmeans(points: np.ndarray, k: int, seed: int = 0, iters: int = 100) -> np.ndarray:
+def kmeans(points: np.ndarray, k: int, seed: int = 0, iters: int = 100, fit_size: int = 50_000) -> np.ndarray:
     """Seeded k-means (k-means++ start, Lloyd iterations): labels ``[M]`` in ``0..k-1``.
 
-    Clusters are renumbered by their centroids' coordinates (x, then y, then z)
-    so the numbering is stable and readable.
+    The centres are fitted on a seeded subsample of at most ``fit_size`` points
+    (Lloyd's tail converges slowly on big lattices), then every point takes its
+    nearest centre. Clusters are renumbered by their centroids' coordinates
+    (x, then y, then z) so the numbering is stable and readable.
     """
     m = points.shape[0]
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
@@ -141,25 +143,37 @@ def kmeans(points: np.ndarray, k: int, seed: int = 0, iters: int = 100) -> np.nd
     if k > m:
         raise ValueError(f"cannot split {m} particles into k={k} groups")
     rng = np.random.default_rng(seed)
-    centres = [points[rng.integers(m)]]
-    d2 = ((points - centres[0]) ** 2).sum(1)
+    fit = points if m <= fit_size else points[np.sort(rng.choice(m, fit_size, replace=False))]
+    n = fit.shape[0]
+    centres = [fit[rng.integers(n)]]
+    d2 = ((fit - centres[0]) ** 2).sum(1)
     for _ in range(1, k):
-        p = d2 / d2.sum() if d2.sum() > 0 else np.full(m, 1.0 / m)
-        centres.append(points[rng.choice(m, p=p)])
-        d2 = np.minimum(d2, ((points - centres[-1]) ** 2).sum(1))
+        p = d2 / d2.sum() if d2.sum() > 0 else np.full(n, 1.0 / n)
+        centres.append(fit[rng.choice(n, p=p)])
+        d2 = np.minimum(d2, ((fit - centres[-1]) ** 2).sum(1))
     c = np.stack(centres)
-    labels = np.zeros(m, dtype=np.int64)
+    spread = max(float(np.ptp(fit, axis=0).max()), 1e-300)
+
+    def nearest(x: np.ndarray) -> np.ndarray:
+        # |p - c|^2 = |p|^2 - 2 p.c + |c|^2 as a matrix product: O(M k) memory, fast.
+        return ((x ** 2).sum(1, keepdims=True) - 2.0 * x @ c.T + (c ** 2).sum(1)).argmin(1)
+
+    labels = np.zeros(n, dtype=np.int64)
     for it in range(iters):
-        # Chunked distance computation keeps memory at O(chunk * k).
-        new = np.concatenate([((points[s:s + 65536, None, :] - c[None]) ** 2).sum(-1).argmin(1)
-                              for s in range(0, m, 65536)])
+        new = nearest(fit)
         if it > 0 and np.array_equal(new, labels):
             break
         labels = new
-        for j in range(k):
-            sel = labels == j
-            if sel.any():
-                c[j] = points[sel].mean(0)
+        count = np.bincount(labels, minlength=k)
+        sums = np.stack([np.bincount(labels, weights=fit[:, d], minlength=k) for d in range(fit.shape[1])], 1)
+        nonempty = count > 0
+        previous = c.copy()
+        c[nonempty] = sums[nonempty] / count[nonempty, None]
+        # Lattice data has exact ties that can flip a few labels forever; stop once
+        # the centres have settled instead.
+        if np.abs(c - previous).max() <= 1e-9 * spread:
+            break
+    labels = np.concatenate([nearest(points[s:s + 1_000_000]) for s in range(0, m, 1_000_000)])
     order = np.lexsort(tuple(np.round(c[:, d], 9) for d in reversed(range(points.shape[1]))))
     rank = np.empty(k, dtype=np.int64)
     rank[order] = np.arange(k)

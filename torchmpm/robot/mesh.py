@@ -129,45 +129,62 @@ def _face_colors(mesh: trimesh.Trimesh) -> np.ndarray:
     return np.asarray(visual.face_colors)[:, :3].astype(np.int64)
 
 
-def nearest_faces(triangles: np.ndarray, points: np.ndarray, h: float, seed: int = 0) -> np.ndarray:
-    """Index of the triangle nearest to each point.
+def surface_samples(triangles: np.ndarray, spacing: float, seed: int = 0, max_samples: int = 4_000_000):
+    """Seeded random points on the triangles, about ``2 * area / spacing^2`` of them.
 
-    Args:
-        triangles: ``[T, 3, 3]``; points: ``[M, 3]``; h: the lattice spacing, which
-            sets how densely the surface is sampled for candidate search.
-    Returns:
-        ``[M]`` int64 face indices. Candidates are the faces of the 8 nearest
-        surface samples (a KD-tree; trimesh's own proximity query needs rtree),
-        then the exact point-triangle distance picks among them.
+    Returns ``(points [S, 3], face [S])``; every face also contributes its centroid
+    so that tiny faces are represented.
     """
-    from scipy.spatial import cKDTree
-
     tri = np.asarray(triangles, dtype=np.float64)
     T = tri.shape[0]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    n_random = int(min(2_000_000, max(10 * T, 4.0 * area.sum() / (h * h))))
+    n = int(min(max_samples, 2.0 * area.sum() / (spacing * spacing)))
     rng = np.random.default_rng(seed)
-    face = rng.choice(T, size=n_random, p=area / area.sum()) if area.sum() > 0 else rng.integers(T, size=n_random)
-    r = rng.random((n_random, 2))
+    face = rng.choice(T, size=n, p=area / area.sum()) if area.sum() > 0 else rng.integers(T, size=n)
+    r = rng.random((n, 2))
     flip = r.sum(1) > 1
-    r[flip] = 1 - r[flip]
-    samples = tri[face, 0] + r[:, :1] * (tri[face, 1] - tri[face, 0]) + r[:, 1:] * (tri[face, 2] - tri[face, 0])
-    # Centroids make sure even tiny faces have a sample.
-    samples = np.concatenate([samples, tri.mean(1)])
-    face = np.concatenate([face, np.arange(T)])
-    k = min(8, samples.shape[0])
-    tree = cKDTree(samples)
-    best = np.empty(points.shape[0], dtype=np.int64)
-    step = max(1, 1_000_000 // k)  # bounds the [chunk, k] candidate arrays
-    for s in range(0, points.shape[0], step):
-        pts = points[s:s + step]
-        _, nn = tree.query(pts, k=k)
-        cand = face[nn.reshape(pts.shape[0], k)]  # [m, k]
-        p = np.repeat(pts, k, axis=0)
-        q = trimesh.triangles.closest_point(tri[cand.reshape(-1)], p)
-        d = ((q - p) ** 2).sum(1).reshape(-1, k)
-        best[s:s + step] = cand[np.arange(cand.shape[0]), d.argmin(1)]
-    return best
+    r[flip] = 1 - r[flip]  # fold the unit square onto the triangle: uniform barycentrics
+    pts = tri[face, 0] + r[:, :1] * (tri[face, 1] - tri[face, 0]) + r[:, 1:] * (tri[face, 2] - tri[face, 0])
+    return np.concatenate([pts, tri.mean(1)]), np.concatenate([face, np.arange(T)])
+
+
+def nearest_face_labels(triangles: np.ndarray, face_label: np.ndarray, points: np.ndarray, h: float,
+                        seed: int = 0, max_voxels: int = 1 << 25) -> np.ndarray:
+    """The label (e.g. colour index) of the face nearest to each point, to about one lattice spacing.
+
+    Args:
+        triangles: ``[T, 3, 3]``; face_label: ``[T]`` ints; points: ``[M, 3]``;
+        h: lattice spacing, the resolution of the answer.
+    Returns:
+        ``[M]`` labels.
+
+    The surface is rasterised onto a voxel grid of pitch ``h`` (coarser if the
+    grid would exceed ``max_voxels``) and a Euclidean distance transform
+    (``scipy.ndimage``) finds each voxel's nearest surface voxel. A KD-tree
+    nearest-sample search is hopeless here: from deep inside a closed surface
+    thousands of samples are nearly equidistant. (trimesh's own proximity
+    queries need the optional rtree package.)
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    tri = np.asarray(triangles, dtype=np.float64)
+    lo = np.minimum(points.min(0), tri.reshape(-1, 3).min(0))
+    hi = np.maximum(points.max(0), tri.reshape(-1, 3).max(0))
+    pitch = float(h)
+    while np.prod(np.ceil((hi - lo) / pitch) + 3) > max_voxels:
+        pitch *= 2.0
+    lo = lo - pitch
+    shape = tuple(int(v) for v in np.ceil((hi - lo) / pitch) + 2)
+    samples, sface = surface_samples(tri, 0.5 * pitch, seed)
+    vox = np.clip(np.round((samples - lo) / pitch).astype(np.int64), 0, np.array(shape) - 1)
+    surface = np.zeros(shape, dtype=bool)
+    surface[vox[:, 0], vox[:, 1], vox[:, 2]] = True
+    label = np.zeros(shape, dtype=np.int64)
+    label[vox[:, 0], vox[:, 1], vox[:, 2]] = np.asarray(face_label, dtype=np.int64)[sface]
+    near = distance_transform_edt(~surface, return_distances=False, return_indices=True)
+    pv = np.clip(np.round((points - lo) / pitch).astype(np.int64), 0, np.array(shape) - 1)
+    ni = near[:, pv[:, 0], pv[:, 1], pv[:, 2]]
+    return label[ni[0], ni[1], ni[2]]
 
 
 def _find_part(parts: List[Part], key: str) -> Optional[int]:
@@ -236,7 +253,7 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
             ``{"name":.., "kind":.., "fiber":..}`` (parts sharing a name merge);
             ``"colors"``: each distinct face colour is a group ``color_rrggbb``;
             ``{(r, g, b) or '#rrggbb': spec}``: the listed face colours (others passive);
-            a particle takes the colour of its nearest face;
+            a particle takes the colour of its nearest face (to within about ``h``);
             a callable ``f(points [M, 3] ndarray) -> int ndarray [M]``: group ids
             (``-1`` passive), groups ``group_0..group_max``;
             an int ``K``: seeded k-means of the positions into ``cluster_0..K-1``.
@@ -305,8 +322,10 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
     elif (isinstance(groups, str) and groups == "colors") or isinstance(groups, dict):
         tri = np.concatenate([p.mesh.triangles for p in parts])
         colors = np.concatenate([_face_colors(p.mesh) for p in parts])
-        face = nearest_faces(tri, points, h, seed)
-        present, color_idx = np.unique(colors[face], axis=0, return_inverse=True)
+        face_colors, face_idx = np.unique(colors, axis=0, return_inverse=True)
+        label = nearest_face_labels(tri, face_idx.reshape(-1), points, h, seed)
+        used, color_idx = np.unique(label, return_inverse=True)
+        present = face_colors[used]
         color_idx = color_idx.reshape(-1)
         if isinstance(groups, str):
             specs = [(_groups.color_name(c), kind, fiber) for c in present]
