@@ -380,7 +380,8 @@ class Robot:
         """
         mu, lam = self.lame()
         out = {"mass": self.mass, "volume": self.particle_volume, "mu": mu, "lam": lam}
-        out = {k: v.to(dtype=dtype, device=device) for k, v in out.items()}
+        # copy=True so that in-place edits of the result never reach the robot's own data.
+        out = {k: v.to(dtype=dtype, device=device, copy=True) for k, v in out.items()}
         if batch_size is not None:
             if not isinstance(batch_size, int) or batch_size < 1:
                 raise ValueError(f"batch_size must be an int >= 1 or None, got {batch_size!r}")
