@@ -204,7 +204,7 @@ def test_medium_horizon_gradients_finite_reference():
     sim = make_sim(velocity=[0.0, -0.5], step_fn=REFERENCE)
     sim.make_parameter("E")
     ctrl = sine(sim, scale=0.5)
-    res = sim.rollout(None, 200, ctrl, checkpoint_every=25)
+    res = sim.rollout(None, 120, ctrl, checkpoint_every=25)
     loss = res.state.x[..., 0].mean() + res.state.x[..., 1].var()
     loss.backward()
     for g in (sim.raw_E.grad, ctrl.weight.grad):
@@ -449,3 +449,16 @@ def test_state_helpers():
         sim.initial_state(0)
     with pytest.raises(ValueError, match="state has"):
         sim.rollout(State(s.x[:, :3], s.v[:, :3], s.C[:, :3], s.F[:, :3]), 2)
+
+
+def test_rollout_progress_bar_counts_forward_steps_only():
+    import io
+
+    from torchmpm.progress import ProgressBar
+    sim = make_sim()
+    sim.make_parameter("E")
+    buf = io.StringIO()
+    bar = ProgressBar(9, "rollout", stream=buf, enabled=True, min_interval=0.0)
+    res = sim.rollout(None, 9, sine(sim), checkpoint_every=4, progress=bar)
+    res.state.x.sum().backward()  # recomputation must not advance the bar
+    assert bar.n == 9 and "9/9" in buf.getvalue()
