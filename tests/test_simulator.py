@@ -462,3 +462,54 @@ def test_rollout_progress_bar_counts_forward_steps_only():
     res = sim.rollout(None, 9, sine(sim), checkpoint_every=4, progress=bar)
     res.state.x.sum().backward()  # recomputation must not advance the bar
     assert bar.n == 9 and "9/9" in buf.getvalue()
+
+
+# ---------------------------------------------------------------- pinned (fixed) particles
+
+def test_fixed_particles_stay_at_rest_and_anchor_the_body():
+    """A fixed bottom layer holds the block: it never moves and the block above stays attached."""
+    pos, group = block_2d(nx=8, ny=8)
+    fixed = pos[:, 1] < pos[:, 1].min() + 0.75 * DX  # the two bottom rows (the actuated ones)
+    kw = dict(dx=DX, dt=DT, grid_res=16, E=100.0, nu=0.3, density=1.0, velocity=[0.3, -1.0], group=group,
+              fibers=FIBER, strength=30.0, step_fn=STEP, dtype=torch.float64)
+    pinned = Simulator(pos, fixed=fixed, **kw)
+    free = Simulator(pos, **kw)
+    assert pinned.n_fixed == int(fixed.sum()) > 0 and free.n_fixed == 0
+    a = torch.tensor([[0.5, -0.5]], dtype=torch.float64)
+    res = pinned.rollout(None, 60, lambda t, o: a, record=("x", "v", "F"))
+    assert_close(res["x"][:, 0, fixed], pos[fixed].expand(60, -1, -1), rtol=0, atol=0)
+    assert (res["v"][:, 0, fixed] == 0).all()
+    assert_close(res["F"][:, 0, fixed], torch.eye(2, dtype=torch.float64).expand(60, int(fixed.sum()), 2, 2))
+    above = ~fixed & (pos[:, 1] < pos[:, 1].min() + 2 * DX)  # the layer right above the clamp
+    drift = (res["x"][-1, 0, above] - pos[above]).norm(dim=-1).max()
+    assert drift < 0.25 * DX, drift
+    moved = free.rollout(None, 60, lambda t, o: a).state.x[0]
+    assert (moved[fixed] - pos[fixed]).norm(dim=-1).min() > 0.5 * DX  # without the clamp they move
+    # observations (centre of mass per group) use the physical mass, not the clamp's heavier one
+    assert_close(pinned.step_kwargs()["mass"][~fixed], pinned.mass[~fixed])
+    assert_close(pinned.step_kwargs()["mass"][fixed], pinned.mass[fixed] * Simulator.FIXED_MASS_SCALE)
+    assert_close(pinned.observe(pinned.initial_state()), free.observe(free.initial_state()))
+
+
+def test_fixed_particles_gradients_match_reference_and_from_robot_uses_robot_fixed():
+    from torchmpm.robot import finger2d
+    robot = finger2d(dx=1 / 32, base_size=(0.2, 0.1), column_size=(0.06, 0.2), head_size=(0.12, 0.06))
+    kw = dict(dx=1 / 32, dt=5e-4, grid_res=32, gravity=-9.8, friction=float("inf"), strength=50.0,
+              dtype=torch.float64)
+    sims = [Simulator.from_robot(robot, step_fn=fn, **kw) for fn in (STEP, REFERENCE)]
+    assert sims[0].n_fixed == int(robot.fixed.sum()) > 0
+    assert Simulator.from_robot(robot, fixed=False, **kw).n_fixed == 0
+    grads, finals = [], []
+    for sim in sims:
+        sim.make_parameter("E")
+        ctrl = ClosedLoopController(sim.observation_dim(True), sim.n_actuators, init_scale=0.5,
+                                    generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+        res = sim.rollout(None, 30, ctrl, target=[0.4, 0.4])
+        loss = res.state.x[0, ~robot.fixed, 0].mean()
+        loss.backward()
+        finals.append(res.state.x)
+        grads.append((ctrl.weight.grad, sim.raw_E.grad))
+    assert_close(finals[0], finals[1], rtol=1e-10, atol=1e-12)
+    for g0, g1 in zip(*grads):
+        assert_close(g0, g1, rtol=1e-8, atol=1e-12)
+    assert grads[0][1][robot.fixed].abs().max() == 0  # a pinned particle's stiffness does not matter

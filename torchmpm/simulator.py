@@ -11,6 +11,11 @@ What it adds on top of :func:`torchmpm.mpm_step`:
   ``(lo, hi)`` bounds clamp on top);
 - the actuation model: activations ``[B, n_actuators]`` from a controller become
   the material-space stress ``strength * sum_k a_k * basis_k`` of each particle;
+- pinned particles (``fixed``, e.g. a clamped base): after every step they are
+  put back at their rest position with zero velocity, zero affine velocity and
+  ``F = I``, and they enter the step much heavier than they are, so the grid
+  nodes they touch stay at rest: an immovable anchor the rest of the body is
+  attached to;
 - rollouts driven by a controller (see :mod:`torchmpm.controllers` for the calling
   convention), recording trajectories/observations/activations on request, with
   gradient checkpointing so memory grows with ``steps / k + k`` instead of ``steps``.
@@ -227,6 +232,12 @@ class Simulator(nn.Module):
             and ``channel [N, m]`` (long, ``-1`` unused): particle ``p``'s actuation
             stress is ``strength * sum_k a[channel[p, k]] * basis[p, k]``.
         strength: actuation strength (>= 0) multiplying every activation.
+        fixed: optional ``[N]`` bool, particles pinned in place: after every step their
+            ``x`` is reset to their (current) rest position, ``v`` and ``C`` to zero and
+            ``F`` to the identity, and the step sees them ``FIXED_MASS_SCALE`` (1e4) times
+            heavier, so the grid nodes they share with the free particles stay at rest:
+            a clamp, the way a base holds a finger or an arm. Default: none
+            (``Simulator.from_robot`` uses ``robot.fixed``).
         parameters: names to make ``nn.Parameter`` right away (see :meth:`make_parameter`).
         E_bounds, nu_bounds, density_bounds: optional ``(lo, hi)`` clamps applied in
             the forward pass (``lo``/``hi`` may be None); E and density are positive
@@ -240,6 +251,9 @@ class Simulator(nn.Module):
         dtype, device: of the stored tensors (default: torch's default dtype).
     """
 
+    #: Mass multiplier of pinned particles in the step (see ``fixed``).
+    FIXED_MASS_SCALE = 1e4
+
     def __init__(self, positions: torch.Tensor, *, dx: float, dt: float,
                  grid_res: Union[int, Sequence[int]], gravity: Optional[Union[float, Sequence[float]]] = None,
                  bound: int = 3, friction: float = 0.0, material: str = "neo_hookean",
@@ -252,6 +266,7 @@ class Simulator(nn.Module):
                  fibers: Optional[TensorLike] = None,
                  actuation_basis: Optional[torch.Tensor] = None, actuation_channel: Optional[torch.Tensor] = None,
                  n_actuators: Optional[int] = None, strength: float = 1.0,
+                 fixed: Optional[TensorLike] = None,
                  parameters: Iterable[str] = (),
                  E_bounds: Optional[Tuple[Optional[float], Optional[float]]] = None,
                  nu_bounds: Optional[Tuple[Optional[float], Optional[float]]] = (-0.999, 0.499),
@@ -385,6 +400,19 @@ class Simulator(nn.Module):
         self.register_buffer("act_channel", torch.where(channel < 0, torch.full_like(channel, n_act), channel))
         self.register_buffer("act_basis", basis.clone())
 
+        if fixed is None:
+            fixed_mask = torch.zeros(N, dtype=torch.bool, device=device)
+        else:
+            fixed_mask = torch.as_tensor(fixed, device=device)
+            if fixed_mask.dim() == 0:
+                fixed_mask = fixed_mask.expand(N)
+            if fixed_mask.shape != (N,):
+                raise ValueError(f"fixed must be a bool or have shape [{N}] (one entry per particle), "
+                                 f"got {list(fixed_mask.shape)}")
+            fixed_mask = fixed_mask.bool().clone()
+        self.register_buffer("fixed", fixed_mask)
+        self.n_fixed = int(fixed_mask.sum())
+
         for name in parameters:
             self.make_parameter(name)
         self.check_grid(self.positions.detach())
@@ -428,6 +456,7 @@ class Simulator(nn.Module):
         material = material or robot.material
         dtype = dtype or torch.get_default_dtype()
         channel, basis, n_act = cls._probe_actuation(robot, torch.float64)
+        kwargs.setdefault("fixed", getattr(robot, "fixed", None))
         return cls(positions, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity, bound=bound, friction=friction,
                    material=material, volume=volume, E=E, nu=nu, mu=mu, lam=lam, density=density, mass=mass,
                    velocity=velocity, group=robot.group, n_groups=int(robot.n_groups),
@@ -558,9 +587,16 @@ class Simulator(nn.Module):
         return E / (2.0 * (1.0 + nu)), E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
 
     def step_kwargs(self) -> Dict[str, torch.Tensor]:
-        """The per-particle step arguments ``dict(mass, volume, mu, lam)``, each ``[N]``, differentiable."""
+        """The per-particle step arguments ``dict(mass, volume, mu, lam)``, each ``[N]``, differentiable.
+
+        Pinned (``fixed``) particles enter the step with their mass multiplied by
+        :attr:`FIXED_MASS_SCALE`, so the grid nodes they touch stay (nearly) at rest.
+        """
         mu, lam = self.lame()
-        return {"mass": self.mass, "volume": self.volume, "mu": mu, "lam": lam}
+        mass = self.mass
+        if self.n_fixed:
+            mass = torch.where(self.fixed, mass * self.FIXED_MASS_SCALE, mass)
+        return {"mass": mass, "volume": self.volume, "mu": mu, "lam": lam}
 
     def scene_kwargs(self) -> Dict[str, object]:
         """The scalar step arguments ``dict(dx, dt, grid_res, gravity, bound, friction, material)``."""
@@ -749,7 +785,18 @@ class Simulator(nn.Module):
                                **self.scene_kwargs())
         except ValueError as exc:
             raise ValueError(f"step {t}: {exc}") from exc
+        if self.n_fixed:
+            out = self._pin(State(*out))
         return State(*out)
+
+    def _pin(self, s: State) -> State:
+        # Fixed particles back to rest: x = rest position, v = 0, C = 0, F = I.
+        m1 = self.fixed.view(1, -1, 1)
+        m2 = self.fixed.view(1, -1, 1, 1)
+        x0 = self.positions.to(s.x.dtype).unsqueeze(0)
+        eye = torch.eye(self.dim, dtype=s.F.dtype, device=s.F.device)
+        return State(torch.where(m1, x0, s.x), s.v.masked_fill(m1, 0.0), s.C.masked_fill(m2, 0.0),
+                     torch.where(m2, eye, s.F))
 
     def step(self, state: State, activation: Optional[torch.Tensor] = None, *,
              actuation: Optional[torch.Tensor] = None) -> State:
@@ -825,7 +872,7 @@ class Simulator(nn.Module):
         self.check_stability(params, velocity=state.v)
         target_t = self._target(target, state)
         want_obs = "observation" in record or (controller is not None and getattr(controller, "uses_observation", True))
-        weights = group_weights(self.group, self.n_groups, params["mass"], dtype=state.x.dtype) if want_obs else None
+        weights = group_weights(self.group, self.n_groups, self.mass, dtype=state.x.dtype) if want_obs else None
         state_keys = [r for r in ("x", "v", "C", "F") if r in record]
         rec_obs, rec_act = "observation" in record, "activation" in record
         bar = progress if isinstance(progress, ProgressBar) else ProgressBar(steps, "rollout", enabled=None if progress else False)
@@ -904,4 +951,4 @@ class Simulator(nn.Module):
         params = [n[4:] for n, _ in self.named_parameters(recurse=False) if n.startswith("raw_")]
         return (f"dim={self.dim}, n_particles={self.n_particles}, grid_res={self.grid_res}, dx={self.dx:.6g}, "
                 f"dt={self.dt:.6g}, material={self.material!r}, n_groups={self.n_groups}, "
-                f"n_actuators={self.n_actuators}, strength={self.strength}, parameters={params}")
+                f"n_actuators={self.n_actuators}, strength={self.strength}, n_fixed={self.n_fixed}, parameters={params}")
