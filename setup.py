@@ -2,7 +2,7 @@
 
     pip install --no-build-isolation -e .
 
-TORCHMPM_WITH_CUDA=0/1 forces the CUDA part off/on; TORCHMPM_NATIVE=1 adds -march=native.
+TORCHMPM_WITH_CUDA=0/1 forces the CUDA part off/on; TORCHMPM_NATIVE=0 drops -march=native.
 """
 import importlib.util
 from pathlib import Path

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 from pathlib import Path
 
@@ -15,7 +16,9 @@ ROOT = Path(__file__).resolve().parent.parent
 CSRC = ROOT / "csrc"
 
 CPU_SOURCES = ["csrc/ops.cpp", "csrc/cpu/step_cpu.cpp"]
-CUDA_SOURCES = ["csrc/cuda/step_cuda.cu"]
+# step_cuda.cu: op glue and registration; the kernels, one file per dtype so
+# that nvcc compiles them in parallel (csrc/cuda/step_cuda.h).
+CUDA_SOURCES = ["csrc/cuda/step_cuda.cu", "csrc/cuda/step_cuda_float.cu", "csrc/cuda/step_cuda_double.cu"]
 INCLUDE_DIRS = ["csrc/include"]
 
 # -fopenmp on both compile and link: without it at::parallel_for runs on one thread.
@@ -71,7 +74,9 @@ def flags(with_cuda: bool) -> dict:
     hsh = source_hash(with_cuda)
     cxx = [f.format(hash=hsh) for f in CXX_FLAGS]
     nvcc = [f.format(hash=hsh) for f in NVCC_FLAGS]
-    if os.environ.get("TORCHMPM_NATIVE") == "1":
+    # Tuned for the building machine (the extension is built where it runs);
+    # TORCHMPM_NATIVE=0 gives a portable x86-64 build.
+    if os.environ.get("TORCHMPM_NATIVE", "1") != "0" and platform.machine() in ("x86_64", "AMD64"):
         cxx.append("-march=native")
     if with_cuda:
         cxx.append("-DTORCHMPM_WITH_CUDA")

@@ -132,11 +132,28 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
   Vec<T, D> mv;
   for (int a = 0; a < D; ++a) mv[a] = m * v[a];
 
-  Vec<T, D> sum_gp = Vec<T, D>::zero();       // sum N g_p
-  Mat<T, D> sum_gp_dpos = Mat<T, D>::zero();  // sum N g_p dpos^T = dL/dG
-  T sum_gm = T(0);                            // sum N g_m
-  Mat<T, D> Bm = Mat<T, D>::zero();           // sum N v* dpos^T (to rebuild C')
-  Vec<T, D> vs = Vec<T, D>::zero();           // sum N v* = v'
+  // dpos = (o - fx) dx is folded into per-particle terms so a node costs a few
+  // multiply-adds: sum N g dpos^T = dx (sum N g o^T - (sum N g) fx^T), and the
+  // factor of grad N in the x-gradient,
+  //   g_m m + g_p.(m v + G dpos) + v*.(gv_tot + c4 gC_tot dpos) = g_m m + g_p.(a + Gdx o) + v*.(b + Kdx o).
+  T dw[3][D];
+  for (int d = 0; d < D; ++d)
+    for (int o = 0; o < 3; ++o) dw[o][d] = p.inv_dx * bspline_dweight(o, s.fx[d]);
+  const Mat<T, D> Gdx = p.dx * G;
+  const Mat<T, D> Kdx = (c4 * p.dx) * gC_tot;
+  const Vec<T, D> Gfx = matvec(Gdx, Vec<T, D>::load(s.fx));
+  const Vec<T, D> Kfx = matvec(Kdx, Vec<T, D>::load(s.fx));
+  Vec<T, D> a, b;
+  for (int d = 0; d < D; ++d) {
+    a[d] = mv[d] - Gfx[d];
+    b[d] = gv_tot[d] - Kfx[d];
+  }
+
+  Vec<T, D> sum_gp = Vec<T, D>::zero();    // sum N g_p
+  Mat<T, D> so_gp = Mat<T, D>::zero();     // sum N g_p o^T
+  T sum_gm = T(0);                         // sum N g_m
+  Vec<T, D> vs = Vec<T, D>::zero();        // sum N v* = v'
+  Mat<T, D> so_v = Mat<T, D>::zero();      // sum N v* o^T
   Vec<T, D> gx = Vec<T, D>::zero();
 
   for_each_offset<D>([&](const int* o) {
@@ -147,31 +164,40 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
     const T* gpi = grid_gp + lin * D;
     const T gmi = grid_gm[lin];
     const T n = stencil_weight(s, o);
-    const Vec<T, D> dpos = stencil_dpos(s, o, p.dx);
-    for (int a = 0; a < D; ++a) {
-      sum_gp[a] += n * gpi[a];
-      vs[a] += n * vi[a];
-      for (int b = 0; b < D; ++b) {
-        sum_gp_dpos(a, b) += n * gpi[a] * dpos[b];
-        Bm(a, b) += n * vi[a] * dpos[b];
+    for (int c = 0; c < D; ++c) {
+      const T ngp = n * gpi[c], nv = n * vi[c];
+      sum_gp[c] += ngp;
+      vs[c] += nv;
+      for (int e = 0; e < D; ++e) {
+        so_gp(c, e) += T(o[e]) * ngp;
+        so_v(c, e) += T(o[e]) * nv;
       }
     }
     sum_gm += n * gmi;
     if (need.x) {
-      // Everything this node's N_ip multiplies, in P2G and in G2P.
       T scal = gmi * m;
-      for (int a = 0; a < D; ++a) {
-        T Gd = T(0), gCd = T(0);
-        for (int b = 0; b < D; ++b) {
-          Gd += G(a, b) * dpos[b];
-          gCd += gC_tot(a, b) * dpos[b];
+      for (int c = 0; c < D; ++c) {
+        T ao = a[c], bo = b[c];
+        for (int e = 0; e < D; ++e) {
+          ao += Gdx(c, e) * T(o[e]);
+          bo += Kdx(c, e) * T(o[e]);
         }
-        scal += gpi[a] * (mv[a] + Gd) + gv_tot[a] * vi[a] + c4 * vi[a] * gCd;
+        scal += gpi[c] * ao + vi[c] * bo;
       }
-      const Vec<T, D> dn = stencil_weight_grad(s, o, p.inv_dx);
-      for (int d = 0; d < D; ++d) gx[d] += dn[d] * scal;
+      for (int d = 0; d < D; ++d) {
+        T dn = dw[o[d]][d];
+        for (int e = 0; e < D; ++e)
+          if (e != d) dn *= s.w[o[e]][e];
+        gx[d] += dn * scal;
+      }
     }
   });
+  Mat<T, D> sum_gp_dpos, Bm;  // sum N g_p dpos^T = dL/dG, and sum N v* dpos^T
+  for (int c = 0; c < D; ++c)
+    for (int e = 0; e < D; ++e) {
+      sum_gp_dpos(c, e) = (so_gp(c, e) - sum_gp[c] * s.fx[e]) * p.dx;
+      Bm(c, e) = (so_v(c, e) - vs[c] * s.fx[e]) * p.dx;
+    }
 
   if (need.x) {
     // dpos = x_i - x_p: P2G's G dpos and G2P's v* dpos^T both depend on x_p.
