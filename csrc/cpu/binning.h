@@ -34,7 +34,7 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   Bins bins;
   bins.size = BN;
   int64_t* cell = workspace<int64_t>(kCells, BN);
-  at::parallel_for(0, BN, 2048, [&](int64_t lo, int64_t hi) {
+  at::parallel_for(0, BN, 2 * particle_grain<D>(), [&](int64_t lo, int64_t hi) {
     Stencil<T, D> s;
     for (int64_t i = lo; i < hi; ++i) {
       if (make_stencil<T, D>(x + i * D, p.inv_dx, p.res, s)) {

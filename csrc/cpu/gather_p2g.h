@@ -51,7 +51,7 @@ void gather_to_grid(const StepParams<T>& p, const Bins& bins, const ScatterRecor
   // Small scenes run on the calling thread: a parallel region costs more than
   // the work.
   const int64_t total = p.batch * n_rows;
-  const int64_t grain = bins.size < 4096 ? total : 4;
+  const int64_t grain = bins.size < 2 * particle_grain<D>() ? total : 4;
   at::parallel_for(0, total, grain, [&](int64_t lo, int64_t hi) {
     for (int64_t br = lo; br < hi; ++br) {
       const int64_t b = br / n_rows, r = br % n_rows;

@@ -52,7 +52,7 @@ Bins bin_or_throw(const StepParams<T>& p, const T* x, const StepArgs& a) {
 template <typename T, int D>
 ScatterRecord<T, D>* p2g_records(const StepParams<T>& p, const Bins& bins, const Inputs<T>& in) {
   ScatterRecord<T, D>* rec = workspace<ScatterRecord<T, D>>(kRecords, bins.size);
-  at::parallel_for(0, bins.size, 1024, [&](int64_t lo, int64_t hi) {
+  at::parallel_for(0, bins.size, particle_grain<D>(), [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {
       const int64_t i = bins.order[j];
       Stencil<T, D> s;
@@ -98,7 +98,7 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
   T* grid_v = workspace<T>(kGrid, p.batch * p.n_nodes * D);
   p2g_grid<T, D>(p, bins, in, grid_v, nullptr, nullptr);
   const int64_t BN = bins.size;
-  at::parallel_for(0, BN, 1024, [&](int64_t lo, int64_t hi) {
+  at::parallel_for(0, BN, particle_grain<D>(), [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {
       const int64_t i = bins.order[j];
       const int64_t b = i / p.n_particles;
@@ -135,7 +135,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
   const int64_t BN = bins.size;
   ScatterRecord<T, D>* rec = workspace<ScatterRecord<T, D>>(kRecords, BN);
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
-  at::parallel_for(0, BN, 1024, [&](int64_t lo, int64_t hi) {
+  at::parallel_for(0, BN, particle_grain<D>(), [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {
       const int64_t i = bins.order[j];
       Stencil<T, D> s;
@@ -168,7 +168,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     grid_gm[lin] = gm;
   });
 
-  at::parallel_for(0, BN, 512, [&](int64_t lo, int64_t hi) {
+  at::parallel_for(0, BN, particle_grain<D>() / 2, [&](int64_t lo, int64_t hi) {
     for (int64_t j = lo; j < hi; ++j) {
       const int64_t i = bins.order[j];
       const int64_t b = i / p.n_particles;

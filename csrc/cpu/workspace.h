@@ -15,6 +15,14 @@ namespace cpu {
 
 enum WorkspaceSlot : int { kCells, kCellStart, kRows, kOrder, kRecords, kGrid, kFill, kNumSlots };
 
+// Particles per parallel chunk. A parallel region costs tens of microseconds
+// (far more when cores are oversubscribed), so scenes smaller than a few chunks
+// run on the calling thread. 3D particles cost ~4x more than 2D ones.
+template <int D>
+constexpr int64_t particle_grain() {
+  return D == 2 ? 8192 : 2048;
+}
+
 template <typename T>
 T* workspace(WorkspaceSlot slot, size_t n) {
   struct Buffer {
