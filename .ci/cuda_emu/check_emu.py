@@ -1,0 +1,254 @@
+"""Runs the CUDA backend's pipeline and kernels on the CPU (std::thread emulation,
+see emu.h) and compares them with the CPU backend. No GPU needed.
+
+    python .ci/cuda_emu/check_emu.py          # after building torchmpm (CPU)
+    python .ci/cuda_emu/check_emu.py --quick
+
+What it covers: the binning (counting sort, tiles, occupied-tile list), the
+shared-memory P2G and its halo flush, G2P and the backward from the halos, the
+out-of-grid error and its message, the skip-check NaN path, N = 0, batches,
+every material, dim 2 and 3, float32 and float64, needs_grad subsets. What it
+cannot cover: warp intrinsics (the emulation takes the plain-atomic branch),
+launch configuration limits, real GPU memory, performance.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.cpp_extension import load
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+import torchmpm  # noqa: E402
+from torchmpm._validate import MATERIAL_IDS  # noqa: E402
+
+MATERIALS = tuple(MATERIAL_IDS)
+
+
+def build():
+    t = time.time()
+    build_dir = HERE / "build"
+    build_dir.mkdir(exist_ok=True)
+    load(name="torchmpm_emu", sources=[str(HERE / "emu_ops.cpp")],
+         extra_include_paths=[str(ROOT / "csrc" / "include"), str(ROOT / "csrc")],
+         extra_cflags=["-O2", "-std=c++20", "-DTORCHMPM_CUDA_EMULATION", "-include", str(HERE / "emu.h"),
+                       "-pthread", "-Wall", "-Wno-unused-variable", "-Wno-unknown-pragmas"],
+         extra_ldflags=["-pthread"], build_directory=str(build_dir), is_python_module=False, verbose=False)
+    print(f"built torchmpm_emu in {time.time() - t:.0f} s")
+
+
+def inputs(dim, B, N, dtype, *, lo=0.3, hi=0.7, act=True, seed=0, deform=0.1):
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.rand(*s, generator=g, dtype=torch.float64)  # noqa: E731
+    n = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)  # noqa: E731
+    eye = torch.eye(dim, dtype=torch.float64)
+    d = dict(x=lo + (hi - lo) * r(B, N, dim), v=n(B, N, dim), C=0.5 * n(B, N, dim, dim),
+             F=eye + deform * n(B, N, dim, dim), mass=0.5 + r(B, N), volume=0.5 + r(B, N),
+             mu=1.0 + 10 * r(B, N), lam=1.0 + 10 * r(B, N), actuation=n(B, N, dim, dim) if act else None)
+    return {k: None if t is None else t.to(dtype).contiguous() for k, t in d.items()}
+
+
+def cfg(dim, *, grid=12, dt=1e-3, bound=2, friction=0.0, material="neo_hookean"):
+    res = [grid] * dim if isinstance(grid, int) else list(grid)
+    return dict(dx=1.0 / res[0], dt=dt, grid_res=res, gravity=[0.0, -9.8, 0.0][:dim], bound=bound,
+                friction=friction, material=MATERIAL_IDS[material])
+
+
+STATE = ("x", "v", "C", "F")
+PARAMS = ("mass", "volume", "mu", "lam", "actuation")
+
+
+def fwd(ns, s, c):
+    return ns.mpm_step_forward(*(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"], c["gravity"],
+                               c["bound"], c["friction"], c["material"])
+
+
+def bwd(ns, cot, s, c, needs):
+    return ns.mpm_step_backward(*cot, *(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"],
+                                c["gravity"], c["bound"], c["friction"], c["material"], needs)
+
+
+def rel(a, b):
+    if a.numel() == 0 and b.numel() == 0:
+        return 0.0
+    scale = b.abs().max().clamp_min(1e-300)
+    return float((a - b).abs().max() / scale)
+
+
+failures = []
+
+
+def expect(ok, what):
+    if not ok:
+        failures.append(what)
+        print("FAIL", what)
+
+
+def compare(tag, got, want, tol, floor=0.0):
+    """Max abs difference relative to max |want| (at least `floor`), per output."""
+    for name, a, b in zip(("x", "v", "C", "F", "mass", "volume", "mu", "lam", "S"), got, want):
+        if a.shape != b.shape:
+            expect(False, f"{tag} {name}: shape {tuple(a.shape)} vs {tuple(b.shape)}")
+            continue
+        if a.numel() and not torch.isfinite(a).all():
+            expect(False, f"{tag} {name}: non-finite values")
+            continue
+        e = rel(a, b) if floor == 0.0 or a.numel() == 0 else \
+            float((a - b).abs().max()) / max(float(b.abs().max()), floor)
+        expect(e <= tol, f"{tag} {name}: rel err {e:.2e} > {tol:.0e}")
+
+
+def check_step(dim, material, dtype, *, act, B=2, N=200, grid=12, friction=0.0, seed=0, lo=0.2, hi=0.8,
+               steps=1, needs=None, bound=2):
+    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    s = inputs(dim, B, N, dtype, act=act, seed=seed, lo=lo, hi=hi)
+    c = cfg(dim, grid=grid, material=material, friction=friction, bound=bound)
+    tol = 1e-11 if dtype == torch.float64 else 2e-4
+    tag = f"dim={dim} {material} {str(dtype)[6:]} act={act} B={B} N={N} grid={grid} friction={friction}"
+    se, sc = dict(s), dict(s)
+    for k in range(steps):
+        oe, oc = fwd(emu, se, c), fwd(cpu, sc, c)
+        compare(f"{tag} forward step {k}", oe, oc, tol)
+        se.update(zip(STATE, oe))
+        sc.update(zip(STATE, oc))
+    g = torch.Generator().manual_seed(seed + 1)
+    cot = [torch.randn(s[k].shape, generator=g, dtype=torch.float64).to(dtype) for k in STATE]
+    needs = needs or [True] * 8 + [act]
+    ge, gc = bwd(emu, cot, s, c, needs), bwd(cpu, cot, s, c, needs)
+    compare(f"{tag} backward needs={''.join('1' if n else '0' for n in needs)}", ge, gc, tol * 10)
+
+
+def check_errors():
+    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    for dim in (2, 3):
+        s = inputs(dim, 3, 50, torch.float64, act=False)
+        s["x"][1, 7, 0] = 0.02    # base -1 on a grid of 12: out
+        s["x"][2, 3, dim - 1] = 0.97  # base + 2 > R - 1
+        s["x"][2, 9, 0] = float("nan")
+        c = cfg(dim)
+        msgs = []
+        for ns in (emu, cpu):
+            try:
+                fwd(ns, s, c)
+                msgs.append(None)
+            except ValueError as e:
+                msgs.append(str(e).split("\n")[0])
+        expect(msgs[0] is not None and msgs[0] == msgs[1], f"out-of-grid dim={dim}: {msgs[0]!r} vs {msgs[1]!r}")
+        expect(msgs[0] is not None and "stencil outside the grid" in msgs[0] and "particle 7 of batch 1" in msgs[0]
+               and msgs[0].startswith("3 particle(s)"), f"out-of-grid message dim={dim}: {msgs[0]!r}")
+        cot = [torch.ones_like(s[k]) for k in STATE]
+        try:
+            bwd(emu, cot, s, c, [True] * 8 + [False])
+            expect(False, "backward did not raise out of grid")
+        except ValueError as e:
+            expect("stencil outside the grid" in str(e), f"backward out-of-grid message: {e}")
+        # Skip-check mode: no error, NaN for the bad particles, the rest finite.
+        os.environ["TORCHMPM_CUDA_SKIP_GRID_CHECK"] = "1"
+        try:
+            out = fwd(emu, s, c)
+            grads = bwd(emu, cot, s, c, [True] * 8 + [False])
+        finally:
+            del os.environ["TORCHMPM_CUDA_SKIP_GRID_CHECK"]
+        bad = torch.zeros(3, 50, dtype=torch.bool)
+        bad[1, 7] = bad[2, 3] = bad[2, 9] = True
+        for t in list(out) + list(grads[:8]):
+            flat = t.reshape(3, 50, -1)
+            expect(bool(torch.isnan(flat[bad]).all()), "skip-check: bad particles not NaN")
+            expect(bool(torch.isfinite(flat[~bad]).all()), "skip-check: good particles not finite")
+
+
+def check_edge_cases():
+    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    for dim in (2, 3):
+        s = inputs(dim, 2, 0, torch.float64, act=True)
+        c = cfg(dim)
+        out = fwd(emu, s, c)
+        expect(all(t.shape == s[k].shape for t, k in zip(out, STATE)), "N=0 forward shapes")
+        cot = [torch.zeros_like(s[k]) for k in STATE]
+        g = bwd(emu, cot, s, c, [True] * 9)
+        expect(len(g) == 9 and g[0].shape == s["x"].shape, "N=0 backward shapes")
+        # Non-cubic grid; everything in one tile; particles in the last tiles.
+        for grid, lo, hi in (((10, 17, 13)[:dim], 0.25, 0.5), (12, 0.45, 0.5), (9, 0.62, 0.72)):
+            s = inputs(dim, 1, 60, torch.float64, act=False, lo=lo, hi=hi)
+            c = cfg(dim, grid=grid)
+            compare(f"grid={grid} lo={lo} forward", fwd(emu, s, c), fwd(cpu, s, c), 1e-11)
+    # Runs of the same input agree to rounding (catches races).
+    s = inputs(3, 2, 400, torch.float64, act=True, seed=5)
+    c = cfg(3, material="fixed_corotated")
+    a, b = fwd(emu, s, c), fwd(emu, s, c)
+    compare("repeat", a, b, 1e-13)
+
+
+def check_cube(dim, steps):
+    """A falling-cube scene (BENCHMARKS.md, scaled down) over several steps."""
+    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    R = 32 if dim == 3 else 64
+    dx = 1.0 / R
+    n_side = 12 if dim == 3 else 24
+    corner = torch.tensor([0.3, 0.4, 0.3][:dim], dtype=torch.float64)
+    axes = [torch.arange(n_side, dtype=torch.float64)] * dim
+    k = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, dim)
+    x = (corner + (k + 0.5) * dx / 2)[None].contiguous()
+    N = x.shape[1]
+    E, nu = 1000.0, 0.3
+    mu, lam = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
+    Vp = (dx / 2) ** dim
+    s = dict(x=x, v=torch.tensor([0.0, -1.0, 0.0][:dim], dtype=torch.float64).expand(1, N, dim).contiguous(),
+             C=torch.zeros(1, N, dim, dim, dtype=torch.float64),
+             F=torch.eye(dim, dtype=torch.float64).expand(1, N, dim, dim).contiguous(),
+             mass=torch.full((1, N), Vp, dtype=torch.float64), volume=torch.full((1, N), Vp, dtype=torch.float64),
+             mu=torch.full((1, N), mu, dtype=torch.float64), lam=torch.full((1, N), lam, dtype=torch.float64),
+             actuation=None)
+    c = dict(dx=dx, dt=1e-4 * 64 / R / 2, grid_res=[R] * dim, gravity=[0.0, -9.8, 0.0][:dim], bound=3,
+             friction=0.0, material=0)
+    se, sc = dict(s), dict(s)
+    for _ in range(steps):
+        se.update(zip(STATE, fwd(emu, se, c)))
+        sc.update(zip(STATE, fwd(cpu, sc, c)))
+    # C stays 0 up to rounding in a uniformly moving cube: compare on the scale of |v| / dx.
+    compare(f"cube dim={dim} N={N} {steps} steps", [se[k] for k in STATE], [sc[k] for k in STATE], 1e-11,
+            floor=1.0)
+    cot = [torch.randn_like(s[k]) for k in STATE]
+    compare(f"cube dim={dim} backward", bwd(emu, cot, s, c, [True] * 8 + [False]),
+            bwd(cpu, cot, s, c, [True] * 8 + [False]), 1e-10, floor=100.0)  # d/d(mass, mu, lam): 0 + rounding here
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    build()
+    t = time.time()
+    check_errors()
+    check_edge_cases()
+    dims = (2, 3)
+    for dim in dims:
+        for material in MATERIALS:
+            for act in (False, True):
+                check_step(dim, material, torch.float64, act=act, steps=1 if args.quick else 3)
+        check_step(dim, "neo_hookean", torch.float32, act=True)
+        check_step(dim, "fixed_corotated", torch.float64, act=True, B=3, N=150, friction=0.5, lo=0.06, hi=0.86,
+                   bound=3)
+        check_step(dim, "linear", torch.float64, act=False, B=1, N=150, friction=float("inf"), lo=0.06, hi=0.86,
+                   bound=3)
+        check_step(dim, "neo_hookean", torch.float64, act=True, needs=[True, False, False, True, False, True, False,
+                                                                       True, True])
+        check_step(dim, "neo_hookean", torch.float64, act=True, needs=[False] * 4 + [True] * 5)
+        if not args.quick:
+            check_cube(dim, steps=5)
+    print(f"checks took {time.time() - t:.0f} s; launches: {torch.ops.torchmpm_emu.n_launches()}")
+    if failures:
+        print(f"{len(failures)} FAILURE(S)")
+        sys.exit(1)
+    print("all emulated CUDA checks passed")
+
+
+if __name__ == "__main__":
+    main()

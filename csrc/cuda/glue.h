@@ -1,0 +1,133 @@
+// The op functions of the CUDA backend, argument handling only: the same checks,
+// output allocation and needs_grad handling as mpm_step_forward_cpu /
+// mpm_step_backward_cpu (cpu/step_cpu.cpp), then Backend::forward<T, D> /
+// Backend::backward<T, D>. Templated on the backend so that the CPU emulation
+// of the CUDA kernels (.ci/cuda_emu) goes through exactly this code too.
+//
+// Backend provides: a Guard type constructible from a c10::Device,
+// check_device(x), and static templates forward<T, D>(p, args, ForwardIO, opts)
+// and backward<T, D>(p, args, BackwardIO, opts).
+#pragma once
+
+#include <ATen/Dispatch.h>
+#include <ATen/core/List.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/empty_like.h>
+#include <c10/util/Exception.h>
+
+#include <climits>
+#include <tuple>
+#include <vector>
+
+#include "../step_host.h"
+#include "io.h"
+
+namespace torchmpm {
+namespace gpu {
+
+inline StepArgs step_args(double dx, double dt, at::IntArrayRef grid_res, at::ArrayRef<double> gravity,
+                          int64_t bound, double friction, int64_t material) {
+  return StepArgs{dx, dt, grid_res.vec(), gravity.vec(), bound, friction, material};
+}
+
+template <typename T>
+ParticleIn<T> particle_in(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
+                          const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
+                          const at::Tensor& lam, const c10::optional<at::Tensor>& act) {
+  ParticleIn<T> in;
+  in.x = x.data_ptr<T>();
+  in.v = v.data_ptr<T>();
+  in.C = C.data_ptr<T>();
+  in.F = F.data_ptr<T>();
+  in.mass = mass.data_ptr<T>();
+  in.volume = volume.data_ptr<T>();
+  in.mu = mu.data_ptr<T>();
+  in.lam = lam.data_ptr<T>();
+  in.S = (act.has_value() && act->defined()) ? act->data_ptr<T>() : nullptr;
+  return in;
+}
+
+inline void check_sizes(int64_t B, int64_t N) {
+  TORCH_CHECK(B * N < INT_MAX, "torchmpm: the CUDA kernels take fewer than 2^31 particles in all, got B*N = ",
+              B * N);
+}
+
+template <typename Backend>
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> step_forward(
+    const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
+    const at::Tensor& volume, const at::Tensor& mu, const at::Tensor& lam,
+    const c10::optional<at::Tensor>& actuation, double dx, double dt, at::IntArrayRef grid_res,
+    at::ArrayRef<double> gravity, int64_t bound, double friction, int64_t material) {
+  const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
+  Backend::check_device(x);
+  typename Backend::Guard guard(x.device());
+  const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
+  auto xo = at::empty_like(x), vo = at::empty_like(v), Co = at::empty_like(C), Fo = at::empty_like(F);
+  if (x.size(1) == 0) return {xo, vo, Co, Fo};
+  check_sizes(x.size(0), x.size(1));
+  const bool has_act = actuation.has_value() && actuation->defined();
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_forward_cuda", [&] {
+    const auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act);
+    ForwardIO<scalar_t> io;
+    io.in = particle_in<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
+    io.out = StateOut<scalar_t>{xo.data_ptr<scalar_t>(), vo.data_ptr<scalar_t>(), Co.data_ptr<scalar_t>(),
+                                Fo.data_ptr<scalar_t>()};
+    if (D == 2)
+      Backend::template forward<scalar_t, 2>(p, a, io, x.options());
+    else
+      Backend::template forward<scalar_t, 3>(p, a, io, x.options());
+  });
+  return {xo, vo, Co, Fo};
+}
+
+template <typename Backend>
+std::vector<at::Tensor> step_backward(
+    const at::Tensor& grad_x, const at::Tensor& grad_v, const at::Tensor& grad_C, const at::Tensor& grad_F,
+    const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
+    const at::Tensor& volume, const at::Tensor& mu, const at::Tensor& lam,
+    const c10::optional<at::Tensor>& actuation, double dx, double dt, at::IntArrayRef grid_res,
+    at::ArrayRef<double> gravity, int64_t bound, double friction, int64_t material,
+    const c10::List<bool>& needs_grad) {
+  const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
+  Backend::check_device(x);
+  typename Backend::Guard guard(x.device());
+  const int64_t B = x.size(0), N = x.size(1);
+  check_tensor(grad_x, "grad_x", x, {B, N, D});
+  check_tensor(grad_v, "grad_v", x, {B, N, D});
+  check_tensor(grad_C, "grad_C", x, {B, N, D, D});
+  check_tensor(grad_F, "grad_F", x, {B, N, D, D});
+  TORCH_CHECK(needs_grad.size() == 9, "torchmpm: needs_grad must have 9 entries, got ", needs_grad.size());
+  const bool has_act = actuation.has_value() && actuation->defined();
+  const GradMask need{needs_grad[0], needs_grad[1], needs_grad[2], needs_grad[3], needs_grad[4],
+                      needs_grad[5], needs_grad[6], needs_grad[7], needs_grad[8] && has_act};
+  const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
+  auto make = [&](bool want, const at::Tensor& like) {
+    return want ? at::empty_like(like) : at::empty({0}, x.options());
+  };
+  at::Tensor gx = make(need.x, x), gv = make(need.v, v), gC = make(need.C, C), gF = make(need.F, F);
+  at::Tensor gm = make(need.mass, mass), gV = make(need.volume, volume), gmu = make(need.mu, mu),
+             glam = make(need.lam, lam);
+  at::Tensor gS = need.actuation ? at::empty_like(*actuation) : at::empty({0}, x.options());
+  std::vector<at::Tensor> out{gx, gv, gC, gF, gm, gV, gmu, glam, gS};
+  if (N == 0) return out;
+  check_sizes(B, N);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cuda", [&] {
+    const auto p = make_params<scalar_t>(a, D, B, N, has_act);
+    auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
+    BackwardIO<scalar_t> io;
+    io.in = particle_in<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
+    io.gout = Cotangents<scalar_t>{grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
+                                   grad_C.data_ptr<scalar_t>(), grad_F.data_ptr<scalar_t>()};
+    io.grads = GradsOut<scalar_t>{ptr(gx), ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS)};
+    io.need = need;
+    if (D == 2)
+      Backend::template backward<scalar_t, 2>(p, a, io, x.options());
+    else
+      Backend::template backward<scalar_t, 3>(p, a, io, x.options());
+  });
+  return out;
+}
+
+}  // namespace gpu
+}  // namespace torchmpm

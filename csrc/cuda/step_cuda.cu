@@ -1,0 +1,69 @@
+// CUDA kernels of torchmpm::mpm_step_forward / mpm_step_backward (schemas in
+// ops.cpp), registered for the CUDA dispatch key. This file is the op glue only
+// (argument checks, outputs, device guard, dtype/dim dispatch: glue.h); the
+// kernels are in kernels.cuh, their sequence in pipeline.cuh, compiled per dtype
+// in step_cuda_float.cu / step_cuda_double.cu.
+//
+// Per step: bin particles by tile (counting sort: histogram with warp-aggregated
+// atomics, cub exclusive scan, scatter), one device->host copy of the
+// out-of-grid count (the only sync; skipped during CUDA-graph capture or with
+// TORCHMPM_CUDA_SKIP_GRID_CHECK=1), then P2G into shared-memory tile halos
+// flushed with global atomics, and G2P from the halos. Everything runs on the
+// current stream, scratch comes from the caching allocator.
+#include <c10/cuda/CUDAGuard.h>
+#include <torch/library.h>
+
+#include "glue.h"
+#include "step_cuda.h"
+
+namespace torchmpm {
+namespace gpu {
+namespace {
+
+struct CudaBackend {
+  using Guard = c10::cuda::CUDAGuard;
+
+  static void check_device(const at::Tensor& x) {
+    TORCH_CHECK(x.is_cuda(), "torchmpm: the CUDA kernels got tensors on ", x.device());
+  }
+
+  template <typename T, int D>
+  static void forward(const StepParams<T>& p, const StepArgs& a, const ForwardIO<T>& io,
+                      const at::TensorOptions& opts) {
+    cuda_forward<T, D>(p, a, io, opts);
+  }
+
+  template <typename T, int D>
+  static void backward(const StepParams<T>& p, const StepArgs& a, const BackwardIO<T>& io,
+                       const at::TensorOptions& opts) {
+    cuda_backward<T, D>(p, a, io, opts);
+  }
+};
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> mpm_step_forward_cuda(
+    const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
+    const at::Tensor& volume, const at::Tensor& mu, const at::Tensor& lam,
+    const c10::optional<at::Tensor>& actuation, double dx, double dt, at::IntArrayRef grid_res,
+    at::ArrayRef<double> gravity, int64_t bound, double friction, int64_t material) {
+  return step_forward<CudaBackend>(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound,
+                                   friction, material);
+}
+
+std::vector<at::Tensor> mpm_step_backward_cuda(
+    const at::Tensor& grad_x, const at::Tensor& grad_v, const at::Tensor& grad_C, const at::Tensor& grad_F,
+    const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
+    const at::Tensor& volume, const at::Tensor& mu, const at::Tensor& lam,
+    const c10::optional<at::Tensor>& actuation, double dx, double dt, at::IntArrayRef grid_res,
+    at::ArrayRef<double> gravity, int64_t bound, double friction, int64_t material, const c10::List<bool>& needs_grad) {
+  return step_backward<CudaBackend>(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx,
+                                    dt, grid_res, gravity, bound, friction, material, needs_grad);
+}
+
+}  // namespace
+}  // namespace gpu
+}  // namespace torchmpm
+
+TORCH_LIBRARY_IMPL(torchmpm, CUDA, m) {
+  m.impl("mpm_step_forward", &torchmpm::gpu::mpm_step_forward_cuda);
+  m.impl("mpm_step_backward", &torchmpm::gpu::mpm_step_backward_cuda);
+}
