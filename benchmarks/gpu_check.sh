@@ -60,12 +60,11 @@ export TORCH_CUDA_ARCH_LIST
 export MAX_JOBS=${MAX_JOBS:-$(nproc)}
 export TORCHMPM_WITH_CUDA=1
 
-# pip first (what users run); offline it may still fail on metadata, so fall
-# back to an in-place build, which is all the tests and the benchmark need.
+# In place (what the tests and the benchmark import from the repository root):
+# needs no network and no package metadata, unlike pip install -e.
 cat >"$OUT_DIR/build.sh" <<EOF
 set -euo pipefail
-"$PY" -m pip install --no-build-isolation --no-deps -e . \\
-  || { echo "pip install failed; building in place instead"; "$PY" setup.py build_ext --inplace; }
+"$PY" setup.py -q build_ext --inplace
 "$PY" -c "import torchmpm; assert torchmpm.built_with_cuda(), 'built without CUDA'; print('torchmpm loaded, CUDA kernels: yes')"
 EOF
 echo "TORCH_CUDA_ARCH_LIST=$TORCH_CUDA_ARCH_LIST MAX_JOBS=$MAX_JOBS TORCHMPM_WITH_CUDA=1"

@@ -251,8 +251,12 @@ __global__ void __launch_bounds__(kTileThreads)
       }
       int lbase[D];  // base relative to the tile's origin: in [0, kCells)
       for (int d = 0; d < D; ++d) lbase[d] = s.base[d] - origin[d];
-      for_each_offset<D>([&](const int* o) {
-        int node[D];
+      // Fully unrolled (offset_of then folds to constants, the weights stay in
+      // registers); nvcc leaves the outer loop of for_each_offset rolled in 3D.
+#pragma unroll
+      for (int k = 0; k < StencilSize<D>::value; ++k) {
+        int o[D], node[D];
+        offset_of<D>(k, o);
         for (int d = 0; d < D; ++d) node[d] = lbase[d] + o[d];
         T* cell = tile_grid + node_index<D>(node, halo_res) * K;
         const T nw = stencil_weight(s, o);
@@ -264,7 +268,7 @@ __global__ void __launch_bounds__(kTileThreads)
           const Vec<T, D> gvs = affine_contribution<T, D>(nw, ga, gM, dpos);
           for (int d = 0; d < D; ++d) atomicAdd(cell + 1 + D + d, gvs[d]);
         }
-      });
+      }
     }
     __syncthreads();
 
