@@ -1,0 +1,84 @@
+"""Import a multi-part mesh as a 3D soft robot (its leg parts as actuators) and teach it to move forward.
+
+``examples/assets/make_quadruped.py`` writes a GLB of five named boxes: a body
+and four legs ``leg_front_left`` ... ``leg_back_right`` (by default into the
+output folder; ``--mesh`` takes any mesh file instead). ``Robot.from_mesh``
+fills it with lattice particles and, with ``groups=re.compile("^leg_")``,
+turns every part whose name starts with ``leg_`` into an actuator group with a
+vertical fibre (``fiber=(0, 1, 0)``); the body stays passive.
+
+Scene: grid 32^3 (dx 1/32), 2 particles per cell per axis (about 1,600
+particles), dt 2e-3, 256 steps; Neo-Hookean with E = 100, nu = 0.25 (mu =
+lambda = 40: four times DiffTaichi's walkers, so the long body does not sag
+onto the floor) and density 1; gravity 10; walls with friction 1.5; actuation
+strength 20. An open-loop 4-sine controller (omega 20)
+is trained with Adam to maximise the mean x of the particles after the last
+step.
+
+Run: ``python examples/mesh_robot.py --out out/mesh_robot``; quick look: ``--iters 1 --steps 20``.
+"""
+import math
+import os
+import re
+import sys
+
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "assets"))
+from _common import Run, frames_3d, parser, pick_steps  # noqa: E402
+import make_quadruped  # noqa: E402
+
+from torchmpm.controllers import SinusoidController  # noqa: E402
+from torchmpm.render import Camera  # noqa: E402
+from torchmpm.robot import Robot  # noqa: E402
+from torchmpm.simulator import Simulator  # noqa: E402
+
+
+def main() -> None:
+    p = parser(__doc__, iters=30, steps=256, lr=0.1)
+    p.add_argument("--mesh", default=None, help="mesh file to import (default: write the quadruped GLB into --out)")
+    p.add_argument("--grid", type=int, default=32, help="grid nodes per axis (default 32)")
+    args = p.parse_args()
+    run = Run(args, "mesh_robot")
+    mesh = args.mesh or make_quadruped.write(os.path.join(run.out, "quadruped.glb"))
+    dx = 1.0 / args.grid
+    robot = Robot.from_mesh(mesh, dx, groups=re.compile(r"^leg_"), fiber=(0.0, 1.0, 0.0), E=100.0, nu=0.25,
+                            density=1.0, lower=(0.1, 3.2 * dx, 0.5 - 0.08))
+    run.print(f"{mesh}: {robot.n_particles} particles, groups {robot.group_counts()}")
+    sim = Simulator.from_robot(robot, dx=dx, dt=2e-3, grid_res=args.grid, gravity=-10.0, bound=3, friction=1.5,
+                               strength=20.0, dtype=torch.float32, device=run.device)
+    ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
+                              generator=torch.Generator().manual_seed(args.seed)).to(run.device)
+    opt = torch.optim.Adam(ctrl.parameters(), lr=args.lr)
+
+    def loss_of(state):
+        return -state.x[0, :, 0].mean()
+
+    for it in run.iterations():
+        opt.zero_grad()
+        loss = loss_of(sim.rollout(None, args.steps, ctrl).state)
+        loss.backward()
+        opt.step()
+        run.log(it, loss)
+
+    keep = set(pick_steps(args.steps, min(args.frames, 80)))
+    xs = []
+    with torch.no_grad():
+        res = sim.rollout(None, args.steps, ctrl, record=("activation",),
+                          callback=lambda t, s: xs.append(s.x[0].clone()) if t in keep else None)
+    final = float(loss_of(res.state))
+    acts = sim.particle_activation(res.activations[sorted(keep), 0])
+    cam = Camera(eye=(0.45, 0.6, 1.5), target=(0.45, 0.12, 0.5), fov=32.0)
+    frames = frames_3d(torch.stack(xs), groups=sim.group.cpu(), activations=acts, camera=cam,
+                       radius=0.6 * dx / 2, floor=3 * dx)
+    metrics = {"particles": sim.n_particles, "actuator groups": [g.name for g in robot.groups],
+               "loss at iteration 0": run.losses[0] if run.losses else math.nan,
+               "mean x travelled": -final - float(sim.positions[:, 0].mean()),
+               "s/iteration (wall)": run.seconds_per_iteration().get("wall_mean", math.nan)}
+    run.finish(final, frames, metrics)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""Train DiffTaichi's diffmpm 2D walker to walk right (the main demo).
+
+The scene is DiffTaichi's ``diffmpm.py``: grid 128^2, dx = 1/128, dt = 1e-3,
+1,024 steps; the walker2d() robot (a passive body on four actuated legs,
+2,976 particles); fixed corotated with mu = lambda = 10, particle volume 1 and
+mass 1; gravity 3.8 downwards; sticky walls 3 cells thick; an open-loop
+controller a_i(t) = tanh(sum_j W_ij sin(20 t dt + 2 pi j / 4) + b_i) with
+W ~ 0.01 N(0, 1), b = 0; loss = minus the mean x of all particles after the
+last step; plain SGD, learning rate 0.1.
+
+Actuation convention. DiffTaichi adds ``F A F^T`` with ``A = [[0, 0], [0, 1]] * act``
+and ``act = actuation[t, i] * 4`` to the Kirchhoff stress (``cauchy`` in its
+code, ``cauchy = P F^T`` of the material plus the actuation). torchmpm adds
+``F S`` to the first Piola-Kirchhoff stress with ``S = strength * a * d d^T``
+(PHYSICS.md), i.e. ``F S F^T`` to the Kirchhoff stress. With the legs' fibre
+d = e_y and strength 4, ``S = A`` exactly: torchmpm's activation ``a`` is
+DiffTaichi's ``actuation[t, i]``, same sign (a > 0: tensile fibre stress, the
+leg contracts along y; a < 0: it extends). The rest of the step (the
+-4 dt V inv_dx^2 stress term in the affine momentum, APIC, sticky walls) is
+the same, so iteration 0 reproduces DiffTaichi's loss of about -0.25.
+
+Run: ``python examples/walker2d.py --out out/walker2d`` (100 iterations);
+quick look: ``--iters 2 --steps 200``.
+"""
+import math
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import Run, frames_2d, parser, pick_steps  # noqa: E402
+
+from torchmpm.controllers import SinusoidController  # noqa: E402
+from torchmpm.robot import walker2d  # noqa: E402
+from torchmpm.simulator import Simulator  # noqa: E402
+
+DX = 1 / 128
+
+
+def build(device, dtype=torch.float32) -> Simulator:
+    return Simulator.from_robot(walker2d(dx=DX), dx=DX, dt=1e-3, grid_res=128, gravity=-3.8, bound=3,
+                                friction=float("inf"), material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
+                                volume=1.0, strength=4.0, dtype=dtype, device=device)
+
+
+def main() -> None:
+    p = parser(__doc__, iters=100, steps=1024, lr=0.1)
+    p.add_argument("--checkpoint-every", type=int, default=None,
+                   help="gradient checkpointing segment length (default: keep every step)")
+    args = p.parse_args()
+    run = Run(args, "walker2d")
+    sim = build(run.device)
+    ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
+                              generator=torch.Generator().manual_seed(args.seed)).to(run.device)
+    opt = torch.optim.SGD(ctrl.parameters(), lr=args.lr)
+
+    def loss_of(state):
+        return -state.x[0, :, 0].mean()
+
+    for it in run.iterations():
+        opt.zero_grad()
+        loss = loss_of(sim.rollout(None, args.steps, ctrl, checkpoint_every=args.checkpoint_every).state)
+        loss.backward()
+        opt.step()
+        run.log(it, loss)
+
+    # The trained controller's rollout: final loss, and the frames of the video.
+    keep = set(pick_steps(args.steps, args.frames))
+    xs = []
+    with torch.no_grad():
+        res = sim.rollout(None, args.steps, ctrl, record=("activation",),
+                          callback=lambda t, s: xs.append(s.x[0].clone()) if t in keep else None)
+    final = float(loss_of(res.state))
+    acts = sim.particle_activation(res.activations[sorted(keep), 0])
+    frames = frames_2d(torch.stack(xs), groups=sim.group.cpu(), activations=acts, domain=((0.0, 1.0), (0.0, 0.32)),
+                       floor=3 * DX, resolution=(206, 640), radius=1.6)
+    spi = run.seconds_per_iteration()
+    metrics = {"loss at iteration 0": run.losses[0] if run.losses else math.nan,
+               "loss at the last iteration": run.losses[-1] if run.losses else math.nan,
+               "mean x travelled": -final - float(sim.positions[:, 0].mean()),
+               "s/iteration (wall)": spi.get("wall_mean", math.nan)}
+    run.finish(final, frames, metrics)
+
+
+if __name__ == "__main__":
+    main()
