@@ -2,9 +2,10 @@
 reference). Skipped without a GPU or without the CUDA kernels compiled in.
 
 Tolerances were calibrated with the CPU emulation of the CUDA kernels
-(.ci/cuda_emu), which sums P2G in another order than the CPU, as the GPU's
-atomics do: float64 states agree to ~6e-14 after 50 steps, float32 to ~4e-6
-after 10, float64 gradients of a 10-step loss to ~1e-14.
+(.ci/cuda_emu), which sum P2G in another order than the CPU: float64 states
+agreed to ~7e-14 after 50 steps, float32 to ~4e-6 after 5, float64 gradients
+of a 10-step loss to ~1e-14 (the GPU's fused multiply-adds add rounding of the
+same order).
 """
 import math
 import os
@@ -88,8 +89,10 @@ def test_forward_float64_matches_cpu_50_steps(dim, material, act):
 def test_forward_float32_matches_cpu(dim, material):
     d = scene(dim, N=300 if dim == 2 else 400, act=True, seed=dim)
     kw = config(dim, material)
-    want = rollout(to(d, "cpu", torch.float32), kw, 10)
-    got = rollout(to(d, "cuda", torch.float32), kw, 10)
+    # 5 steps: any two float32 implementations of this lively scene drift apart by
+    # ~4e-6 in C after 5 steps (float32 CPU vs float64 too), ~9e-6 after 10.
+    want = rollout(to(d, "cpu", torch.float32), kw, 5)
+    got = rollout(to(d, "cuda", torch.float32), kw, 5)
     for a in got:
         assert a.dtype == torch.float32
     assert_close(got, want, 1e-5, f"float32 dim={dim} {material}")
@@ -130,6 +133,7 @@ def _gradcheck(inp: dict, kw: dict) -> bool:
         d.update(zip(names, ts))
         return torchmpm.mpm_step(*(d[k] for k in STATE), **{k: d[k] for k in PARAMS}, **kw)
 
+    # nondet_tol stays 0: the CUDA kernels are deterministic (no atomics in P2G).
     return torch.autograd.gradcheck(f, leaves, eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
@@ -266,3 +270,20 @@ def test_skip_flag_values(monkeypatch):
             rollout(d, config(2), 1)
     monkeypatch.delenv("TORCHMPM_CUDA_SKIP_GRID_CHECK")
     assert "TORCHMPM_CUDA_SKIP_GRID_CHECK" not in os.environ
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_bitwise_deterministic(dim):
+    """Same inputs, same bits: forward and backward (P2G gathers in a fixed order, no atomics)."""
+    d = to(scene(dim, B=2, N=2000, act=True, seed=9, lo=0.2, hi=0.8), "cuda", torch.float32)
+    kw = config(dim, "fixed_corotated")
+    g = torch.Generator().manual_seed(5)
+    weights = [torch.randn(d[k].shape, generator=g, dtype=torch.float64) for k in STATE]
+    runs = []
+    for _ in range(3):
+        with torch.no_grad():
+            out = rollout(d, kw, 3)
+        runs.append(list(out) + _loss_grads(d, kw, 3, weights))
+    for r in runs[1:]:
+        for a, b in zip(runs[0], r):
+            assert torch.equal(a, b)

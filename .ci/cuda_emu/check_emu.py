@@ -179,11 +179,25 @@ def check_edge_cases():
             s = inputs(dim, 1, 60, torch.float64, act=False, lo=lo, hi=hi)
             c = cfg(dim, grid=grid)
             compare(f"grid={grid} lo={lo} forward", fwd(emu, s, c), fwd(cpu, s, c), 1e-11)
-    # Runs of the same input agree to rounding (catches races).
-    s = inputs(3, 2, 400, torch.float64, act=True, seed=5)
-    c = cfg(3, material="fixed_corotated")
-    a, b = fwd(emu, s, c), fwd(emu, s, c)
-    compare("repeat", a, b, 1e-13)
+    # Bitwise deterministic: across runs, and whatever the number of tile blocks
+    # (the skip-check path strides blocks over the tiles; catches races too).
+    for dim in (2, 3):
+        s = inputs(dim, 2, 400, torch.float64, act=True, seed=5)
+        c = cfg(dim, material="fixed_corotated")
+        cot = [torch.randn_like(s[k]) for k in STATE]
+        runs = []
+        for blocks in (None, "1", "2", "7"):
+            if blocks is not None:
+                os.environ["TORCHMPM_CUDA_SKIP_GRID_CHECK"] = "1"
+                os.environ["TORCHMPM_EMU_TILE_BLOCKS"] = blocks
+            try:
+                runs.append(list(fwd(emu, s, c)) + list(bwd(emu, cot, s, c, [True] * 9)))
+            finally:
+                os.environ.pop("TORCHMPM_CUDA_SKIP_GRID_CHECK", None)
+                os.environ.pop("TORCHMPM_EMU_TILE_BLOCKS", None)
+        runs.append(list(fwd(emu, s, c)) + list(bwd(emu, cot, s, c, [True] * 9)))
+        for r in runs[1:]:
+            expect(all(torch.equal(a, b) for a, b in zip(runs[0], r)), f"dim={dim}: not bitwise deterministic")
 
 
 def check_cube(dim, steps):

@@ -6,7 +6,9 @@
 
 #include <cstdlib>
 #include <cstring>
+#include <algorithm>
 #include <numeric>
+#include <vector>
 
 #include "cuda/glue.h"
 #include "cuda/pipeline.cuh"
@@ -23,6 +25,18 @@ struct EmuDev {
   }
   void exclusive_scan(const int* in, int* out, int n, const at::TensorOptions&) {
     std::exclusive_scan(in, in + n, out, 0);
+  }
+  void sort_pairs(const unsigned* keys_in, unsigned* keys_out, const int* vals_in, int* vals_out, int n, int end_bit,
+                  const at::TensorOptions&) {
+    const unsigned mask = end_bit >= 32 ? ~0u : ((1u << end_bit) - 1u);
+    std::vector<int> perm(n);
+    std::iota(perm.begin(), perm.end(), 0);
+    std::stable_sort(perm.begin(), perm.end(),
+                     [&](int a, int b) { return (keys_in[a] & mask) < (keys_in[b] & mask); });
+    for (int i = 0; i < n; ++i) {
+      keys_out[i] = keys_in[perm[i]];
+      vals_out[i] = vals_in[perm[i]];
+    }
   }
   bool grid_check_enabled() {
     const char* e = std::getenv("TORCHMPM_CUDA_SKIP_GRID_CHECK");

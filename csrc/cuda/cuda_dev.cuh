@@ -9,6 +9,7 @@
 #include <c10/cuda/CUDAStream.h>
 #include <cuda_runtime.h>
 
+#include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_scan.cuh>
 
 #include <cstdlib>
@@ -58,6 +59,17 @@ struct CudaDev {
     C10_CUDA_CHECK(cub::DeviceScan::ExclusiveSum(tmp.data_ptr(), bytes, in, out, n, stream));
   }
 
+  // Stable (cub's LSD radix sort), on the low end_bit bits only.
+  void sort_pairs(const unsigned* keys_in, unsigned* keys_out, const int* vals_in, int* vals_out, int n, int end_bit,
+                  const at::TensorOptions& opts) {
+    size_t bytes = 0;
+    C10_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(nullptr, bytes, keys_in, keys_out, vals_in, vals_out, n, 0,
+                                                   end_bit, stream));
+    at::Tensor tmp = at::empty({static_cast<int64_t>(bytes) + 1}, opts.dtype(at::kByte));
+    C10_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(tmp.data_ptr(), bytes, keys_in, keys_out, vals_in, vals_out, n, 0,
+                                                   end_bit, stream));
+  }
+
   // Off while the stream is being captured into a CUDA graph (a device->host
   // copy and a stream sync are illegal there) and with the env override.
   bool grid_check_enabled() {
@@ -72,7 +84,8 @@ struct CudaDev {
     C10_CUDA_CHECK(cudaStreamSynchronize(stream));
   }
 
-  // Enough 64-thread blocks to fill every SM (at most 32 resident each); the
+  // When the occupied-tile count is not known on the host (check skipped):
+  // enough 64-thread blocks to fill every SM (at most 32 resident each); the
   // tile kernels stride through the occupied tiles.
   unsigned max_tile_blocks() { return static_cast<unsigned>(multiprocessors(device)) * 32u; }
 };

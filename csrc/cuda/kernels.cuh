@@ -1,42 +1,43 @@
 // CUDA kernels of one MLS-MPM step (shared/PHYSICS.md), forward and backward.
 //
 // Every formula a particle or a node computes comes from the shared headers
-// (csrc/include/torchmpm: make_stencil, total_pk1, affine_momentum,
-// affine_contribution, node_velocity, apply_boundary(_vjp), g2p,
-// g2p_output_cotangents, particle_backward); this file only decides where data
-// lives and which thread does what.
+// (csrc/include/torchmpm: make_stencil, stencil_weight, stencil_dpos,
+// total_pk1, affine_momentum, affine_contribution, node_velocity,
+// apply_boundary(_vjp), g2p, g2p_output_cotangents, particle_backward); this
+// file only decides where data lives and which thread does what.
 //
-// Layout of the work: the grid is cut into tiles of kCells^dim cells (a cell is
-// named by its lowest stencil node, "base"). Particles are binned by the tile of
-// their base cell with a counting sort (bin_* kernels). A block takes one
-// occupied tile at a time; all stencil nodes of its particles lie in the tile's
-// halo of (kCells + 2)^dim nodes, which the block keeps in shared memory:
+// Layout of the work. The grid's cells (a cell is named by its lowest stencil
+// node, "base") are cut into tiles of kCells^dim cells. All stencil nodes of a
+// tile's particles lie in the tile's halo of (kCells + 2)^dim nodes. Particles
+// are sorted by tile (a stable radix sort, so by index within a tile). A block
+// takes one occupied tile at a time:
 //
-//   P2G  scatter: each thread adds its particles' N (m, m v + G dpos) to the
-//        shared halo with shared-memory atomics, then the block adds the halo to
-//        the global grid with one global atomic per non-zero node value.
-//   G2P  the block loads its halo from the global grid, applies the grid update
-//        and the boundary there (node_velocity, apply_boundary: a node shared by
-//        several tiles is updated by each, which is cheaper than another pass
-//        over the grid), and every particle gathers from shared memory.
+//   P2G  gather, per tile: the block stages a chunk of its particles in shared
+//        memory (stencil, m, m v, G: the stress is computed once per particle),
+//        then each thread, owning one halo node, sums N (m, m v + G dpos) over
+//        the staged particles in index order. The halo sums go to a per-tile
+//        buffer (no atomics, no dense grid to clear).
+//   G2P  the block rebuilds its halo's node values by adding the buffers of the
+//        (at most 2^dim) occupied tiles whose halos hold each node, in a fixed
+//        tile order, applies the grid update and the boundary there
+//        (node_velocity, apply_boundary), and every particle gathers from
+//        shared memory (g2p). The backward does the same with the grid VJP and
+//        particle_backward.
 //
-// Why scatter-to-shared rather than the CPU's gather (one thread per node
-// summing the particles of its 3^dim cells): on a GPU the gather re-reads each
-// particle's record from L1/L2 once per stencil node (27x in 3D), and its
-// per-node loops over variable-length cell lists diverge within a warp. The
-// shared-memory scatter reads each particle once, computes its stress once,
-// keeps the 27 x (dim+1) accumulations on-chip, and leaves only ~dim+1 global
-// atomics per particle (halo flush: 64 nodes per 64 particles in 3D) instead of
-// 27 x (dim+1) for a plain global-atomic scatter, whose L2 atomic throughput is
-// the bottleneck of naive GPU MPM (Gao et al. 2018, Hu et al. 2019's Taichi
-// block-local storage, Wang et al. 2020 use the same structure). Small tiles
-// (2^3 cells in 3D, 4^2 in 2D; ~64 particles at 8 resp. 4 per cell) give enough
-// blocks to fill an H100 already at 64k particles; larger tiles cut the halo
-// overhead but leave most SMs idle on mid-size scenes.
-//
-// Cost: float atomics make sums order-dependent, so results are reproducible to
-// rounding only (the CPU backend is bitwise deterministic); tests compare CUDA
-// against the CPU with a relative tolerance.
+// Why this form: it is deterministic (bitwise identical results run to run, as
+// the CPU backend; torch.autograd.gradcheck's reentrancy check needs that) and
+// it has no atomics in the hot loop. The alternative, scattering with shared-
+// memory atomics and flushing halos with global atomics (Gao et al. 2018; Hu et
+// al. 2019's block-local storage), does 27 x (dim+1) atomic adds per particle
+// whose order, and so rounding, changes run to run; shared-memory float atomic
+// adds with the 2-8 way address conflicts of particles sharing a cell serialise.
+// The gather pays instead for lanes that skip particles whose stencil misses
+// their node (64 node threads x particles, 27/64 useful in 3D), in registers and
+// shared memory. The one-thread-per-node gather over global cell lists (the CPU
+// form) would re-read every particle record from L2 once per stencil node and
+// diverge on the varying cell lengths. Small tiles (2^3 cells in 3D, 4^2 in 2D:
+// ~64 particles at 8 resp. 4 per cell) give enough blocks to fill an H100
+// already at 64k particles.
 #pragma once
 
 #include <cstdint>
@@ -51,14 +52,15 @@
 namespace torchmpm {
 namespace gpu {
 
-constexpr int kBinThreads = 256;   // threads of the per-particle binning kernels
-constexpr int kTileThreads = 64;   // threads of a tile block (about one per particle)
+constexpr int kBinThreads = 256;  // threads of the per-particle / per-tile binning kernels
+constexpr int kTileThreads = 64;  // threads of a tile block: a chunk of particles, one halo node each
 
 template <int D>
 struct TileShape {
   static constexpr int kCells = D == 2 ? 4 : 2;  // cells per tile and axis
   static constexpr int kHalo = kCells + 2;       // stencil nodes per tile and axis
-  static constexpr int kHaloNodes = D == 2 ? kHalo * kHalo : kHalo * kHalo * kHalo;
+  static constexpr int kHaloNodes = D == 2 ? kHalo * kHalo : kHalo * kHalo * kHalo;  // 36 / 64
+  static_assert(kHaloNodes <= kTileThreads, "one thread per halo node");
 };
 
 // The tiling of one batch element's cells (bases 0 .. R-3 on each axis).
@@ -68,26 +70,34 @@ struct Tiling {
   int total;      // batch * per_batch
 };
 
+// Scratch of the binning (see pipeline.cuh). flags: [0] number of particles
+// whose stencil leaves the grid (or whose position is not finite), [1] the
+// smallest such flat index (what the CPU reports), [2] number of occupied tiles.
+struct BinView {
+  const int* tile_start;         // [n_tiles + 1]
+  const int* active;             // [n_tiles] occupied tiles; slot s holds tile active[s]
+  const int* tile_slot;          // [n_tiles] slot of each tile, -1 when empty
+  const int* order;              // [B*N] sorted position -> flat particle index
+  const unsigned long long* flags;
+};
+
 // Lowest node (= lowest cell) of tile `local` of a batch element, axis 0 slowest.
 template <int D>
-TMPM_HD void tile_origin(const Tiling& tl, int local, int* origin) {
+TMPM_HD void tile_coords(const Tiling& tl, int local, int* tc) {
   for (int d = D - 1; d >= 0; --d) {
-    origin[d] = (local % tl.n[d]) * TileShape<D>::kCells;
+    tc[d] = local % tl.n[d];
     local /= tl.n[d];
   }
 }
 
-// Node q of a tile's halo (axis 0 slowest, the order of node_index with
-// res = kHalo); false when it lies outside the grid (no particle reaches it).
+// Local coordinates of halo node q (axis 0 slowest, the order of node_index
+// with res = kHalo).
 template <int D>
-TMPM_HD bool halo_node(int q, const int* origin, const int* res, int* node) {
-  bool inside = true;
+TMPM_HD void halo_coords(int q, int* ql) {
   for (int d = D - 1; d >= 0; --d) {
-    node[d] = origin[d] + q % TileShape<D>::kHalo;
+    ql[d] = q % TileShape<D>::kHalo;
     q /= TileShape<D>::kHalo;
-    inside = inside && node[d] < res[d];
   }
-  return inside;
 }
 
 // Backward of the grid update v_pre = p/m + dt g at a node with m > 0: given
@@ -104,30 +114,28 @@ TMPM_HD void grid_update_vjp(T m, const Vec<T, D>& vhat, const Vec<T, D>& g_vpre
 }
 
 // ---------------------------------------------------------------------------
-// Binning: a counting sort of the particles by tile.
-//
-// flags[0]: number of particles whose stencil leaves the grid (or whose position
-// is not finite), flags[1]: the smallest such flat index (as the CPU reports).
+// Binning: tile keys, a histogram, the occupied-tile list; the stable sort and
+// the scan of the histogram are cub calls between these kernels.
 
-static __global__ void bin_init_kernel(int n_tiles, int* count, int* n_active, unsigned long long* flags) {
+static __global__ void bin_init_kernel(int n_tiles, int* count, unsigned long long* flags) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i <= n_tiles) count[i] = 0;  // count[n_tiles] stays 0: the scan's total
   if (i == 0) {
-    *n_active = 0;
     flags[0] = 0ull;
     flags[1] = ~0ull;
+    flags[2] = 0ull;
   }
 }
 
-// key[i]: tile of particle i (batch offset included), -1 when out of the grid;
-// rank[i]: its slot among the tile's particles; count[tile] += 1.
+// key[i]: tile of particle i (batch offset included), n_tiles when its stencil
+// leaves the grid (sorted last, never processed); idx[i] = i; count[tile] += 1.
 template <typename T, int D>
 __global__ void __launch_bounds__(kBinThreads)
     bin_kernel(const StepParams<T> p, const Tiling tl, const T* __restrict__ x, int* __restrict__ count,
-               int* __restrict__ key, int* __restrict__ rank, unsigned long long* __restrict__ flags) {
+               unsigned* __restrict__ key, int* __restrict__ idx, unsigned long long* __restrict__ flags) {
   const int64_t n = p.batch * p.n_particles;
   const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
-  int k = -1;
+  int k = -1;  // tile to count, -1: none
   if (i < n) {
     Stencil<T, D> s;
     if (make_stencil<T, D>(x + i * D, p.inv_dx, p.res, s)) {
@@ -138,151 +146,153 @@ __global__ void __launch_bounds__(kBinThreads)
       atomicAdd(&flags[0], 1ull);
       atomicMin(&flags[1], static_cast<unsigned long long>(i));
     }
+    key[i] = k >= 0 ? static_cast<unsigned>(k) : static_cast<unsigned>(tl.total);
+    idx[i] = static_cast<int>(i);
   }
-  int r = 0;
 #if defined(__CUDA_ARCH__)
-  // Warp-aggregated increment: particles arrive roughly in spatial order, so a
-  // warp's lanes mostly share a few tiles; one atomic per distinct tile instead
-  // of one per lane. Every lane of every warp gets here (no early exit above),
-  // as the full-mask intrinsics require; the launch uses whole warps.
+  // Warp-aggregated increment: particles usually arrive in spatial order, so a
+  // warp's lanes share a few tiles; one atomic per distinct tile. Every lane of
+  // every warp gets here (no early exit above; the launch uses whole warps), as
+  // the full-mask intrinsics require. Counts are order-independent.
   const unsigned peers = __match_any_sync(0xffffffffu, k);
-  const int lane = threadIdx.x & 31;
-  const int leader = __ffs(peers) - 1;
-  int first = 0;
-  if (lane == leader && k >= 0) first = atomicAdd(&count[k], __popc(peers));
-  first = __shfl_sync(0xffffffffu, first, leader);
-  r = first + __popc(peers & ((1u << lane) - 1u));
+  if (k >= 0 && (threadIdx.x & 31) == __ffs(peers) - 1) atomicAdd(&count[k], __popc(peers));
 #else
-  if (k >= 0) r = atomicAdd(&count[k], 1);
+  if (k >= 0) atomicAdd(&count[k], 1);
 #endif
-  if (i < n) {
-    key[i] = k;
-    rank[i] = r;
-  }
 }
 
-// order[tile_start[key] + rank] = i, and the list of occupied tiles.
-static __global__ void bin_scatter_kernel(int64_t n, int n_tiles, const int* __restrict__ key,
-                                          const int* __restrict__ rank, const int* __restrict__ tile_start,
-                                          int* __restrict__ order, int* __restrict__ active,
-                                          int* __restrict__ n_active) {
-  const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i < n) {
-    const int k = key[i];
-    if (k >= 0) order[tile_start[k] + rank[i]] = static_cast<int>(i);
+// The occupied tiles, in no particular order (the slot only names a halo
+// buffer; every sum over tiles runs in tile order).
+static __global__ void bin_tiles_kernel(int n_tiles, const int* __restrict__ count, int* __restrict__ active,
+                                        int* __restrict__ tile_slot, unsigned long long* __restrict__ flags) {
+  const int t = blockIdx.x * blockDim.x + threadIdx.x;
+  if (t >= n_tiles) return;
+  int slot = -1;
+  if (count[t] > 0) {
+    slot = static_cast<int>(atomicAdd(&flags[2], 1ull));
+    active[slot] = t;
   }
-  if (i < n_tiles && tile_start[i + 1] > tile_start[i]) active[atomicAdd(n_active, 1)] = static_cast<int>(i);
+  tile_slot[t] = slot;
 }
 
-// The tile kernels below loop over the occupied tiles (active[0 .. *n_active)),
-// a fixed number of blocks striding through the list: the count is only known
-// on the device, and launching one block per tile of the whole grid would
-// spend most of the time on blocks of empty tiles.
+// The tile kernels loop over the occupied tiles, blocks striding through the
+// list (one tile per block when the host knows the count).
 
-// Zeroes the halo nodes of the occupied tiles: the only grid nodes P2G adds to
-// and G2P reads, so the rest of the grid buffer is never touched.
-template <typename T, int D>
-__global__ void __launch_bounds__(kTileThreads)
-    zero_tiles_kernel(const StepParams<T> p, const Tiling tl, const int* __restrict__ active,
-                      const int* __restrict__ n_active, int K, T* __restrict__ grid) {
-  using TS = TileShape<D>;
-  const int na = *n_active;
-  for (int w = blockIdx.x; w < na; w += gridDim.x) {
-    const int tile = active[w];
-    const int64_t b = tile / tl.per_batch;
-    int origin[D];
-    tile_origin<D>(tl, tile % tl.per_batch, origin);
-    for (int q = threadIdx.x; q < TS::kHaloNodes; q += blockDim.x) {
-      int node[D];
-      if (!halo_node<D>(q, origin, p.res, node)) continue;
-      T* g = grid + (b * p.n_nodes + node_index<D>(node, p.res)) * K;
-      for (int c = 0; c < K; ++c) g[c] = T(0);
-    }
-  }
-}
+// P2G (PHYSICS.md steps 1-4) of every occupied tile into its halo buffer
+// halo[slot][c][q], c < K, q < kHaloNodes: c = 0 mass, 1..D momentum; with
+// kBackward also 1+D..2D: the cotangent of the grid velocity v* from G2P's
+// output cotangents, dL/dv*_i = sum_p N (gv_tot + 4/dx^2 gC_tot dpos), which
+// needs only the particle inputs and output cotangents, like P2G itself.
+template <typename T, int D, bool kBackward>
+struct P2GStage {
+  static constexpr int K = kBackward ? 1 + 2 * D : 1 + D;
+  static constexpr int kRec = 1 + D + D * D + (kBackward ? D + D * D : 0);  // m, m v, G [, gv_tot, 4/dx^2 gC_tot]
+  static constexpr size_t kBytes = (sizeof(Stencil<T, D>) + sizeof(T) * kRec) * kTileThreads;
+};
 
-// P2G (PHYSICS.md steps 1-4). grid: [B * n_nodes][K], K = 1 + D (mass,
-// momentum); with kBackward, K = 1 + 2 D: the backward also scatters the
-// cotangent of the grid velocity v* from G2P's output cotangents,
-// dL/dv*_i = sum_p N (gv_tot + 4/dx^2 gC_tot dpos), in the same pass (it needs
-// only the particle inputs and the output cotangents, like P2G itself).
 template <typename T, int D, bool kBackward>
 __global__ void __launch_bounds__(kTileThreads)
     p2g_kernel(const StepParams<T> p, const Tiling tl, const ParticleIn<T> in, const Cotangents<T> gout,
-               const int* __restrict__ order, const int* __restrict__ tile_start, const int* __restrict__ active,
-               const int* __restrict__ n_active, T* __restrict__ grid) {
+               const BinView bins, T* __restrict__ halo) {
   using TS = TileShape<D>;
-  constexpr int K = kBackward ? 1 + 2 * D : 1 + D;
+  using Stage = P2GStage<T, D, kBackward>;
+  constexpr int K = Stage::K, R = Stage::kRec, H = TS::kHaloNodes;
   TMPM_SHARED_BYTES(smem);
-  T* tile_grid = reinterpret_cast<T*>(smem);  // [kHaloNodes][K]
-  int halo_res[D];
-  for (int d = 0; d < D; ++d) halo_res[d] = TS::kHalo;
+  Stencil<T, D>* st = reinterpret_cast<Stencil<T, D>*>(smem);                          // [kTileThreads]
+  T* rec = reinterpret_cast<T*>(smem + sizeof(Stencil<T, D>) * kTileThreads);            // [kTileThreads][R]
+  const int tid = threadIdx.x;
+  int ql[D];
+  halo_coords<D>(tid, ql);
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
-  const int na = *n_active;
+  const int na = static_cast<int>(bins.flags[2]);
   for (int w = blockIdx.x; w < na; w += gridDim.x) {
-    const int tile = active[w];
-    const int64_t b = tile / tl.per_batch;
+    const int tile = bins.active[w];
     int origin[D];
-    tile_origin<D>(tl, tile % tl.per_batch, origin);
-    for (int q = threadIdx.x; q < TS::kHaloNodes * K; q += blockDim.x) tile_grid[q] = T(0);
-    __syncthreads();
-
-    const int j_end = tile_start[tile + 1];
-    for (int j = tile_start[tile] + static_cast<int>(threadIdx.x); j < j_end; j += blockDim.x) {
-      const int64_t i = order[j];
-      Stencil<T, D> s;
-      make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);  // succeeds: binned particles are in the grid
-      const Mat<T, D> F = Mat<T, D>::load(in.F + i * D * D);
-      const Mat<T, D> C = Mat<T, D>::load(in.C + i * D * D);
-      const T m = in.mass[i];
-      const Mat<T, D> P = total_pk1<T, D>(p, F, in.mu[i], in.lam[i], in.S ? in.S + i * D * D : nullptr);
-      const Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i]);
-      T mv[D], Gm[D * D];
-      for (int d = 0; d < D; ++d) mv[d] = m * in.v[i * D + d];
-      G.store(Gm);
-      T ga[kBackward ? D : 1], gM[kBackward ? D * D : 1];
-      if constexpr (kBackward) {
-        Vec<T, D> gv_tot;
-        Mat<T, D> gC_tot;
-        g2p_output_cotangents<T, D>(p, F, gout.x + i * D, gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D,
-                                    gv_tot, gC_tot);
-        gv_tot.store(ga);
-        (c4 * gC_tot).store(gM);
-      }
-      int lbase[D];  // base relative to the tile's origin: in [0, kCells)
-      for (int d = 0; d < D; ++d) lbase[d] = s.base[d] - origin[d];
-      // Fully unrolled (offset_of then folds to constants, the weights stay in
-      // registers); nvcc leaves the outer loop of for_each_offset rolled in 3D.
-#pragma unroll
-      for (int k = 0; k < StencilSize<D>::value; ++k) {
-        int o[D], node[D];
-        offset_of<D>(k, o);
-        for (int d = 0; d < D; ++d) node[d] = lbase[d] + o[d];
-        T* cell = tile_grid + node_index<D>(node, halo_res) * K;
-        const T nw = stencil_weight(s, o);
-        const Vec<T, D> dpos = stencil_dpos(s, o, p.dx);
-        const Vec<T, D> mom = affine_contribution<T, D>(nw, mv, Gm, dpos);
-        atomicAdd(cell, nw * m);
-        for (int d = 0; d < D; ++d) atomicAdd(cell + 1 + d, mom[d]);
+    tile_coords<D>(tl, tile % tl.per_batch, origin);
+    for (int d = 0; d < D; ++d) origin[d] *= TS::kCells;
+    T acc[K];
+    for (int c = 0; c < K; ++c) acc[c] = T(0);
+    const int j_end = bins.tile_start[tile + 1];
+    for (int j0 = bins.tile_start[tile]; j0 < j_end; j0 += kTileThreads) {
+      const int j = j0 + tid;
+      if (j < j_end) {
+        const int64_t i = bins.order[j];
+        Stencil<T, D> s;
+        make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);  // succeeds: binned particles are in the grid
+        for (int d = 0; d < D; ++d) s.base[d] -= origin[d];   // relative to the tile: in [0, kCells)
+        st[tid] = s;
+        const Mat<T, D> F = Mat<T, D>::load(in.F + i * D * D);
+        const Mat<T, D> C = Mat<T, D>::load(in.C + i * D * D);
+        const T m = in.mass[i];
+        const Mat<T, D> P = total_pk1<T, D>(p, F, in.mu[i], in.lam[i], in.S ? in.S + i * D * D : nullptr);
+        const Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i]);
+        T* r = rec + tid * R;
+        r[0] = m;
+        for (int d = 0; d < D; ++d) r[1 + d] = m * in.v[i * D + d];
+        G.store(r + 1 + D);
         if constexpr (kBackward) {
-          const Vec<T, D> gvs = affine_contribution<T, D>(nw, ga, gM, dpos);
-          for (int d = 0; d < D; ++d) atomicAdd(cell + 1 + D + d, gvs[d]);
+          Vec<T, D> gv_tot;
+          Mat<T, D> gC_tot;
+          g2p_output_cotangents<T, D>(p, F, gout.x + i * D, gout.v + i * D, gout.C + i * D * D,
+                                      gout.F + i * D * D, gv_tot, gC_tot);
+          gv_tot.store(r + 1 + D + D * D);
+          (c4 * gC_tot).store(r + 1 + 2 * D + D * D);
         }
       }
+      __syncthreads();
+      if (tid < H) {
+        const int n_here = j_end - j0 < kTileThreads ? j_end - j0 : kTileThreads;
+        for (int jj = 0; jj < n_here; ++jj) {
+          const Stencil<T, D>& s = st[jj];
+          int o[D];
+          bool reach = true;
+          for (int d = 0; d < D; ++d) {
+            o[d] = ql[d] - s.base[d];
+            reach = reach && o[d] >= 0 && o[d] <= 2;
+          }
+          if (!reach) continue;
+          const T* r = rec + jj * R;
+          const T nw = stencil_weight(s, o);
+          const Vec<T, D> dpos = stencil_dpos(s, o, p.dx);
+          const Vec<T, D> mom = affine_contribution<T, D>(nw, r + 1, r + 1 + D, dpos);
+          acc[0] += nw * r[0];
+          for (int d = 0; d < D; ++d) acc[1 + d] += mom[d];
+          if constexpr (kBackward) {
+            const Vec<T, D> gvs = affine_contribution<T, D>(nw, r + 1 + D + D * D, r + 1 + 2 * D + D * D, dpos);
+            for (int d = 0; d < D; ++d) acc[1 + D + d] += gvs[d];
+          }
+        }
+      }
+      __syncthreads();  // before the next chunk overwrites the stage
     }
-    __syncthreads();
+    if (tid < H)
+      for (int c = 0; c < K; ++c) halo[(int64_t(w) * K + c) * H + tid] = acc[c];
+  }
+}
 
-    // Halo -> global grid. Nodes of one tile are distinct, so the only
-    // collisions are with the up to 2^dim - 1 neighbouring tiles' halos.
-    for (int q = threadIdx.x; q < TS::kHaloNodes; q += blockDim.x) {
-      int node[D];
-      if (!halo_node<D>(q, origin, p.res, node)) continue;
-      const T* cell = tile_grid + q * K;
-      T* dst = grid + (b * p.n_nodes + node_index<D>(node, p.res)) * K;
-      for (int c = 0; c < K; ++c)
-        if (cell[c] != T(0)) atomicAdd(dst + c, cell[c]);
+// Node (global coordinates `node`, in the grid) of batch element b: the sum of
+// the halo buffers of the occupied tiles whose halos contain it, in tile order
+// (so every tile rebuilding the node gets the same bits).
+template <typename T, int D, int K>
+TMPM_HD void gather_node(const Tiling& tl, const BinView& bins, const T* halo, int64_t b, const int* node, T* out) {
+  using TS = TileShape<D>;
+  constexpr int H = TS::kHaloNodes;
+  int halo_res[D];
+  for (int d = 0; d < D; ++d) halo_res[d] = TS::kHalo;
+  for (int c = 0; c < K; ++c) out[c] = T(0);
+  for (int e = 0; e < (1 << D); ++e) {  // tile floor(node / kCells) - 1 + e_d per axis
+    int t[D], ql[D];
+    bool ok = true;
+    for (int d = 0; d < D; ++d) {
+      t[d] = node[d] / TS::kCells - 1 + ((e >> (D - 1 - d)) & 1);
+      ql[d] = node[d] - t[d] * TS::kCells;
+      ok = ok && t[d] >= 0 && t[d] < tl.n[d] && ql[d] <= TS::kHalo - 1;
     }
-    __syncthreads();  // before the next tile clears the shared halo
+    if (!ok) continue;
+    const int slot = bins.tile_slot[b * tl.per_batch + node_index<D>(t, tl.n)];
+    if (slot < 0) continue;
+    const T* src = halo + int64_t(slot) * K * H + node_index<D>(ql, halo_res);
+    for (int c = 0; c < K; ++c) out[c] += src[c * H];
   }
 }
 
@@ -297,29 +307,37 @@ TMPM_HD StepParams<T> tile_params(const StepParams<T>& p) {
   return pt;
 }
 
-// Grid update + boundary + G2P (steps 5-7) for the particles of each tile.
-// grid: [B * n_nodes][1 + D] from p2g_kernel<false>.
+// Grid update + boundary + G2P (steps 5-7) of the particles of each tile.
 template <typename T, int D>
 __global__ void __launch_bounds__(kTileThreads)
-    g2p_kernel(const StepParams<T> p, const Tiling tl, const ParticleIn<T> in, const int* __restrict__ order,
-               const int* __restrict__ tile_start, const int* __restrict__ active, const int* __restrict__ n_active,
-               const T* __restrict__ grid, const StateOut<T> out) {
+    g2p_kernel(const StepParams<T> p, const Tiling tl, const ParticleIn<T> in, const BinView bins,
+               const T* __restrict__ halo, const StateOut<T> out) {
   using TS = TileShape<D>;
-  constexpr int K = 1 + D;
+  constexpr int K = 1 + D, H = TS::kHaloNodes;
   TMPM_SHARED_BYTES(smem);
   T* tile_v = reinterpret_cast<T*>(smem);  // [kHaloNodes][D]: v*
   const StepParams<T> pt = tile_params<T, D>(p);
-  const int na = *n_active;
+  const int tid = threadIdx.x;
+  int ql[D];
+  halo_coords<D>(tid, ql);
+  const int na = static_cast<int>(bins.flags[2]);
   for (int w = blockIdx.x; w < na; w += gridDim.x) {
-    const int tile = active[w];
+    const int tile = bins.active[w];
     const int64_t b = tile / tl.per_batch;
     int origin[D];
-    tile_origin<D>(tl, tile % tl.per_batch, origin);
-    for (int q = threadIdx.x; q < TS::kHaloNodes; q += blockDim.x) {
+    tile_coords<D>(tl, tile % tl.per_batch, origin);
+    for (int d = 0; d < D; ++d) origin[d] *= TS::kCells;
+    if (tid < H) {
       int node[D];
+      bool inside = true;
+      for (int d = 0; d < D; ++d) {
+        node[d] = origin[d] + ql[d];
+        inside = inside && node[d] < p.res[d];
+      }
       Vec<T, D> v = Vec<T, D>::zero();
-      if (halo_node<D>(q, origin, p.res, node)) {
-        const T* g = grid + (b * p.n_nodes + node_index<D>(node, p.res)) * K;
+      if (inside) {  // outside: no particle reaches the node
+        T g[K];
+        gather_node<T, D, K>(tl, bins, halo, b, node, g);
         const T m = g[0];
         if (m > T(0)) {
           Vec<T, D> vhat;
@@ -327,13 +345,13 @@ __global__ void __launch_bounds__(kTileThreads)
           v = apply_boundary<T, D>(node_velocity<T, D>(p, m, vhat), node, p.boundary);
         }
       }
-      v.store(tile_v + q * D);
+      v.store(tile_v + tid * D);
     }
     __syncthreads();
 
-    const int j_end = tile_start[tile + 1];
-    for (int j = tile_start[tile] + static_cast<int>(threadIdx.x); j < j_end; j += blockDim.x) {
-      const int64_t i = order[j];
+    const int j_end = bins.tile_start[tile + 1];
+    for (int j = bins.tile_start[tile] + tid; j < j_end; j += blockDim.x) {
+      const int64_t i = bins.order[j];
       Stencil<T, D> s;
       make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
       for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
@@ -350,33 +368,41 @@ __global__ void __launch_bounds__(kTileThreads)
 }
 
 // Backward: grid update + boundary and their VJP at the halo nodes, then
-// particle_backward for the particles of each tile. grid: [B * n_nodes][1 + 2D]
-// from p2g_kernel<true> (mass, momentum, dL/dv*).
+// particle_backward for the particles of each tile. halo from p2g_kernel<true>.
 template <typename T, int D>
 __global__ void __launch_bounds__(kTileThreads)
     backward_kernel(const StepParams<T> p, const Tiling tl, const GradMask need, const ParticleIn<T> in,
-                    const Cotangents<T> gout, const int* __restrict__ order, const int* __restrict__ tile_start,
-                    const int* __restrict__ active, const int* __restrict__ n_active, const T* __restrict__ grid,
+                    const Cotangents<T> gout, const BinView bins, const T* __restrict__ halo,
                     const GradsOut<T> out) {
   using TS = TileShape<D>;
-  constexpr int K = 1 + 2 * D;
+  constexpr int K = 1 + 2 * D, H = TS::kHaloNodes;
   TMPM_SHARED_BYTES(smem);
-  T* tile_v = reinterpret_cast<T*>(smem);          // [kHaloNodes][D]: v*
-  T* tile_gp = tile_v + TS::kHaloNodes * D;        // [kHaloNodes][D]: dL/d momentum
-  T* tile_gm = tile_gp + TS::kHaloNodes * D;       // [kHaloNodes]:    dL/d mass
+  T* tile_v = reinterpret_cast<T*>(smem);  // [kHaloNodes][D]: v*
+  T* tile_gp = tile_v + H * D;             // [kHaloNodes][D]: dL/d momentum
+  T* tile_gm = tile_gp + H * D;            // [kHaloNodes]:    dL/d mass
   const StepParams<T> pt = tile_params<T, D>(p);
-  const int na = *n_active;
+  const int tid = threadIdx.x;
+  int ql[D];
+  halo_coords<D>(tid, ql);
+  const int na = static_cast<int>(bins.flags[2]);
   for (int w = blockIdx.x; w < na; w += gridDim.x) {
-    const int tile = active[w];
+    const int tile = bins.active[w];
     const int64_t b = tile / tl.per_batch;
     int origin[D];
-    tile_origin<D>(tl, tile % tl.per_batch, origin);
-    for (int q = threadIdx.x; q < TS::kHaloNodes; q += blockDim.x) {
+    tile_coords<D>(tl, tile % tl.per_batch, origin);
+    for (int d = 0; d < D; ++d) origin[d] *= TS::kCells;
+    if (tid < H) {
       int node[D];
+      bool inside = true;
+      for (int d = 0; d < D; ++d) {
+        node[d] = origin[d] + ql[d];
+        inside = inside && node[d] < p.res[d];
+      }
       Vec<T, D> v = Vec<T, D>::zero(), gp = Vec<T, D>::zero();
       T gm = T(0);
-      if (halo_node<D>(q, origin, p.res, node)) {
-        const T* g = grid + (b * p.n_nodes + node_index<D>(node, p.res)) * K;
+      if (inside) {
+        T g[K];
+        gather_node<T, D, K>(tl, bins, halo, b, node, g);
         const T m = g[0];
         if (m > T(0)) {
           Vec<T, D> vhat;
@@ -387,15 +413,15 @@ __global__ void __launch_bounds__(kTileThreads)
           grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
         }
       }
-      v.store(tile_v + q * D);
-      gp.store(tile_gp + q * D);
-      tile_gm[q] = gm;
+      v.store(tile_v + tid * D);
+      gp.store(tile_gp + tid * D);
+      tile_gm[tid] = gm;
     }
     __syncthreads();
 
-    const int j_end = tile_start[tile + 1];
-    for (int j = tile_start[tile] + static_cast<int>(threadIdx.x); j < j_end; j += blockDim.x) {
-      const int64_t i = order[j];
+    const int j_end = bins.tile_start[tile + 1];
+    for (int j = bins.tile_start[tile] + tid; j < j_end; j += blockDim.x) {
+      const int64_t i = bins.order[j];
       Stencil<T, D> s;
       make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
       for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
@@ -430,9 +456,9 @@ struct NanTargets {
 
 template <typename T>
 __global__ void __launch_bounds__(kBinThreads)
-    nan_out_of_grid_kernel(int64_t n, const int* __restrict__ key, const NanTargets<T> t) {
+    nan_out_of_grid_kernel(int64_t n, unsigned bad_key, const unsigned* __restrict__ key, const NanTargets<T> t) {
   const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (i >= n || key[i] >= 0) return;
+  if (i >= n || key[i] != bad_key) return;
   const T nan = std::numeric_limits<T>::quiet_NaN();
   for (int a = 0; a < t.n; ++a)
     for (int c = 0; c < t.width[a]; ++c) t.ptr[a][i * t.width[a] + c] = nan;

@@ -1,15 +1,17 @@
 // Host side of one CUDA step: scratch buffers and the kernel sequence.
 //
-// Templated on `Dev`, the thing that launches kernels, scans and copies:
-// CudaDev (cuda_dev.cuh) on a GPU, and a std::thread emulation in
+// Templated on `Dev`, the thing that launches kernels, sorts, scans and
+// copies: CudaDev (cuda_dev.cuh) on a GPU, and a std::thread emulation in
 // .ci/cuda_emu that runs the very same sequence and kernels on the CPU.
 //
 // Dev must provide:
 //   void launch(kernel, unsigned grid, unsigned block, size_t smem, args...);
 //   void exclusive_scan(const int* in, int* out, int n, const at::TensorOptions& opts);
+//   void sort_pairs(const unsigned* keys_in, unsigned* keys_out, const int* vals_in, int* vals_out, int n,
+//                   int end_bit, const at::TensorOptions& opts);   // stable, keys < 2^end_bit
 //   bool grid_check_enabled();                 // false: skip the out-of-grid sync
 //   void copy_to_host(void* dst, const void* src, size_t bytes);  // synchronising
-//   unsigned max_tile_blocks();                // blocks of the tile kernels
+//   unsigned max_tile_blocks();                // blocks of a tile kernel when the tile count is unknown
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -43,18 +45,21 @@ Tiling make_tiling(const int* res, int64_t batch) {
 
 inline unsigned blocks_for(int64_t n, int threads) { return static_cast<unsigned>((n + threads - 1) / threads); }
 
-// Scratch of the binning, all int32 in one allocation.
+// Binning scratch: int32 arrays in one allocation, the flags in another.
 struct Bins {
-  at::Tensor ints, flags;
-  int* count;       // [n_tiles + 1] particles per tile
-  int* tile_start;  // [n_tiles + 1] exclusive scan of count
-  int* active;      // [n_tiles]     occupied tiles, in no particular order
-  int* n_active;    // [1]
-  int* key;         // [B*N] tile of each particle, -1 out of the grid
-  int* rank;        // [B*N] slot within the tile
-  int* order;       // [B*N] sorted slot -> flat particle index
-  unsigned long long* bad;  // [2] out-of-grid count and first flat index
-  bool checked;     // whether the out-of-grid check ran (and passed)
+  at::Tensor ints_t, flags_t;
+  int* count;        // [n_tiles + 1] particles per tile
+  int* tile_start;   // [n_tiles + 1] exclusive scan of count
+  int* active;       // [n_tiles]     occupied tiles
+  int* tile_slot;    // [n_tiles]     their slots, -1 when empty
+  unsigned* key;     // [B*N] tile of each particle, n_tiles when out of the grid
+  unsigned* key_sorted;
+  int* idx;          // [B*N] 0 .. B*N-1
+  int* order;        // [B*N] sorted position -> flat particle index (stable: by index within a tile)
+  unsigned long long* flags;  // [3] out-of-grid count, first out-of-grid index, occupied tiles
+  int64_t n_slots;   // occupied tiles when known on the host, else an upper bound
+  bool checked;      // whether the out-of-grid check ran (and passed)
+  BinView view() const { return BinView{tile_start, active, tile_slot, order, flags}; }
 };
 
 template <typename T, int D, typename Dev>
@@ -63,38 +68,52 @@ Bins bin_particles(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Ti
   const int64_t n = p.batch * p.n_particles;
   const int64_t nt = tl.total;
   Bins b;
-  b.ints = at::empty({3 * (nt + 1) + 3 * n}, opts.dtype(at::kInt));
-  b.flags = at::empty({2}, opts.dtype(at::kLong));
-  b.count = b.ints.data_ptr<int>();
+  b.ints_t = at::empty({2 * (nt + 1) + 2 * nt + 4 * n}, opts.dtype(at::kInt));
+  b.flags_t = at::empty({3}, opts.dtype(at::kLong));
+  b.count = b.ints_t.data_ptr<int>();
   b.tile_start = b.count + (nt + 1);
   b.active = b.tile_start + (nt + 1);
-  b.n_active = b.active + nt;
-  b.key = b.n_active + 1;
-  b.rank = b.key + n;
-  b.order = b.rank + n;
-  b.bad = reinterpret_cast<unsigned long long*>(b.flags.data_ptr<int64_t>());
+  b.tile_slot = b.active + nt;
+  b.key = reinterpret_cast<unsigned*>(b.tile_slot + nt);
+  b.key_sorted = b.key + n;
+  b.idx = reinterpret_cast<int*>(b.key_sorted + n);
+  b.order = b.idx + n;
+  b.flags = reinterpret_cast<unsigned long long*>(b.flags_t.data_ptr<int64_t>());
 
   dev.launch(bin_init_kernel, blocks_for(nt + 1, kBinThreads), kBinThreads, 0, static_cast<int>(nt), b.count,
-             b.n_active, b.bad);
-  dev.launch(bin_kernel<T, D>, blocks_for(n, kBinThreads), kBinThreads, 0, p, tl, x, b.count, b.key, b.rank, b.bad);
+             b.flags);
+  dev.launch(bin_kernel<T, D>, blocks_for(n, kBinThreads), kBinThreads, 0, p, tl, x, b.count, b.key, b.idx, b.flags);
   dev.exclusive_scan(b.count, b.tile_start, static_cast<int>(nt + 1), opts);
-  dev.launch(bin_scatter_kernel, blocks_for(std::max(n, nt), kBinThreads), kBinThreads, 0, n, static_cast<int>(nt),
-             b.key, b.rank, b.tile_start, b.order, b.active, b.n_active);
+  dev.launch(bin_tiles_kernel, blocks_for(nt, kBinThreads), kBinThreads, 0, static_cast<int>(nt), b.count, b.active,
+             b.tile_slot, b.flags);
+  int end_bit = 1;
+  while (end_bit < 32 && (int64_t(1) << end_bit) <= nt) ++end_bit;  // keys are 0 .. nt
+  dev.sort_pairs(b.key, b.key_sorted, b.idx, b.order, static_cast<int>(n), end_bit, opts);
 
   b.checked = dev.grid_check_enabled();
+  b.n_slots = std::max<int64_t>(1, std::min(nt, n));
   if (b.checked) {
     // The one host synchronisation of a step: the out-of-grid error must be
     // raised here, with the CPU's message, and only the device knows the count.
-    // It sits right after the (short) binning kernels so that the host goes
-    // back to queueing work while P2G/G2P run. Skipped under CUDA-graph capture
-    // and with TORCHMPM_CUDA_SKIP_GRID_CHECK=1 (out-of-grid particles then get
-    // NaN outputs instead, see nan_out_of_grid_kernel).
-    unsigned long long h[2] = {0, 0};
-    dev.copy_to_host(h, b.bad, sizeof(h));
+    // The same copy brings the number of occupied tiles, which sizes the halo
+    // buffers and the tile kernels' grids exactly. It sits right after the
+    // (short) binning kernels so that the host goes back to queueing work while
+    // P2G/G2P run. Skipped under CUDA-graph capture and with
+    // TORCHMPM_CUDA_SKIP_GRID_CHECK=1: out-of-grid particles then get NaN outputs
+    // (nan_out_of_grid_kernel) and the buffers are sized for the worst case.
+    unsigned long long h[3] = {0, 0, 0};
+    dev.copy_to_host(h, b.flags, sizeof(h));
     TORCH_CHECK_VALUE(h[0] == 0, out_of_grid_message(static_cast<int64_t>(h[0]), static_cast<int64_t>(h[1]),
                                                      p.n_particles, a.grid_res));
+    b.n_slots = std::max<int64_t>(1, static_cast<int64_t>(h[2]));
   }
   return b;
+}
+
+template <typename Dev>
+unsigned tile_blocks(Dev& dev, const Bins& b) {
+  return b.checked ? static_cast<unsigned>(b.n_slots)
+                   : std::min<unsigned>(static_cast<unsigned>(b.n_slots), dev.max_tile_blocks());
 }
 
 template <typename T>
@@ -111,24 +130,23 @@ void run_forward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Forw
   const int64_t n = p.batch * p.n_particles;
   const Tiling tl = make_tiling<D>(p.res, p.batch);
   const Bins b = bin_particles<T, D>(dev, p, a, tl, io.in.x, opts);
-  constexpr int K = 1 + D;
-  // Uninitialised: zero_tiles_kernel clears only the halos of occupied tiles.
-  at::Tensor grid_t = at::empty({p.batch * p.n_nodes * K}, opts);
-  T* grid = grid_t.data_ptr<T>();
-  const unsigned nb = std::min<unsigned>(static_cast<unsigned>(tl.total), dev.max_tile_blocks());
+  using Stage = P2GStage<T, D, false>;
   constexpr int H = TileShape<D>::kHaloNodes;
-  dev.launch(zero_tiles_kernel<T, D>, nb, kTileThreads, 0, p, tl, b.active, b.n_active, K, grid);
-  dev.launch(p2g_kernel<T, D, false>, nb, kTileThreads, sizeof(T) * H * K, p, tl, io.in, Cotangents<T>{}, b.order,
-             b.tile_start, b.active, b.n_active, grid);
-  dev.launch(g2p_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * D, p, tl, io.in, b.order, b.tile_start, b.active,
-             b.n_active, static_cast<const T*>(grid), io.out);
+  at::Tensor halo_t = at::empty({b.n_slots * Stage::K * H}, opts);  // every slot's halo is written by P2G
+  T* halo = halo_t.data_ptr<T>();
+  const unsigned nb = tile_blocks(dev, b);
+  dev.launch(p2g_kernel<T, D, false>, nb, kTileThreads, Stage::kBytes, p, tl, io.in, Cotangents<T>{}, b.view(),
+             halo);
+  dev.launch(g2p_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * D, p, tl, io.in, b.view(),
+             static_cast<const T*>(halo), io.out);
   if (!b.checked) {
     NanTargets<T> t{};
     add_nan_target(t, io.out.x, D);
     add_nan_target(t, io.out.v, D);
     add_nan_target(t, io.out.C, D * D);
     add_nan_target(t, io.out.F, D * D);
-    dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n, b.key, t);
+    dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n,
+               static_cast<unsigned>(tl.total), static_cast<const unsigned*>(b.key), t);
   }
 }
 
@@ -138,16 +156,14 @@ void run_backward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Bac
   const int64_t n = p.batch * p.n_particles;
   const Tiling tl = make_tiling<D>(p.res, p.batch);
   const Bins b = bin_particles<T, D>(dev, p, a, tl, io.in.x, opts);
-  constexpr int K = 1 + 2 * D;
-  at::Tensor grid_t = at::empty({p.batch * p.n_nodes * K}, opts);
-  T* grid = grid_t.data_ptr<T>();
-  const unsigned nb = std::min<unsigned>(static_cast<unsigned>(tl.total), dev.max_tile_blocks());
+  using Stage = P2GStage<T, D, true>;
   constexpr int H = TileShape<D>::kHaloNodes;
-  dev.launch(zero_tiles_kernel<T, D>, nb, kTileThreads, 0, p, tl, b.active, b.n_active, K, grid);
-  dev.launch(p2g_kernel<T, D, true>, nb, kTileThreads, sizeof(T) * H * K, p, tl, io.in, io.gout, b.order,
-             b.tile_start, b.active, b.n_active, grid);
+  at::Tensor halo_t = at::empty({b.n_slots * Stage::K * H}, opts);
+  T* halo = halo_t.data_ptr<T>();
+  const unsigned nb = tile_blocks(dev, b);
+  dev.launch(p2g_kernel<T, D, true>, nb, kTileThreads, Stage::kBytes, p, tl, io.in, io.gout, b.view(), halo);
   dev.launch(backward_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * (2 * D + 1), p, tl, io.need, io.in, io.gout,
-             b.order, b.tile_start, b.active, b.n_active, static_cast<const T*>(grid), io.grads);
+             b.view(), static_cast<const T*>(halo), io.grads);
   if (!b.checked) {
     NanTargets<T> t{};
     add_nan_target(t, io.grads.x, D);
@@ -159,7 +175,8 @@ void run_backward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Bac
     add_nan_target(t, io.grads.mu, 1);
     add_nan_target(t, io.grads.lam, 1);
     add_nan_target(t, io.grads.S, D * D);
-    dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n, b.key, t);
+    dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n,
+               static_cast<unsigned>(tl.total), static_cast<const unsigned*>(b.key), t);
   }
 }
 

@@ -4,12 +4,13 @@
 // kernels are in kernels.cuh, their sequence in pipeline.cuh, compiled per dtype
 // in step_cuda_float.cu / step_cuda_double.cu.
 //
-// Per step: bin particles by tile (counting sort: histogram with warp-aggregated
-// atomics, cub exclusive scan, scatter), one device->host copy of the
+// Per step: bin particles by tile (keys + histogram, cub exclusive scan, the
+// occupied-tile list, a stable cub radix sort), one device->host copy of the
 // out-of-grid count (the only sync; skipped during CUDA-graph capture or with
-// TORCHMPM_CUDA_SKIP_GRID_CHECK=1), then P2G into shared-memory tile halos
-// flushed with global atomics, and G2P from the halos. Everything runs on the
-// current stream, scratch comes from the caching allocator.
+// TORCHMPM_CUDA_SKIP_GRID_CHECK=1), then P2G as a per-tile gather into halo
+// buffers and G2P from the halos rebuilt in shared memory: deterministic, no
+// atomics in P2G. Everything runs on the current stream, scratch comes from the
+// caching allocator.
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
