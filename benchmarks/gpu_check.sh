@@ -71,7 +71,7 @@ echo "TORCH_CUDA_ARCH_LIST=$TORCH_CUDA_ARCH_LIST MAX_JOBS=$MAX_JOBS TORCHMPM_WIT
 run build 300 bash "$OUT_DIR/build.sh"
 
 if [[ $FAILED -eq 0 ]]; then
-  run test_cuda 200 "$PY" -m pytest tests/test_cuda.py -q -p no:cacheprovider -rf
+  run test_cuda 200 "$PY" -m pytest tests/test_cuda.py -q -p no:cacheprovider -rf --tb=short
 
   run bench 150 "$PY" benchmarks/bench_gpu.py --json "$OUT_DIR/bench.json"
 
@@ -106,7 +106,7 @@ EOF
   fi
 
   # The other test files' CUDA parametrisations (devices() includes "cuda").
-  run tests_other_cuda 120 "$PY" -m pytest tests -q -p no:cacheprovider -k cuda --ignore=tests/test_cuda.py -rf
+  run tests_other_cuda 120 "$PY" -m pytest tests -q -p no:cacheprovider -k cuda --ignore=tests/test_cuda.py -rf --tb=short
 fi
 
 phase "summary (total $(elapsed) s)"
