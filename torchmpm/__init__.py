@@ -1,11 +1,19 @@
 """torchmpm: differentiable MLS-MPM soft-body simulation for PyTorch (ChainQueen).
 
-``torchmpm.mpm_step`` is one step, forward and hand-derived backward, on the CPU
-or CUDA; ``torchmpm.reference.mpm_step`` is the same step in plain PyTorch.
+- :func:`mpm_step`: one step, forward and hand-derived backward, on the CPU or CUDA;
+  :func:`torchmpm.reference.mpm_step` is the same step in plain PyTorch.
+- :class:`Robot` (``torchmpm.robot``): particles, materials and actuator groups from
+  shapes, meshes or images.
+- :class:`Simulator` (``torchmpm.simulator``): an ``nn.Module`` rolling a robot
+  forward under a controller (``torchmpm.controllers``), with checkpointing.
+- ``torchmpm.render``: 2D/3D frames, videos, loss curves.
 """
 from . import reference
 from ._ext import ExtensionError, built_with_cuda
 from .step import mpm_step, set_check_finite
+from .robot import ActuatorGroup, Robot
+from .simulator import RolloutResult, Simulator, State
 
-__all__ = ["mpm_step", "set_check_finite", "reference", "built_with_cuda", "ExtensionError"]
+__all__ = ["mpm_step", "set_check_finite", "reference", "built_with_cuda", "ExtensionError", "Robot",
+           "ActuatorGroup", "Simulator", "State", "RolloutResult"]
 __version__ = "0.1.0"
