@@ -3,6 +3,7 @@ see emu.h) and compares them with the CPU backend. No GPU needed.
 
     python .ci/cuda_emu/check_emu.py          # after building torchmpm (CPU)
     python .ci/cuda_emu/check_emu.py --quick
+    python .ci/cuda_emu/check_emu.py --asan   # out-of-bounds accesses (AddressSanitizer)
 
 What it covers: the binning (counting sort, tiles, occupied-tile list), the
 shared-memory P2G and its halo flush, G2P and the backward from the halos, the
@@ -32,16 +33,18 @@ from torchmpm._validate import MATERIAL_IDS  # noqa: E402
 MATERIALS = tuple(MATERIAL_IDS)
 
 
-def build():
+def build(asan: bool = False):
     t = time.time()
-    build_dir = HERE / "build"
-    build_dir.mkdir(exist_ok=True)
-    load(name="torchmpm_emu", sources=[str(HERE / "emu_ops.cpp")],
+    build_dir = HERE / "build" / "asan" if asan else HERE / "build"
+    build_dir.mkdir(parents=True, exist_ok=True)
+    san = ["-fsanitize=address", "-fno-omit-frame-pointer", "-g"] if asan else []
+    load(name="torchmpm_emu_asan" if asan else "torchmpm_emu", sources=[str(HERE / "emu_ops.cpp")],
          extra_include_paths=[str(ROOT / "csrc" / "include"), str(ROOT / "csrc")],
-         extra_cflags=["-O2", "-std=c++20", "-DTORCHMPM_CUDA_EMULATION", "-include", str(HERE / "emu.h"),
-                       "-pthread", "-Wall", "-Wno-unused-variable", "-Wno-unknown-pragmas"],
-         extra_ldflags=["-pthread"], build_directory=str(build_dir), is_python_module=False, verbose=False)
-    print(f"built torchmpm_emu in {time.time() - t:.0f} s")
+         extra_cflags=["-O1" if asan else "-O2", "-std=c++20", "-DTORCHMPM_CUDA_EMULATION", "-include",
+                       str(HERE / "emu.h"), "-pthread", "-Wall", "-Wno-unused-variable", "-Wno-unknown-pragmas"]
+         + san, extra_ldflags=["-pthread"] + san, build_directory=str(build_dir), is_python_module=False,
+         verbose=False)
+    print(f"built torchmpm_emu{' (ASan)' if asan else ''} in {time.time() - t:.0f} s")
 
 
 def inputs(dim, B, N, dtype, *, lo=0.3, hi=0.7, act=True, seed=0, deform=0.1):
@@ -85,6 +88,11 @@ def rel(a, b):
 failures = []
 
 
+def EMU():
+    """The emulated ops (whichever build is loaded)."""
+    return torch.ops.torchmpm_emu
+
+
 def expect(ok, what):
     if not ok:
         failures.append(what)
@@ -107,7 +115,7 @@ def compare(tag, got, want, tol, floor=0.0):
 
 def check_step(dim, material, dtype, *, act, B=2, N=200, grid=12, friction=0.0, seed=0, lo=0.2, hi=0.8,
                steps=1, needs=None, bound=2):
-    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    emu, cpu = EMU(), torch.ops.torchmpm
     s = inputs(dim, B, N, dtype, act=act, seed=seed, lo=lo, hi=hi)
     c = cfg(dim, grid=grid, material=material, friction=friction, bound=bound)
     tol = 1e-11 if dtype == torch.float64 else 2e-4
@@ -126,7 +134,7 @@ def check_step(dim, material, dtype, *, act, B=2, N=200, grid=12, friction=0.0, 
 
 
 def check_errors():
-    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    emu, cpu = EMU(), torch.ops.torchmpm
     for dim in (2, 3):
         s = inputs(dim, 3, 50, torch.float64, act=False)
         s["x"][1, 7, 0] = 0.02    # base -1 on a grid of 12: out
@@ -165,7 +173,7 @@ def check_errors():
 
 
 def check_edge_cases():
-    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    emu, cpu = EMU(), torch.ops.torchmpm
     for dim in (2, 3):
         s = inputs(dim, 2, 0, torch.float64, act=True)
         c = cfg(dim)
@@ -202,7 +210,7 @@ def check_edge_cases():
 
 def check_cube(dim, steps):
     """A falling-cube scene (BENCHMARKS.md, scaled down) over several steps."""
-    emu, cpu = torch.ops.torchmpm_emu, torch.ops.torchmpm
+    emu, cpu = EMU(), torch.ops.torchmpm
     R = 32 if dim == 3 else 64
     dx = 1.0 / R
     n_side = 12 if dim == 3 else 24
@@ -237,10 +245,21 @@ def check_cube(dim, steps):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--asan", action="store_true",
+                    help="AddressSanitizer build (re-runs itself with libasan preloaded; skips the error checks, "
+                         "whose C++ exceptions the preloaded runtime cannot intercept)")
     args = ap.parse_args()
-    build()
+    if args.asan and os.environ.get("TORCHMPM_EMU_ASAN_CHILD") != "1":
+        import subprocess  # noqa: PLC0415
+
+        libasan = subprocess.run(["gcc", "-print-file-name=libasan.so"], capture_output=True, text=True,
+                                 check=True).stdout.strip()
+        env = dict(os.environ, LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0", TORCHMPM_EMU_ASAN_CHILD="1")
+        sys.exit(subprocess.run([sys.executable] + sys.argv, env=env).returncode)
+    build(asan=args.asan)
     t = time.time()
-    check_errors()
+    if not args.asan:
+        check_errors()
     check_edge_cases()
     dims = (2, 3)
     for dim in dims:
@@ -257,7 +276,7 @@ def main():
         check_step(dim, "neo_hookean", torch.float64, act=True, needs=[False] * 4 + [True] * 5)
         if not args.quick:
             check_cube(dim, steps=5)
-    print(f"checks took {time.time() - t:.0f} s; launches: {torch.ops.torchmpm_emu.n_launches()}")
+    print(f"checks took {time.time() - t:.0f} s; launches: {EMU().n_launches()}")
     if failures:
         print(f"{len(failures)} FAILURE(S)")
         sys.exit(1)

@@ -47,7 +47,7 @@ inline std::atomic<long> n_launches{0};
 template <typename... KArgs, typename... Args>
 void run(void (*kernel)(KArgs...), unsigned grid, unsigned block, size_t smem, Args... args) {
   n_launches.fetch_add(1);
-  std::vector<unsigned char> shared(smem + 16);
+  std::vector<unsigned char> shared(smem);  // exact: ASan builds catch overruns
   std::barrier<> bar(static_cast<std::ptrdiff_t>(block));
   std::vector<std::thread> threads;
   threads.reserve(block);
@@ -60,7 +60,7 @@ void run(void (*kernel)(KArgs...), unsigned grid, unsigned block, size_t smem, A
       tl_barrier = &bar;
       for (unsigned b = 0; b < grid; ++b) {
         bar.arrive_and_wait();  // every thread is done with the previous block
-        if (t == 0) std::memset(shared.data(), 0xFF, shared.size());
+        if (t == 0 && !shared.empty()) std::memset(shared.data(), 0xFF, shared.size());
         bar.arrive_and_wait();
         blockIdx = uint3{b, 0, 0};
         kernel(args...);

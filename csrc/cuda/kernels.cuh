@@ -183,11 +183,22 @@ static __global__ void bin_tiles_kernel(int n_tiles, const int* __restrict__ cou
 // kBackward also 1+D..2D: the cotangent of the grid velocity v* from G2P's
 // output cotangents, dL/dv*_i = sum_p N (gv_tot + 4/dx^2 gC_tot dpos), which
 // needs only the particle inputs and output cotangents, like P2G itself.
+// A staged particle: its stencil (base relative to the tile) and m, m v, G
+// [, gv_tot, 4/dx^2 gC_tot], padded to 16-byte multiples so that the node loop
+// reads them with vector loads (they are read once per halo node).
+template <typename T, int D>
+struct alignas(16) StagedStencil {
+  Stencil<T, D> s;
+};
+
 template <typename T, int D, bool kBackward>
 struct P2GStage {
   static constexpr int K = kBackward ? 1 + 2 * D : 1 + D;
-  static constexpr int kRec = 1 + D + D * D + (kBackward ? D + D * D : 0);  // m, m v, G [, gv_tot, 4/dx^2 gC_tot]
-  static constexpr size_t kBytes = (sizeof(Stencil<T, D>) + sizeof(T) * kRec) * kTileThreads;
+  static constexpr int kRecUsed = 1 + D + D * D + (kBackward ? D + D * D : 0);
+  static constexpr int kPer16 = 16 / sizeof(T);
+  static constexpr int kRec = (kRecUsed + kPer16 - 1) / kPer16 * kPer16;
+  static constexpr size_t kStencilBytes = sizeof(StagedStencil<T, D>) * kTileThreads;
+  static constexpr size_t kBytes = kStencilBytes + sizeof(T) * kRec * kTileThreads;
 };
 
 template <typename T, int D, bool kBackward>
@@ -198,8 +209,8 @@ __global__ void __launch_bounds__(kTileThreads)
   using Stage = P2GStage<T, D, kBackward>;
   constexpr int K = Stage::K, R = Stage::kRec, H = TS::kHaloNodes;
   TMPM_SHARED_BYTES(smem);
-  Stencil<T, D>* st = reinterpret_cast<Stencil<T, D>*>(smem);                          // [kTileThreads]
-  T* rec = reinterpret_cast<T*>(smem + sizeof(Stencil<T, D>) * kTileThreads);            // [kTileThreads][R]
+  StagedStencil<T, D>* st = reinterpret_cast<StagedStencil<T, D>*>(smem);  // [kTileThreads]
+  T* rec = reinterpret_cast<T*>(smem + Stage::kStencilBytes);                // [kTileThreads][R]
   const int tid = threadIdx.x;
   int ql[D];
   halo_coords<D>(tid, ql);
@@ -220,7 +231,7 @@ __global__ void __launch_bounds__(kTileThreads)
         Stencil<T, D> s;
         make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);  // succeeds: binned particles are in the grid
         for (int d = 0; d < D; ++d) s.base[d] -= origin[d];   // relative to the tile: in [0, kCells)
-        st[tid] = s;
+        st[tid].s = s;
         const Mat<T, D> F = Mat<T, D>::load(in.F + i * D * D);
         const Mat<T, D> C = Mat<T, D>::load(in.C + i * D * D);
         const T m = in.mass[i];
@@ -243,7 +254,7 @@ __global__ void __launch_bounds__(kTileThreads)
       if (tid < H) {
         const int n_here = j_end - j0 < kTileThreads ? j_end - j0 : kTileThreads;
         for (int jj = 0; jj < n_here; ++jj) {
-          const Stencil<T, D>& s = st[jj];
+          const Stencil<T, D>& s = st[jj].s;
           int o[D];
           bool reach = true;
           for (int d = 0; d < D; ++d) {
