@@ -12,6 +12,14 @@
 
 #define TMPM_HD TORCHMPM_HOST_DEVICE TORCHMPM_INLINE
 
+// Full unrolling of the stencil loops on the device, where a rolled loop indexes
+// the weights through local memory. g++ unrolls these at -O3 by itself.
+#if defined(__CUDACC__)
+#define TMPM_UNROLL _Pragma("unroll")
+#else
+#define TMPM_UNROLL
+#endif
+
 #include <cmath>
 
 namespace torchmpm {

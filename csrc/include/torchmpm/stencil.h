@@ -59,14 +59,19 @@ TMPM_HD void offset_of(int k, int* o) {
 template <int D, typename Fn>
 TMPM_HD void for_each_offset(Fn&& fn) {
   if constexpr (D == 2) {
+    TMPM_UNROLL
     for (int i = 0; i < 3; ++i)
+      TMPM_UNROLL
       for (int j = 0; j < 3; ++j) {
         const int o[2] = {i, j};
         fn(o);
       }
   } else {
+    TMPM_UNROLL
     for (int i = 0; i < 3; ++i)
+      TMPM_UNROLL
       for (int j = 0; j < 3; ++j)
+        TMPM_UNROLL
         for (int k = 0; k < 3; ++k) {
           const int o[3] = {i, j, k};
           fn(o);
