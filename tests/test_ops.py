@@ -81,7 +81,7 @@ def test_empty_and_single_batch(dim):
 
 def test_batch_elements_are_independent():
     inp = random_inputs(2, B=3, N=30, lo=0.3, hi=0.6)
-    kw = step_kwargs(2, grid=16)
+    kw = step_kwargs(2, grid=16, dt=1e-3)
     full = torchmpm.mpm_step(inp["x"], inp["v"], inp["C"], inp["F"], mass=inp["mass"], volume=inp["volume"],
                              mu=inp["mu"], lam=inp["lam"], actuation=inp["actuation"], **kw)
     one = torchmpm.mpm_step(inp["x"][1:2], inp["v"][1:2], inp["C"][1:2], inp["F"][1:2], mass=inp["mass"],
