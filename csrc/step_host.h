@@ -24,6 +24,28 @@ struct StepArgs {
   int64_t material;
 };
 
+inline StepArgs step_args(double dx, double dt, at::IntArrayRef grid_res, at::ArrayRef<double> gravity,
+                          int64_t bound, double friction, int64_t material) {
+  return StepArgs{dx, dt, grid_res.vec(), gravity.vec(), bound, friction, material};
+}
+
+template <typename T>
+StepInputs<T> step_inputs(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
+                          const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
+                          const at::Tensor& lam, const c10::optional<at::Tensor>& act) {
+  StepInputs<T> in;
+  in.x = x.data_ptr<T>();
+  in.v = v.data_ptr<T>();
+  in.C = C.data_ptr<T>();
+  in.F = F.data_ptr<T>();
+  in.mass = mass.data_ptr<T>();
+  in.volume = volume.data_ptr<T>();
+  in.mu = mu.data_ptr<T>();
+  in.lam = lam.data_ptr<T>();
+  in.S = (act.has_value() && act->defined()) ? act->data_ptr<T>() : nullptr;
+  return in;
+}
+
 inline void check_tensor(const at::Tensor& t, const char* name, const at::Tensor& ref,
                          std::vector<int64_t> shape) {
   TORCH_CHECK(t.defined(), "torchmpm: ", name, " is undefined");

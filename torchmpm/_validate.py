@@ -128,6 +128,20 @@ def check_config(dim: int, B: int, N: int, *, dx, dt, grid_res, gravity, bound, 
     return StepConfig(dim, B, N, float(dx), float(dt), res, grav, int(bound), float(friction), material)
 
 
+def normalize_step(x, v, C, F, mass, volume, mu, lam, actuation, *, dx, dt, grid_res, gravity, bound, friction,
+                   material) -> tuple:
+    """Validates a step call; returns ``(cfg, mass, volume, mu, lam, actuation)``.
+
+    Per-particle parameters come back ``[B, N]`` (possibly expanded views),
+    actuation ``[B, N, dim, dim]`` or None.
+    """
+    B, N, dim = check_state(x, v, C, F)
+    cfg = check_config(dim, B, N, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity, bound=bound,
+                       friction=friction, material=material)
+    return (cfg, per_particle("mass", mass, x), per_particle("volume", volume, x), per_particle("mu", mu, x),
+            per_particle("lam", lam, x), check_actuation(actuation, x))
+
+
 def out_of_grid_message(count: int, first: int, first_batch: int, grid_res: Sequence[int]) -> str:
     return (
         f"{count} particle(s) have a stencil outside the grid of {tuple(grid_res)} nodes "

@@ -106,14 +106,9 @@ def mpm_step(
         ValueError: bad shapes or parameters, or a particle whose stencil leaves
             the grid (with how many and which).
     """
-    B, N, dim = _validate.check_state(x, v, C, F)
-    cfg = _validate.check_config(dim, B, N, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity, bound=bound,
-                                 friction=friction, material=material)
-    mass = _validate.per_particle("mass", mass, x)
-    volume = _validate.per_particle("volume", volume, x)
-    mu = _validate.per_particle("mu", mu, x)
-    lam = _validate.per_particle("lam", lam, x)
-    actuation = _validate.check_actuation(actuation, x)
+    cfg, mass, volume, mu, lam, actuation = _validate.normalize_step(
+        x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
+        bound=bound, friction=friction, material=material)
     _cfl_check(cfg.dt, cfg.dx, mass, volume, mu, lam)
     params = (cfg.dx, cfg.dt, cfg.grid_res, cfg.gravity, cfg.bound, cfg.friction, cfg.material_id)
     c = lambda t: None if t is None else t.contiguous()  # noqa: E731

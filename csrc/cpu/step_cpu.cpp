@@ -19,26 +19,7 @@ namespace cpu {
 namespace {
 
 template <typename T>
-struct Inputs {
-  const T *x, *v, *C, *F, *mass, *volume, *mu, *lam, *S;
-};
-
-template <typename T>
-Inputs<T> inputs_of(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
-                    const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
-                    const at::Tensor& lam, const c10::optional<at::Tensor>& act) {
-  Inputs<T> in;
-  in.x = x.data_ptr<T>();
-  in.v = v.data_ptr<T>();
-  in.C = C.data_ptr<T>();
-  in.F = F.data_ptr<T>();
-  in.mass = mass.data_ptr<T>();
-  in.volume = volume.data_ptr<T>();
-  in.mu = mu.data_ptr<T>();
-  in.lam = lam.data_ptr<T>();
-  in.S = (act.has_value() && act->defined()) ? act->data_ptr<T>() : nullptr;
-  return in;
-}
+using Inputs = StepInputs<T>;
 
 template <typename T, int D>
 Bins bin_or_throw(const StepParams<T>& p, const T* x, const StepArgs& a) {
@@ -194,24 +175,19 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
   });
 }
 
-StepArgs args_of(double dx, double dt, at::IntArrayRef grid_res, at::ArrayRef<double> gravity, int64_t bound,
-                 double friction, int64_t material) {
-  return StepArgs{dx, dt, grid_res.vec(), gravity.vec(), bound, friction, material};
-}
-
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> mpm_step_forward_cpu(
     const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
     const at::Tensor& volume, const at::Tensor& mu, const at::Tensor& lam,
     const c10::optional<at::Tensor>& actuation, double dx, double dt, at::IntArrayRef grid_res,
     at::ArrayRef<double> gravity, int64_t bound, double friction, int64_t material) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
-  const StepArgs a = args_of(dx, dt, grid_res, gravity, bound, friction, material);
+  const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   auto xo = at::empty_like(x), vo = at::empty_like(v), Co = at::empty_like(C), Fo = at::empty_like(F);
   if (x.size(1) == 0) return {xo, vo, Co, Fo};
   const bool has_act = actuation.has_value() && actuation->defined();
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_forward_cpu", [&] {
     const auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act);
-    const auto in = inputs_of<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
+    const auto in = step_inputs<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
     if (D == 2)
       forward_impl<scalar_t, 2>(p, a, in, xo.data_ptr<scalar_t>(), vo.data_ptr<scalar_t>(), Co.data_ptr<scalar_t>(),
                                 Fo.data_ptr<scalar_t>());
@@ -238,7 +214,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
   const bool has_act = actuation.has_value() && actuation->defined();
   GradMask need{needs_grad[0], needs_grad[1], needs_grad[2], needs_grad[3], needs_grad[4],
                 needs_grad[5], needs_grad[6], needs_grad[7], needs_grad[8] && has_act};
-  const StepArgs a = args_of(dx, dt, grid_res, gravity, bound, friction, material);
+  const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   auto make = [&](bool want, const at::Tensor& like) { return want ? at::empty_like(like) : at::empty({0}, x.options()); };
   at::Tensor gx = make(need.x, x), gv = make(need.v, v), gC = make(need.C, C), gF = make(need.F, F);
   at::Tensor gm = make(need.mass, mass), gV = make(need.volume, volume), gmu = make(need.mu, mu),
@@ -248,7 +224,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
   if (N == 0) return out;
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cpu", [&] {
     const auto p = make_params<scalar_t>(a, D, B, N, has_act);
-    const auto in = inputs_of<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
+    const auto in = step_inputs<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     if (D == 2)
       backward_impl<scalar_t, 2>(p, a, need, in, grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),

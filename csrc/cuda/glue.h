@@ -26,28 +26,6 @@
 namespace torchmpm {
 namespace gpu {
 
-inline StepArgs step_args(double dx, double dt, at::IntArrayRef grid_res, at::ArrayRef<double> gravity,
-                          int64_t bound, double friction, int64_t material) {
-  return StepArgs{dx, dt, grid_res.vec(), gravity.vec(), bound, friction, material};
-}
-
-template <typename T>
-ParticleIn<T> particle_in(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
-                          const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
-                          const at::Tensor& lam, const c10::optional<at::Tensor>& act) {
-  ParticleIn<T> in;
-  in.x = x.data_ptr<T>();
-  in.v = v.data_ptr<T>();
-  in.C = C.data_ptr<T>();
-  in.F = F.data_ptr<T>();
-  in.mass = mass.data_ptr<T>();
-  in.volume = volume.data_ptr<T>();
-  in.mu = mu.data_ptr<T>();
-  in.lam = lam.data_ptr<T>();
-  in.S = (act.has_value() && act->defined()) ? act->data_ptr<T>() : nullptr;
-  return in;
-}
-
 inline void check_sizes(int64_t B, int64_t N) {
   TORCH_CHECK(B * N < INT_MAX, "torchmpm: the CUDA kernels take fewer than 2^31 particles in all, got B*N = ",
               B * N);
@@ -70,7 +48,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> step_forward(
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_forward_cuda", [&] {
     const auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act);
     ForwardIO<scalar_t> io;
-    io.in = particle_in<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
+    io.in = step_inputs<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
     io.out = StateOut<scalar_t>{xo.data_ptr<scalar_t>(), vo.data_ptr<scalar_t>(), Co.data_ptr<scalar_t>(),
                                 Fo.data_ptr<scalar_t>()};
     if (D == 2)
@@ -116,7 +94,7 @@ std::vector<at::Tensor> step_backward(
     const auto p = make_params<scalar_t>(a, D, B, N, has_act);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     BackwardIO<scalar_t> io;
-    io.in = particle_in<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
+    io.in = step_inputs<scalar_t>(x, v, C, F, mass, volume, mu, lam, actuation);
     io.gout = Cotangents<scalar_t>{grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                    grad_C.data_ptr<scalar_t>(), grad_F.data_ptr<scalar_t>()};
     io.grads = GradsOut<scalar_t>{ptr(gx), ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS)};

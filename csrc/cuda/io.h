@@ -8,11 +8,9 @@
 namespace torchmpm {
 namespace gpu {
 
-// Step inputs, [B*N] particles flat (b*N + p); S is null without actuation.
+// Step inputs (step_params.h).
 template <typename T>
-struct ParticleIn {
-  const T *x, *v, *C, *F, *mass, *volume, *mu, *lam, *S;
-};
+using ParticleIn = StepInputs<T>;
 
 // Outputs of the forward.
 template <typename T>

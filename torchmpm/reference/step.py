@@ -73,14 +73,10 @@ def mpm_step(
     Returns:
         ``(x, v, C, F)`` after one step, same shapes.
     """
-    B, N, dim = _validate.check_state(x, v, C, F)
-    cfg = _validate.check_config(dim, B, N, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
-                                 bound=bound, friction=friction, material=material)
-    mass = _validate.per_particle("mass", mass, x)
-    volume = _validate.per_particle("volume", volume, x)
-    mu = _validate.per_particle("mu", mu, x)
-    lam = _validate.per_particle("lam", lam, x)
-    actuation = _validate.check_actuation(actuation, x)
+    cfg, mass, volume, mu, lam, actuation = _validate.normalize_step(
+        x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
+        bound=bound, friction=friction, material=material)
+    B, N, dim = x.shape
     res = cfg.grid_res
     inv_dx = 1.0 / cfg.dx
     dt = cfg.dt

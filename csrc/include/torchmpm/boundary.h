@@ -40,49 +40,59 @@ TMPM_HD int walls_of(const int* node, const BoundaryParams& p, int* axis, int* s
   return n;
 }
 
-// One wall: v <- l_t* v_t / l_t + max(l_n, 0) n, n = sign * e_axis.
+// The quantities of supplement eqs 102-107 for one wall, n = sign * e_axis.
+template <typename T, int D>
+struct WallTerms {
+  T ln;        // v . n
+  Vec<T, D> vt;  // v - l_n n
+  T lt;        // sqrt(|v_t|^2 + eps)
+  T r;         // l_t + c min(l_n, 0)
+  T lt_star;   // max(r, 0)
+};
+
+template <typename T, int D>
+TMPM_HD WallTerms<T, D> wall_terms(const Vec<T, D>& v, int axis, int sign, const BoundaryParams& p) {
+  WallTerms<T, D> w;
+  w.ln = T(sign) * v[axis];
+  w.vt = v;
+  w.vt[axis] = T(0);
+  T vt2 = T(0);
+  for (int d = 0; d < D; ++d) vt2 += w.vt[d] * w.vt[d];
+  w.lt = sqrt(vt2 + friction_eps<T>());
+  w.r = w.lt + T(p.friction) * (w.ln < T(0) ? w.ln : T(0));
+  w.lt_star = w.r > T(0) ? w.r : T(0);
+  return w;
+}
+
+// One wall: v <- l_t* v_t / l_t + max(l_n, 0) n; sticky walls zero v when l_n < 0.
 template <typename T, int D>
 TMPM_HD Vec<T, D> friction_project(const Vec<T, D>& v, int axis, int sign, const BoundaryParams& p) {
-  const T ln = T(sign) * v[axis];
-  if (p.sticky) return ln < T(0) ? Vec<T, D>::zero() : v;
-  Vec<T, D> vt = v;
-  vt[axis] = T(0);  // v - l_n n
-  T vt2 = T(0);
-  for (int d = 0; d < D; ++d) vt2 += vt[d] * vt[d];
-  const T lt = sqrt(vt2 + friction_eps<T>());
-  const T c = T(p.friction);
-  const T r = lt + c * (ln < T(0) ? ln : T(0));
-  const T lt_star = r > T(0) ? r : T(0);
+  if (p.sticky) return T(sign) * v[axis] < T(0) ? Vec<T, D>::zero() : v;
+  const WallTerms<T, D> w = wall_terms(v, axis, sign, p);
   Vec<T, D> out;
-  for (int d = 0; d < D; ++d) out[d] = lt_star * vt[d] / lt;
-  out[axis] += (ln > T(0) ? ln : T(0)) * T(sign);
+  for (int d = 0; d < D; ++d) out[d] = w.lt_star * w.vt[d] / w.lt;
+  out[axis] += (w.ln > T(0) ? w.ln : T(0)) * T(sign);
   return out;
 }
 
-// VJP of friction_project at input v with cotangent g. At the kinks the
-// one-sided choice matches torch.clamp (the reference): both sides pass.
+// VJP of friction_project at input v with cotangent g (supplement eqs 110-116).
+// At the kinks the one-sided choice matches torch.clamp (the reference): both
+// sides pass.
 template <typename T, int D>
 TMPM_HD Vec<T, D> friction_project_vjp(const Vec<T, D>& v, int axis, int sign, const BoundaryParams& p,
                                        const Vec<T, D>& g) {
-  const T ln = T(sign) * v[axis];
-  if (p.sticky) return ln < T(0) ? Vec<T, D>::zero() : g;
-  Vec<T, D> vt = v;
-  vt[axis] = T(0);
-  T vt2 = T(0);
-  for (int d = 0; d < D; ++d) vt2 += vt[d] * vt[d];
-  const T lt = sqrt(vt2 + friction_eps<T>());
+  if (p.sticky) return T(sign) * v[axis] < T(0) ? Vec<T, D>::zero() : g;
+  const WallTerms<T, D> w = wall_terms(v, axis, sign, p);
   const T c = T(p.friction);
-  const T r = lt + c * (ln < T(0) ? ln : T(0));
-  const T lt_star = r > T(0) ? r : T(0);
-  const T hr = r >= T(0) ? T(1) : T(0);
+  const T hr = w.r >= T(0) ? T(1) : T(0);
   T g_vt_dot = T(0);  // g . v_t
-  for (int d = 0; d < D; ++d) g_vt_dot += g[d] * vt[d];
-  const T g_lt_star = g_vt_dot / lt;
-  const T g_lt = -g_vt_dot * lt_star / (lt * lt) + g_lt_star * hr;
-  const T g_ln = g_lt_star * hr * c * (ln <= T(0) ? T(1) : T(0)) +
-                 (ln >= T(0) ? T(1) : T(0)) * T(sign) * g[axis];
+  for (int d = 0; d < D; ++d) g_vt_dot += g[d] * w.vt[d];
+  const T g_lt_star = g_vt_dot / w.lt;
+  const T g_lt = -g_vt_dot * w.lt_star / (w.lt * w.lt) + g_lt_star * hr;
+  const T g_ln = g_lt_star * hr * c * (w.ln <= T(0) ? T(1) : T(0)) +
+                 (w.ln >= T(0) ? T(1) : T(0)) * T(sign) * g[axis];
   Vec<T, D> gv;
-  for (int d = 0; d < D; ++d) gv[d] = lt_star / lt * g[d] + g_lt * vt[d] / lt;
+  for (int d = 0; d < D; ++d) gv[d] = w.lt_star / w.lt * g[d] + g_lt * w.vt[d] / w.lt;
   // v_t = (I - n n^T) v, l_n = n . v
   gv[axis] = g_ln * T(sign);
   return gv;

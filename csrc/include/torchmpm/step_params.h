@@ -19,6 +19,13 @@ struct StepParams {
   bool has_actuation;
 };
 
+// Raw views of one step's input tensors, [B*N] particles flat (b*N + p), each
+// contiguous; S is null without actuation.
+template <typename T>
+struct StepInputs {
+  const T *x, *v, *C, *F, *mass, *volume, *mu, *lam, *S;
+};
+
 // Linear node index, axis 0 slowest (the reference's layout).
 template <int D>
 TMPM_HD int64_t node_index(const int* node, const int* res) {
