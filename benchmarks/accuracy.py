@@ -14,11 +14,11 @@ cases, after 1, 10, 100 and 1,000 steps:
   earlier columns empty: no collision yet); J = x of the centre of mass, p =
   the initial velocity (vx, vy); the wall conserves tangential momentum, so
   dJ/dp = (T dt, 0).
-- **B** (numeric, 2D, float64): colliding billiards. Here: disc 1 (about 200
+- **B** (numeric, 2D, float64): colliding billiards. Here: disc 1 (80
   particles) hits disc 2 off-centre; J = the final centre of disc 2 (x + y),
   p = disc 1's initial velocity (2 numbers); reference: central finite
-  differences. The discs touch after about 60 steps (the paper has no 1- and
-  10-step entries).
+  differences. The discs touch between steps 10 and 100 (the paper has no 1-
+  and 10-step entries either; before contact the gradient is ~0 and shown as -).
 - **C** (numeric, 2D, float64): finger controller. Here: the finger2d robot
   (618 particles, base pinned) driven by the paper's closed-loop controller
   a = tanh(W z + b) with random W, b (22 parameters); J = squared distance of
@@ -27,10 +27,13 @@ cases, after 1, 10, 100 and 1,000 steps:
 
 The relative error is ``|g - g_ref| / |g_ref|`` (Euclidean norms over p) with
 ``g`` from torchmpm's hand-derived backward through every step. Finite
-differences use ``h = 1e-6`` (relative to the parameter scale), so in float64
-they are good to about 1e-10 and the errors below that are torchmpm's.
+differences use ``h = 1e-6`` (relative to the parameter scale). They are
+limited by rounding when the gradient is tiny (one step) and by the
+trajectory's kinks (it is only C^1 where particles cross cells) over long
+rollouts, so B and C are also compared with PyTorch autograd through
+``torchmpm.reference.mpm_step`` (the same scheme in plain PyTorch ops).
 
-Run: ``python benchmarks/accuracy.py`` (about a minute); ``--quick`` runs
+Run: ``python benchmarks/accuracy.py`` (about 35 s); ``--quick`` runs
 1 and 10 steps only; ``--markdown`` prints the table as Markdown.
 """
 from __future__ import annotations

@@ -81,7 +81,7 @@ def main() -> None:
     for b in show:
         g = test_goals[b].tolist()
         tiles.append(frames_2d(res["x"][idx, b], groups=sim.group.cpu(), activations=acts[:, b], domain=dom,
-                               resolution=(200, 200), radius=1.5, markers=[(g[0], g[1], 6, (0.1, 0.6, 0.1))]))
+                               resolution=(200, 200), radius=2.0, markers=[(g[0], g[1], 6, (0.1, 0.6, 0.1))]))
     gap = np.full((200, 3, 3), 255, np.uint8)
     frames = [np.concatenate([x for tile in tiles for x in (tile[t], gap)][:-1], 1) for t in range(len(idx))]
     metrics = {"mean final distance before training (16 test goals)": before,

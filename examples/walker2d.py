@@ -19,8 +19,13 @@ leg contracts along y; a < 0: it extends). The rest of the step (the
 -4 dt V inv_dx^2 stress term in the affine momentum, APIC, sticky walls) is
 the same, so iteration 0 reproduces DiffTaichi's loss of about -0.25.
 
-Run: ``python examples/walker2d.py --out out/walker2d`` (100 iterations);
-quick look: ``--iters 2 --steps 200``.
+Iterations: 100, as DiffTaichi (loss -0.25 -> -0.50 at iteration 99); one
+iteration (1,024 steps forward and backward) takes about 1.5 s of CPU time on
+one core, so the default run takes about 2.5 minutes on an idle CPU (twice
+that on a heavily shared one: ``--iters 60`` already reaches -0.46).
+
+Run: ``python examples/walker2d.py --out out/walker2d``; quick look:
+``--iters 2 --steps 200``.
 """
 import math
 import os

@@ -55,8 +55,8 @@ def main() -> None:
                        floor=3 * DX, resolution=(206, 640), radius=1.6)
     metrics = {"loss at iteration 0": run.losses[0] if run.losses else math.nan,
                "mean x travelled": -final - float(sim.positions[:, 0].mean()),
-               "feedback weight norm |W_z|": float(ctrl.weight[:, :sim.observation_dim()].norm()),
-               "phase weight norm |W_sin|": float(ctrl.weight[:, sim.observation_dim():].norm()),
+               "feedback weight norm |W_z|": float(ctrl.weight.detach()[:, :sim.observation_dim()].norm()),
+               "phase weight norm |W_sin|": float(ctrl.weight.detach()[:, sim.observation_dim():].norm()),
                "s/iteration (wall)": run.seconds_per_iteration().get("wall_mean", math.nan)}
     run.finish(final, frames, metrics)
 
