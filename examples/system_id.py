@@ -13,7 +13,7 @@ it by matching B's observed trajectory:
     loss = mean_t |com_B(t; ratio) - com_B_observed(t)|^2 / 0.01^2
 
 The ratio is optimised as log(ratio) by plain gradient descent, so it stays positive. Grid 64^2,
-dx 1/64, dt 2.5e-4, 800 steps; Neo-Hookean E = 1000, nu = 0.3; 60 + 180
+dx 1/64, dt 2.5e-4, 800 steps; Neo-Hookean E = 1000, nu = 0.3; 60 + 188
 particles. This example calls ``torchmpm.mpm_step``
 directly: the density ratio is one scalar that sets the masses of A's particles.
 
