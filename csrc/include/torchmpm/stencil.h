@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
 
 #include "linalg.h"
 
@@ -53,6 +54,14 @@ TMPM_HD void offset_of(int k, int* o) {
   }
 }
 
+// Linear node index, axis 0 slowest (the reference's layout).
+template <int D>
+TMPM_HD int64_t node_index(const int* node, const int* res) {
+  int64_t lin = 0;
+  for (int d = 0; d < D; ++d) lin = lin * res[d] + node[d];
+  return lin;
+}
+
 // Calls fn(o) for every offset o in {0,1,2}^D, axis 0 slowest. Nested loops
 // rather than decoding a flat index: the divisions that decoding costs dominated
 // G2P.
@@ -76,6 +85,29 @@ TMPM_HD void for_each_offset(Fn&& fn) {
           const int o[3] = {i, j, k};
           fn(o);
         }
+  }
+}
+
+// Walks the stencil as rows of 3 nodes along the last axis, which are adjacent
+// in memory: calls fn(oi, oj, w, row) with the offsets on the first axes (oi only
+// in 3D, else 0), their weight product w = w[oi][0] w[oj][1] (3D) or w[oj][0]
+// (2D), and the linear node index of the row's first node. Callers take
+// moments level by level instead of per node.
+template <typename T, int D, typename Fn>
+TMPM_HD void stencil_rows(const Stencil<T, D>& s, const int* res, Fn&& fn) {
+  int node[D];
+  for (int d = 0; d < D; ++d) node[d] = s.base[d];
+  const int64_t base = node_index<D>(node, res);
+  const int64_t sj = res[D - 1];
+  if constexpr (D == 3) {
+    const int64_t si = static_cast<int64_t>(res[1]) * res[2];
+    TMPM_UNROLL
+    for (int i = 0; i < 3; ++i)
+      TMPM_UNROLL
+      for (int j = 0; j < 3; ++j) fn(i, j, s.w[i][0] * s.w[j][1], base + i * si + j * sj);
+  } else {
+    TMPM_UNROLL
+    for (int j = 0; j < 3; ++j) fn(0, j, s.w[j][0], base + j * sj);
   }
 }
 

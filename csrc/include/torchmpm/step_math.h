@@ -62,17 +62,27 @@ TMPM_HD void g2p(const StepParams<T>& p, const Stencil<T, D>& s, const T* grid_v
                  const Mat<T, D>& F, Vec<T, D>& x_new, Vec<T, D>& v_new, Mat<T, D>& C_new,
                  Mat<T, D>& F_new) {
   // sum N v* dpos^T = dx (sum N v* o^T - (sum N v*) fx^T): no dpos per node.
+  // Nested over the axes (stencil_rows) so each moment is taken at its level.
   Vec<T, D> vs = Vec<T, D>::zero();
   Mat<T, D> So = Mat<T, D>::zero();
-  for_each_offset<D>([&](const int* o) {
-    int node[D];
-    for (int d = 0; d < D; ++d) node[d] = s.base[d] + o[d];
-    const T* vi = grid_v + node_index<D>(node, p.res) * D;
-    const T n = stencil_weight(s, o);
+  stencil_rows<T, D>(s, p.res, [&](int oi, int oj, T wij, int64_t row) {
+    const T* r = grid_v + row * D;
+    T sr[D], srk[D];
+    for (int a = 0; a < D; ++a) sr[a] = srk[a] = T(0);
+    TMPM_UNROLL
+    for (int k = 0; k < 3; ++k) {
+      const T n = wij * s.w[k][D - 1];
+      for (int a = 0; a < D; ++a) {
+        const T nv = n * r[k * D + a];
+        sr[a] += nv;
+        srk[a] += T(k) * nv;
+      }
+    }
     for (int a = 0; a < D; ++a) {
-      const T nv = n * vi[a];
-      vs[a] += nv;
-      for (int b = 0; b < D; ++b) So(a, b) += T(o[b]) * nv;
+      So(a, D - 1) += srk[a];
+      vs[a] += sr[a];
+      So(a, D - 2) += T(oj) * sr[a];
+      if (D == 3) So(a, 0) += T(oi) * sr[a];
     }
   });
   Mat<T, D> Bm;
@@ -156,42 +166,67 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
   Mat<T, D> so_v = Mat<T, D>::zero();      // sum N v* o^T
   Vec<T, D> gx = Vec<T, D>::zero();
 
-  for_each_offset<D>([&](const int* o) {
-    int node[D];
-    for (int d = 0; d < D; ++d) node[d] = s.base[d] + o[d];
-    const int64_t lin = node_index<D>(node, p.res);
-    const T* vi = grid_v + lin * D;
-    const T* gpi = grid_gp + lin * D;
-    const T gmi = grid_gm[lin];
-    const T n = stencil_weight(s, o);
+  stencil_rows<T, D>(s, p.res, [&](int oi, int oj, T wij, int64_t row) {
+    // Moments of this row of 3 nodes along the last axis, then at the row's level.
+    T r_gp[D], r_v[D], r_gpk[D], r_vk[D], r_gm = T(0);
+    for (int c = 0; c < D; ++c) r_gp[c] = r_v[c] = r_gpk[c] = r_vk[c] = T(0);
+    T gx_r[D];
+    for (int d = 0; d < D; ++d) gx_r[d] = T(0);
+    // Row-constant parts of the x-gradient factors and of grad N.
+    T a_r[D], b_r[D];
     for (int c = 0; c < D; ++c) {
-      const T ngp = n * gpi[c], nv = n * vi[c];
-      sum_gp[c] += ngp;
-      vs[c] += nv;
-      for (int e = 0; e < D; ++e) {
-        so_gp(c, e) += T(o[e]) * ngp;
-        so_v(c, e) += T(o[e]) * nv;
+      a_r[c] = a[c] + T(oj) * Gdx(c, D - 2);
+      b_r[c] = b[c] + T(oj) * Kdx(c, D - 2);
+      if (D == 3) {
+        a_r[c] += T(oi) * Gdx(c, 0);
+        b_r[c] += T(oi) * Kdx(c, 0);
       }
     }
-    sum_gm += n * gmi;
-    if (need.x) {
-      T scal = gmi * m;
+    // grad N = (dw_i w_j w_k, w_i dw_j w_k, w_i w_j dw_k) in 3D; (dw_j w_k, w_j dw_k) in 2D.
+    T dn_r[D];
+    dn_r[D - 2] = (D == 3 ? s.w[oi][0] : T(1)) * dw[oj][D - 2];
+    if (D == 3) dn_r[0] = dw[oi][0] * s.w[oj][1];
+    dn_r[D - 1] = wij;
+    TMPM_UNROLL
+    for (int k = 0; k < 3; ++k) {
+      const int64_t lin = row + k;
+      const T* vi = grid_v + lin * D;
+      const T* gpi = grid_gp + lin * D;
+      const T gmi = grid_gm[lin];
+      const T wk = s.w[k][D - 1];
+      const T n = wij * wk;
       for (int c = 0; c < D; ++c) {
-        T ao = a[c], bo = b[c];
-        for (int e = 0; e < D; ++e) {
-          ao += Gdx(c, e) * T(o[e]);
-          bo += Kdx(c, e) * T(o[e]);
-        }
-        scal += gpi[c] * ao + vi[c] * bo;
+        const T ngp = n * gpi[c], nv = n * vi[c];
+        r_gp[c] += ngp;
+        r_v[c] += nv;
+        r_gpk[c] += T(k) * ngp;
+        r_vk[c] += T(k) * nv;
       }
-      for (int d = 0; d < D; ++d) {
-        T dn = dw[o[d]][d];
-        for (int e = 0; e < D; ++e)
-          if (e != d) dn *= s.w[o[e]][e];
-        gx[d] += dn * scal;
+      r_gm += n * gmi;
+      if (need.x) {
+        T scal = gmi * m;
+        for (int c = 0; c < D; ++c)
+          scal += gpi[c] * (a_r[c] + T(k) * Gdx(c, D - 1)) + vi[c] * (b_r[c] + T(k) * Kdx(c, D - 1));
+        for (int d = 0; d < D - 1; ++d) gx_r[d] += dn_r[d] * wk * scal;
+        gx_r[D - 1] += dn_r[D - 1] * dw[k][D - 1] * scal;
       }
     }
+    for (int c = 0; c < D; ++c) {
+      gx[c] += gx_r[c];
+      so_gp(c, D - 1) += r_gpk[c];
+      so_v(c, D - 1) += r_vk[c];
+      sum_gp[c] += r_gp[c];
+      vs[c] += r_v[c];
+      so_gp(c, D - 2) += T(oj) * r_gp[c];
+      so_v(c, D - 2) += T(oj) * r_v[c];
+      if (D == 3) {
+        so_gp(c, 0) += T(oi) * r_gp[c];
+        so_v(c, 0) += T(oi) * r_v[c];
+      }
+    }
+    sum_gm += r_gm;
   });
+
   Mat<T, D> sum_gp_dpos, Bm;  // sum N g_p dpos^T = dL/dG, and sum N v* dpos^T
   for (int c = 0; c < D; ++c)
     for (int e = 0; e < D; ++e) {

@@ -4,6 +4,7 @@
 #include <cstdint>
 
 #include "boundary.h"
+#include "stencil.h"
 
 namespace torchmpm {
 
@@ -25,13 +26,5 @@ template <typename T>
 struct StepInputs {
   const T *x, *v, *C, *F, *mass, *volume, *mu, *lam, *S;
 };
-
-// Linear node index, axis 0 slowest (the reference's layout).
-template <int D>
-TMPM_HD int64_t node_index(const int* node, const int* res) {
-  int64_t lin = 0;
-  for (int d = 0; d < D; ++d) lin = lin * res[d] + node[d];
-  return lin;
-}
 
 }  // namespace torchmpm
