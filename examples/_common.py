@@ -29,7 +29,7 @@ import torch
 from torchmpm.progress import ProgressBar
 from torchmpm.render import Camera, plot_loss_curve, render_frame_2d, render_frame_3d, save_video
 
-__all__ = ["parser", "Run", "frames_2d", "frames_3d", "pick_steps"]
+__all__ = ["parser", "Run", "frames_2d", "frames_3d", "pick_steps", "train_forward", "final_rollout"]
 
 
 def parser(doc: Optional[str], *, iters: int, steps: int, lr: Optional[float] = None) -> argparse.ArgumentParser:
@@ -228,3 +228,30 @@ def frames_3d(xs: torch.Tensor, *, groups=None, activations: Optional[torch.Tens
     acts = None if activations is None else activations.detach().cpu()
     return [render_frame_3d(xs[t], camera=camera, groups=groups, activation=None if acts is None else acts[t],
                             resolution=resolution, radius=radius, floor=floor) for t in range(xs.shape[0])]
+
+
+def train_forward(run: "Run", sim, ctrl, opt, steps: int, loss_of, checkpoint_every: Optional[int] = None) -> None:
+    """The locomotion loop: for each iteration roll out ``steps`` steps from rest,
+    ``loss_of(final_state).backward()``, one optimiser step, log the loss."""
+    for it in run.iterations():
+        opt.zero_grad()
+        loss = loss_of(sim.rollout(None, steps, ctrl, checkpoint_every=checkpoint_every).state)
+        loss.backward()
+        opt.step()
+        run.log(it, loss)
+
+
+def final_rollout(sim, ctrl, steps: int, frames: int):
+    """The trained controller's rollout without gradients.
+
+    Returns ``(result, xs [F, N, dim], activations [F, N])`` at ``frames`` evenly
+    picked steps, for the video.
+    """
+    keep = set(pick_steps(steps, frames))
+    xs = []
+    with torch.no_grad():
+        res = sim.rollout(None, steps, ctrl, record=("activation",),
+                          callback=lambda t, s: xs.append(s.x[0].clone()) if t in keep else None)
+    acts = sim.particle_activation(res.activations[sorted(keep), 0])
+    return res, torch.stack(xs), acts
+

@@ -29,7 +29,7 @@ import sys
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import Run, frames_3d, parser, pick_steps  # noqa: E402
+from _common import Run, final_rollout, frames_3d, parser, train_forward  # noqa: E402
 
 from torchmpm.controllers import SinusoidController  # noqa: E402
 from torchmpm.render import Camera  # noqa: E402
@@ -64,22 +64,12 @@ def main() -> None:
     def loss_of(state):
         return -state.x[0, :, 0].mean()
 
-    for it in run.iterations():
-        opt.zero_grad()
-        loss = loss_of(sim.rollout(None, args.steps, ctrl, checkpoint_every=args.checkpoint_every).state)
-        loss.backward()
-        opt.step()
-        run.log(it, loss)
+    train_forward(run, sim, ctrl, opt, args.steps, loss_of, checkpoint_every=args.checkpoint_every)
 
-    keep = set(pick_steps(args.steps, min(args.frames, 80)))
-    xs = []
-    with torch.no_grad():
-        res = sim.rollout(None, args.steps, ctrl, record=("activation",),
-                          callback=lambda t, s: xs.append(s.x[0].clone()) if t in keep else None)
+    res, xs, acts = final_rollout(sim, ctrl, args.steps, min(args.frames, 80))
     final = float(loss_of(res.state))
-    acts = sim.particle_activation(res.activations[sorted(keep), 0])
     cam = Camera(eye=(0.45, 0.55, 1.45), target=(0.45, 0.08, 0.45), fov=32.0)
-    frames = frames_3d(torch.stack(xs), groups=sim.group.cpu(), activations=acts, camera=cam,
+    frames = frames_3d(xs, groups=sim.group.cpu(), activations=acts, camera=cam,
                        radius=0.6 * dx / ppc, floor=3 * dx)
     metrics = {"particles": sim.n_particles, "grid": n,
                "loss at iteration 0": run.losses[0] if run.losses else math.nan,

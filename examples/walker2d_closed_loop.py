@@ -19,7 +19,7 @@ import sys
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import Run, frames_2d, parser, pick_steps  # noqa: E402
+from _common import Run, final_rollout, frames_2d, parser, train_forward  # noqa: E402
 from walker2d import DX, build  # noqa: E402
 
 from torchmpm.controllers import ClosedLoopController  # noqa: E402
@@ -37,21 +37,11 @@ def main() -> None:
     def loss_of(state):
         return -state.x[0, :, 0].mean()
 
-    for it in run.iterations():
-        opt.zero_grad()
-        loss = loss_of(sim.rollout(None, args.steps, ctrl).state)
-        loss.backward()
-        opt.step()
-        run.log(it, loss)
+    train_forward(run, sim, ctrl, opt, args.steps, loss_of)
 
-    keep = set(pick_steps(args.steps, args.frames))
-    xs = []
-    with torch.no_grad():
-        res = sim.rollout(None, args.steps, ctrl, record=("activation",),
-                          callback=lambda t, s: xs.append(s.x[0].clone()) if t in keep else None)
+    res, xs, acts = final_rollout(sim, ctrl, args.steps, args.frames)
     final = float(loss_of(res.state))
-    acts = sim.particle_activation(res.activations[sorted(keep), 0])
-    frames = frames_2d(torch.stack(xs), groups=sim.group.cpu(), activations=acts, domain=((0.0, 1.0), (0.0, 0.32)),
+    frames = frames_2d(xs, groups=sim.group.cpu(), activations=acts, domain=((0.0, 1.0), (0.0, 0.32)),
                        floor=3 * DX, resolution=(206, 640), radius=1.6)
     metrics = {"loss at iteration 0": run.losses[0] if run.losses else math.nan,
                "mean x travelled": -final - float(sim.positions[:, 0].mean()),
