@@ -138,12 +138,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     if (m > T(0)) {
       const Vec<T, D> vhat = Vec<T, D>::load(grid_vhat + lin * D);
       const Vec<T, D> gvpre = apply_boundary_vjp<T, D>(node_velocity<T, D>(p, m, vhat), node, p.boundary, g_vstar);
-      T dot = T(0);
-      for (int d = 0; d < D; ++d) {
-        gp[d] = gvpre[d] / m;
-        dot += gvpre[d] * vhat[d];
-      }
-      gm = -dot / m;
+      grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
     }
     gp.store(grid_gp + lin * D);
     grid_gm[lin] = gm;

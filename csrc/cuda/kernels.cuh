@@ -100,19 +100,6 @@ TMPM_HD void halo_coords(int q, int* ql) {
   }
 }
 
-// Backward of the grid update v_pre = p/m + dt g at a node with m > 0: given
-// dL/dv_pre, the cotangents of the node momentum and mass. The same expressions,
-// in the same order, as the node op of cpu/step_cpu.cpp's backward.
-template <typename T, int D>
-TMPM_HD void grid_update_vjp(T m, const Vec<T, D>& vhat, const Vec<T, D>& g_vpre, Vec<T, D>& g_mom, T& g_m) {
-  T dot = T(0);
-  for (int d = 0; d < D; ++d) {
-    g_mom[d] = g_vpre[d] / m;
-    dot += g_vpre[d] * vhat[d];
-  }
-  g_m = -dot / m;
-}
-
 // ---------------------------------------------------------------------------
 // Binning: tile keys, a histogram, the occupied-tile list; the stable sort and
 // the scan of the histogram are cub calls between these kernels.

@@ -55,6 +55,18 @@ TMPM_HD Vec<T, D> node_velocity(const StepParams<T>& p, T m, const Vec<T, D>& v_
   return v;
 }
 
+// VJP of the grid update v_pre = p / m + dt g (supplement eqs 65, 69) at a node
+// with m > 0, v_hat = p / m: dL/dp = g / m, dL/dm = -g . v_hat / m.
+template <typename T, int D>
+TMPM_HD void grid_update_vjp(T m, const Vec<T, D>& vhat, const Vec<T, D>& g_vpre, Vec<T, D>& g_mom, T& g_m) {
+  T dot = T(0);
+  for (int d = 0; d < D; ++d) {
+    g_mom[d] = g_vpre[d] / m;
+    dot += g_vpre[d] * vhat[d];
+  }
+  g_m = -dot / m;
+}
+
 // G2P (step 7) of one particle: gathers v* from its stencil nodes.
 // grid_v: [n_nodes, D] of the particle's batch element.
 template <typename T, int D>
