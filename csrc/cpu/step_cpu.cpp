@@ -62,7 +62,7 @@ void p2g_grid(const StepParams<T>& p, const Bins& bins, const Inputs<T>& in, T* 
     Vec<T, D> v = Vec<T, D>::zero(), vhat = Vec<T, D>::zero();
     if (m > T(0)) {
       for (int d = 0; d < D; ++d) vhat[d] = mom[d] / m;
-      v = apply_boundary<T, D>(node_velocity<T, D>(p, m, vhat), node, p.boundary);
+      v = apply_boundary<T, D>(node_velocity<T, D>(p, vhat), node, p.boundary);
     }
     v.store(grid_v + lin * D);
     if (grid_m != nullptr) {
@@ -137,7 +137,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     T gm = T(0);
     if (m > T(0)) {
       const Vec<T, D> vhat = Vec<T, D>::load(grid_vhat + lin * D);
-      const Vec<T, D> gvpre = apply_boundary_vjp<T, D>(node_velocity<T, D>(p, m, vhat), node, p.boundary, g_vstar);
+      const Vec<T, D> gvpre = apply_boundary_vjp<T, D>(node_velocity<T, D>(p, vhat), node, p.boundary, g_vstar);
       grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
     }
     gp.store(grid_gp + lin * D);

@@ -340,7 +340,7 @@ __global__ void __launch_bounds__(kTileThreads)
         if (m > T(0)) {
           Vec<T, D> vhat;
           for (int d = 0; d < D; ++d) vhat[d] = g[1 + d] / m;
-          v = apply_boundary<T, D>(node_velocity<T, D>(p, m, vhat), node, p.boundary);
+          v = apply_boundary<T, D>(node_velocity<T, D>(p, vhat), node, p.boundary);
         }
       }
       v.store(tile_v + tid * D);
@@ -405,7 +405,7 @@ __global__ void __launch_bounds__(kTileThreads)
         if (m > T(0)) {
           Vec<T, D> vhat;
           for (int d = 0; d < D; ++d) vhat[d] = g[1 + d] / m;
-          const Vec<T, D> vpre = node_velocity<T, D>(p, m, vhat);
+          const Vec<T, D> vpre = node_velocity<T, D>(p, vhat);
           v = apply_boundary<T, D>(vpre, node, p.boundary);
           const Vec<T, D> gvpre = apply_boundary_vjp<T, D>(vpre, node, p.boundary, Vec<T, D>::load(g + 1 + D));
           grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);

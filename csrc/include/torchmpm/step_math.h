@@ -46,10 +46,10 @@ TMPM_HD Vec<T, D> affine_contribution(T n, const T* a, const T* M, const Vec<T, 
   return r;
 }
 
-// Grid update (step 5) of one node with mass m and momentum mom:
-// v_hat = p / m, v_pre = v_hat + dt g; empty nodes keep v = 0.
+// Grid update (step 5) of a node with mass m > 0 and v_hat = p / m:
+// v_pre = v_hat + dt g. Empty nodes keep v = 0 (the callers skip them).
 template <typename T, int D>
-TMPM_HD Vec<T, D> node_velocity(const StepParams<T>& p, T m, const Vec<T, D>& v_hat) {
+TMPM_HD Vec<T, D> node_velocity(const StepParams<T>& p, const Vec<T, D>& v_hat) {
   Vec<T, D> v;
   for (int d = 0; d < D; ++d) v[d] = v_hat[d] + p.dt * p.gravity[d];
   return v;
