@@ -90,6 +90,26 @@ TMPM_HD void tile_coords(const Tiling& tl, int local, int* tc) {
   }
 }
 
+// Batch element and lowest node of (global) tile `tile`.
+template <int D>
+TMPM_HD int64_t tile_origin(const Tiling& tl, int tile, int* origin) {
+  tile_coords<D>(tl, tile % tl.per_batch, origin);
+  for (int d = 0; d < D; ++d) origin[d] *= TileShape<D>::kCells;
+  return tile / tl.per_batch;
+}
+
+// Grid node of halo node ql of the tile at `origin`; false when it lies past the
+// grid's upper faces (no particle reaches such a node).
+template <int D>
+TMPM_HD bool halo_node(const int* origin, const int* ql, const int* res, int* node) {
+  bool inside = true;
+  for (int d = 0; d < D; ++d) {
+    node[d] = origin[d] + ql[d];
+    inside = inside && node[d] < res[d];
+  }
+  return inside;
+}
+
 // Local coordinates of halo node q (axis 0 slowest, the order of node_index
 // with res = kHalo).
 template <int D>
@@ -206,8 +226,7 @@ __global__ void __launch_bounds__(kTileThreads)
   for (int w = blockIdx.x; w < na; w += gridDim.x) {
     const int tile = bins.active[w];
     int origin[D];
-    tile_coords<D>(tl, tile % tl.per_batch, origin);
-    for (int d = 0; d < D; ++d) origin[d] *= TS::kCells;
+    tile_origin<D>(tl, tile, origin);
     T acc[K];
     for (int c = 0; c < K; ++c) acc[c] = T(0);
     const int j_end = bins.tile_start[tile + 1];
@@ -321,17 +340,11 @@ __global__ void __launch_bounds__(kTileThreads)
   const int na = static_cast<int>(bins.flags[2]);
   for (int w = blockIdx.x; w < na; w += gridDim.x) {
     const int tile = bins.active[w];
-    const int64_t b = tile / tl.per_batch;
     int origin[D];
-    tile_coords<D>(tl, tile % tl.per_batch, origin);
-    for (int d = 0; d < D; ++d) origin[d] *= TS::kCells;
+    const int64_t b = tile_origin<D>(tl, tile, origin);
     if (tid < H) {
       int node[D];
-      bool inside = true;
-      for (int d = 0; d < D; ++d) {
-        node[d] = origin[d] + ql[d];
-        inside = inside && node[d] < p.res[d];
-      }
+      const bool inside = halo_node<D>(origin, ql, p.res, node);
       Vec<T, D> v = Vec<T, D>::zero();
       if (inside) {  // outside: no particle reaches the node
         T g[K];
@@ -385,17 +398,11 @@ __global__ void __launch_bounds__(kTileThreads)
   const int na = static_cast<int>(bins.flags[2]);
   for (int w = blockIdx.x; w < na; w += gridDim.x) {
     const int tile = bins.active[w];
-    const int64_t b = tile / tl.per_batch;
     int origin[D];
-    tile_coords<D>(tl, tile % tl.per_batch, origin);
-    for (int d = 0; d < D; ++d) origin[d] *= TS::kCells;
+    const int64_t b = tile_origin<D>(tl, tile, origin);
     if (tid < H) {
       int node[D];
-      bool inside = true;
-      for (int d = 0; d < D; ++d) {
-        node[d] = origin[d] + ql[d];
-        inside = inside && node[d] < p.res[d];
-      }
+      const bool inside = halo_node<D>(origin, ql, p.res, node);
       Vec<T, D> v = Vec<T, D>::zero(), gp = Vec<T, D>::zero();
       T gm = T(0);
       if (inside) {
