@@ -4,12 +4,16 @@
 #pragma once
 
 #include <ATen/core/Tensor.h>
+#include <ATen/core/List.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/empty_like.h>
 #include <c10/util/Exception.h>
 
 #include <cmath>
 #include <string>
 #include <vector>
 
+#include "torchmpm/step_math.h"
 #include "torchmpm/step_params.h"
 
 namespace torchmpm {
@@ -78,6 +82,36 @@ inline int check_step_inputs(const at::Tensor& x, const at::Tensor& v, const at:
   check_tensor(lam, "lam", x, {B, N});
   if (actuation.has_value() && actuation->defined()) check_tensor(*actuation, "actuation", x, {B, N, D, D});
   return static_cast<int>(D);
+}
+
+// The backward's common preamble: checks the cotangents of (x, v, C, F) and turns
+// needs_grad (9 flags: x, v, C, F, mass, volume, mu, lam, actuation) into a mask.
+inline GradMask backward_mask(const at::Tensor& grad_x, const at::Tensor& grad_v, const at::Tensor& grad_C,
+                              const at::Tensor& grad_F, const at::Tensor& x,
+                              const c10::optional<at::Tensor>& actuation, const c10::List<bool>& needs_grad) {
+  const int64_t B = x.size(0), N = x.size(1), D = x.size(2);
+  check_tensor(grad_x, "grad_x", x, {B, N, D});
+  check_tensor(grad_v, "grad_v", x, {B, N, D});
+  check_tensor(grad_C, "grad_C", x, {B, N, D, D});
+  check_tensor(grad_F, "grad_F", x, {B, N, D, D});
+  TORCH_CHECK(needs_grad.size() == 9, "torchmpm: needs_grad must have 9 entries, got ", needs_grad.size());
+  const bool has_act = actuation.has_value() && actuation->defined();
+  return GradMask{needs_grad[0], needs_grad[1], needs_grad[2], needs_grad[3], needs_grad[4],
+                  needs_grad[5], needs_grad[6], needs_grad[7], needs_grad[8] && has_act};
+}
+
+// The backward's outputs in schema order; an unneeded gradient is an empty tensor.
+inline std::vector<at::Tensor> backward_outputs(const GradMask& need, const at::Tensor& x, const at::Tensor& v,
+                                                const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
+                                                const at::Tensor& volume, const at::Tensor& mu,
+                                                const at::Tensor& lam, const c10::optional<at::Tensor>& actuation) {
+  auto make = [&](bool want, const at::Tensor& like) {
+    return want ? at::empty_like(like) : at::empty({0}, x.options());
+  };
+  return {make(need.x, x),         make(need.v, v),           make(need.C, C),
+          make(need.F, F),         make(need.mass, mass),     make(need.volume, volume),
+          make(need.mu, mu),       make(need.lam, lam),
+          need.actuation ? at::empty_like(*actuation) : at::empty({0}, x.options())};
 }
 
 template <typename T>

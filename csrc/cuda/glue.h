@@ -71,23 +71,12 @@ std::vector<at::Tensor> step_backward(
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
   const int64_t B = x.size(0), N = x.size(1);
-  check_tensor(grad_x, "grad_x", x, {B, N, D});
-  check_tensor(grad_v, "grad_v", x, {B, N, D});
-  check_tensor(grad_C, "grad_C", x, {B, N, D, D});
-  check_tensor(grad_F, "grad_F", x, {B, N, D, D});
-  TORCH_CHECK(needs_grad.size() == 9, "torchmpm: needs_grad must have 9 entries, got ", needs_grad.size());
   const bool has_act = actuation.has_value() && actuation->defined();
-  const GradMask need{needs_grad[0], needs_grad[1], needs_grad[2], needs_grad[3], needs_grad[4],
-                      needs_grad[5], needs_grad[6], needs_grad[7], needs_grad[8] && has_act};
+  const GradMask need = backward_mask(grad_x, grad_v, grad_C, grad_F, x, actuation, needs_grad);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
-  auto make = [&](bool want, const at::Tensor& like) {
-    return want ? at::empty_like(like) : at::empty({0}, x.options());
-  };
-  at::Tensor gx = make(need.x, x), gv = make(need.v, v), gC = make(need.C, C), gF = make(need.F, F);
-  at::Tensor gm = make(need.mass, mass), gV = make(need.volume, volume), gmu = make(need.mu, mu),
-             glam = make(need.lam, lam);
-  at::Tensor gS = need.actuation ? at::empty_like(*actuation) : at::empty({0}, x.options());
-  std::vector<at::Tensor> out{gx, gv, gC, gF, gm, gV, gmu, glam, gS};
+  std::vector<at::Tensor> out = backward_outputs(need, x, v, C, F, mass, volume, mu, lam, actuation);
+  at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
+             &glam = out[7], &gS = out[8];
   if (N == 0) return out;
   check_sizes(B, N);
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cuda", [&] {
