@@ -5,7 +5,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ._sampling import principal_axis, vector
+from ._sampling import check_jitter, principal_axis, spacing, vector
 from .robot import KINDS, ActuatorGroup
 
 # (name, kind, fiber or None = principal axis of the group's particles)
@@ -49,6 +49,21 @@ def check_kind(kind, label: str = "kind") -> str:
     if kind not in KINDS:
         raise ValueError(f"{label}: kind must be one of {KINDS}, got {kind!r}")
     return kind
+
+
+def check_import_args(dx: float, particles_per_cell: int, jitter: float, max_particles: int, kind: str,
+                      fiber, dim: int) -> Tuple[float, Optional[tuple]]:
+    """The argument checks shared by the mesh and image importers.
+
+    Returns the lattice spacing ``dx / particles_per_cell`` and the default
+    fibre (a ``dim``-tuple, or None for the group's principal axis).
+    """
+    h = spacing(dx, particles_per_cell)
+    check_jitter(jitter)
+    if isinstance(max_particles, bool) or not isinstance(max_particles, int) or max_particles < 1:
+        raise ValueError(f"max_particles must be an int >= 1, got {max_particles!r}")
+    check_kind(kind)
+    return h, (None if fiber is None else tuple(vector("fiber", fiber, dim)))
 
 
 def assign(points: np.ndarray, keys: np.ndarray, specs: Sequence[Optional[Spec]]

@@ -8,7 +8,7 @@ from typing import Optional, Sequence, Tuple, Union
 import numpy as np
 
 from . import _groups
-from ._sampling import (centred_axis, check_jitter, check_max_particles, grid_points, jitter_points, spacing,
+from ._sampling import (centred_axis, check_max_particles, grid_points, jitter_points,
                         vector)
 from .robot import Robot
 
@@ -119,13 +119,7 @@ def from_image(source: ImageSource, dx: float, *, pixel_size: Optional[float] = 
     Returns:
         A 2D :class:`Robot`.
     """
-    h = spacing(dx, particles_per_cell)
-    check_jitter(jitter)
-    if isinstance(max_particles, bool) or not isinstance(max_particles, int) or max_particles < 1:
-        raise ValueError(f"max_particles must be an int >= 1, got {max_particles!r}")
-    _groups.check_kind(kind)
-    if fiber is not None:
-        fiber = tuple(vector("fiber", fiber, 2))
+    h, fiber = _groups.check_import_args(dx, particles_per_cell, jitter, max_particles, kind, fiber, 2)
     org = vector("origin", origin, 2)
     rgba = read_rgba(source)
     H, W = rgba.shape[:2]

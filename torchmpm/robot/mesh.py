@@ -16,7 +16,7 @@ import trimesh
 
 from . import _groups
 from ._inside import inside_indices
-from ._sampling import (centred_axis, check_jitter, check_max_particles, jitter_points, spacing,
+from ._sampling import (centred_axis, check_max_particles, jitter_points,
                         vector)
 from .robot import Robot
 
@@ -273,13 +273,7 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
         that is not watertight after repair, ``dx`` larger than the object, no
         particle inside, too many particles, unknown part names or colours.
     """
-    h = spacing(dx, particles_per_cell)
-    check_jitter(jitter)
-    if isinstance(max_particles, bool) or not isinstance(max_particles, int) or max_particles < 1:
-        raise ValueError(f"max_particles must be an int >= 1, got {max_particles!r}")
-    _groups.check_kind(kind)
-    if fiber is not None:
-        fiber = tuple(vector("fiber", fiber, 3))
+    h, fiber = _groups.check_import_args(dx, particles_per_cell, jitter, max_particles, kind, fiber, 3)
     label = f"{os.fspath(source)!r}" if isinstance(source, (str, os.PathLike)) else "the mesh"
     parts = load_parts(source, scale)
     solids = [closed(p.mesh, f"part {p.name!r} of {label}") for p in parts]
