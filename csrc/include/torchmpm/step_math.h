@@ -67,47 +67,86 @@ TMPM_HD void grid_update_vjp(T m, const Vec<T, D>& vhat, const Vec<T, D>& g_vpre
   g_m = -dot / m;
 }
 
-// G2P (step 7) of one particle: gathers v* from its stencil nodes.
-// grid_v: [n_nodes, D] of the particle's batch element.
-template <typename T, int D>
-TMPM_HD void g2p(const StepParams<T>& p, const Stencil<T, D>& s, const T* grid_v, const Vec<T, D>& x,
-                 const Mat<T, D>& F, Vec<T, D>& x_new, Vec<T, D>& v_new, Mat<T, D>& C_new,
-                 Mat<T, D>& F_new) {
+// The stencil as rows of 3 nodes along the last axis (adjacent in memory):
+// calls fn(oi, oj, off) with the offsets on the first axes (oi only in 3D, else
+// 0) and the linear offset of the row's first node from the base node. Callers
+// take moments level by level instead of per node.
+template <int D, typename Fn>
+TMPM_HD void stencil_row_offsets(const int* res, Fn&& fn) {
+  const int64_t sj = res[D - 1];
+  if constexpr (D == 3) {
+    const int64_t si = static_cast<int64_t>(res[1]) * res[2];
+    TMPM_UNROLL
+    for (int i = 0; i < 3; ++i)
+      TMPM_UNROLL
+      for (int j = 0; j < 3; ++j) fn(i, j, i * si + j * sj);
+  } else {
+    TMPM_UNROLL
+    for (int j = 0; j < 3; ++j) fn(0, j, j * sj);
+  }
+}
+
+// Product of the weights of the first axes of row (oi, oj): w[oi][0] w[oj][1]
+// (3D) or w[oj][0] (2D). S: a stencil (Stencil or a lane stencil).
+template <typename V, int D, typename S>
+TMPM_HD V row_weight(const S& s, int oi, int oj) {
+  if constexpr (D == 3) {
+    return s.w[oi][0] * s.w[oj][1];
+  } else {
+    return s.w[oj][0];
+  }
+}
+
+// G2P (step 7), written over a value type V: the scalar T for one particle, or
+// SIMD lanes of T for a batch of particles (the CPU). s: the stencil's fx and
+// weights (values of V); load_v(off, c): component c of v* at the node `off`
+// past the stencil's base node.
+template <typename T, typename V, int D, typename S, typename LoadV>
+TMPM_HD void g2p_gather(const StepParams<T>& p, const S& s, LoadV&& load_v, const Vec<V, D>& x,
+                        const Mat<V, D>& F, Vec<V, D>& x_new, Vec<V, D>& v_new, Mat<V, D>& C_new,
+                        Mat<V, D>& F_new) {
   // sum N v* dpos^T = dx (sum N v* o^T - (sum N v*) fx^T): no dpos per node.
-  // Nested over the axes (stencil_rows) so each moment is taken at its level.
-  Vec<T, D> vs = Vec<T, D>::zero();
-  Mat<T, D> So = Mat<T, D>::zero();
-  stencil_rows<T, D>(s, p.res, [&](int oi, int oj, T wij, int64_t row) {
-    const T* r = grid_v + row * D;
-    T sr[D], srk[D];
-    for (int a = 0; a < D; ++a) sr[a] = srk[a] = T(0);
+  Vec<V, D> vs = Vec<V, D>::zero();
+  Mat<V, D> So = Mat<V, D>::zero();
+  stencil_row_offsets<D>(p.res, [&](int oi, int oj, int64_t off) {
+    const V wij = row_weight<V, D>(s, oi, oj);
+    V sr[D], srk[D];
+    for (int a = 0; a < D; ++a) sr[a] = srk[a] = V(T(0));
     TMPM_UNROLL
     for (int k = 0; k < 3; ++k) {
-      const T n = wij * s.w[k][D - 1];
+      const V n = wij * s.w[k][D - 1];
       for (int a = 0; a < D; ++a) {
-        const T nv = n * r[k * D + a];
+        const V nv = n * load_v(off + k, a);
         sr[a] += nv;
-        srk[a] += T(k) * nv;
+        srk[a] += V(T(k)) * nv;
       }
     }
     for (int a = 0; a < D; ++a) {
       So(a, D - 1) += srk[a];
       vs[a] += sr[a];
-      So(a, D - 2) += T(oj) * sr[a];
-      if (D == 3) So(a, 0) += T(oi) * sr[a];
+      So(a, D - 2) += V(T(oj)) * sr[a];
+      if (D == 3) So(a, 0) += V(T(oi)) * sr[a];
     }
   });
-  Mat<T, D> Bm;
+  const V c = V(T(4) * p.inv_dx * p.inv_dx * p.dx);
   for (int a = 0; a < D; ++a)
-    for (int b = 0; b < D; ++b) Bm(a, b) = (So(a, b) - vs[a] * s.fx[b]) * p.dx;
-  const T c = T(4) * p.inv_dx * p.inv_dx;
-  C_new = c * Bm;
+    for (int b = 0; b < D; ++b) C_new(a, b) = c * (So(a, b) - vs[a] * s.fx[b]);
   v_new = vs;
-  Mat<T, D> A = Mat<T, D>::identity();
+  Mat<V, D> A = Mat<V, D>::identity();
   for (int a = 0; a < D; ++a)
-    for (int b = 0; b < D; ++b) A(a, b) += p.dt * C_new(a, b);
+    for (int b = 0; b < D; ++b) A(a, b) += V(p.dt) * C_new(a, b);
   F_new = matmul(A, F);
-  for (int d = 0; d < D; ++d) x_new[d] = x[d] + p.dt * v_new[d];
+  for (int d = 0; d < D; ++d) x_new[d] = x[d] + V(p.dt) * v_new[d];
+}
+
+// G2P of one particle from grid_v: [n_nodes, D] of the particle's batch element.
+template <typename T, int D>
+TMPM_HD void g2p(const StepParams<T>& p, const Stencil<T, D>& s, const T* grid_v, const Vec<T, D>& x,
+                 const Mat<T, D>& F, Vec<T, D>& x_new, Vec<T, D>& v_new, Mat<T, D>& C_new,
+                 Mat<T, D>& F_new) {
+  const T* base = grid_v + node_index<D>(s.base, p.res) * D;
+  g2p_gather<T, T, D>(p, s, [&](int64_t off, int c) { return base[off * D + c]; }, x, F, x_new, v_new, C_new,
+                      F_new);
 }
 
 // Which input gradients the caller wants; the rest is not computed.
@@ -117,108 +156,143 @@ struct GradMask {
 
 // Cotangents of G2P's outputs folded into what flows to the grid (supplement
 // eqs 55, 58): dL/dv' + dt dL/dx' and dL/dC' + dt dL/dF' F^T.
+template <typename T, typename V, int D>
+TMPM_HD void g2p_output_cotangents(const StepParams<T>& p, const Mat<V, D>& F, const Vec<V, D>& gx,
+                                   const Vec<V, D>& gv, const Mat<V, D>& gC, const Mat<V, D>& gF,
+                                   Vec<V, D>& gv_tot, Mat<V, D>& gC_tot) {
+  for (int a = 0; a < D; ++a) gv_tot[a] = gv[a] + V(p.dt) * gx[a];
+  const Mat<V, D> gFFt = matmul_nt(gF, F);
+  for (int a = 0; a < D; ++a)
+    for (int b = 0; b < D; ++b) gC_tot(a, b) = gC(a, b) + V(p.dt) * gFFt(a, b);
+}
+
+// The same from raw per-particle arrays (the CUDA cotangent records).
 template <typename T, int D>
 TMPM_HD void g2p_output_cotangents(const StepParams<T>& p, const Mat<T, D>& F, const T* gx, const T* gv,
                                    const T* gC, const T* gF, Vec<T, D>& gv_tot, Mat<T, D>& gC_tot) {
-  for (int a = 0; a < D; ++a) gv_tot[a] = gv[a] + p.dt * gx[a];
-  const Mat<T, D> gFo = Mat<T, D>::load(gF);
-  const Mat<T, D> gFFt = matmul_nt(gFo, F);
-  for (int a = 0; a < D; ++a)
-    for (int b = 0; b < D; ++b) gC_tot(a, b) = gC[a * D + b] + p.dt * gFFt(a, b);
+  g2p_output_cotangents<T, T, D>(p, F, Vec<T, D>::load(gx), Vec<T, D>::load(gv), Mat<T, D>::load(gC),
+                                 Mat<T, D>::load(gF), gv_tot, gC_tot);
 }
 
-// Gradients of one particle's inputs, given the grid cotangents g_p (dL/dp_i),
-// g_m (dL/dm_i) and the recomputed grid velocities v* of its stencil nodes.
-// Implements supplement eqs 72, 75, 81, 84, 97, 101, plus the material
-// parameters, mass and volume. grid_*: the particle's batch element.
-template <typename T, int D>
+// Gradients of one particle's inputs (or of a batch of particles, V lanes).
+template <typename V, int D>
 struct ParticleGrads {
-  Vec<T, D> x, v;
-  Mat<T, D> C, F, S;
-  T mass, volume, mu, lam;
+  Vec<V, D> x, v;
+  Mat<V, D> C, F, S;
+  V mass, volume, mu, lam;
 };
 
-template <typename T, int D>
-TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, const Stencil<T, D>& s,
-                               const T* grid_v, const T* grid_gp, const T* grid_gm,
-                               const Vec<T, D>& v, const Mat<T, D>& C, const Mat<T, D>& F, T m, T V,
-                               T mu, T lam, const T* S, const T* gx_out, const T* gv_out,
-                               const T* gC_out, const T* gF_out, ParticleGrads<T, D>& g) {
-  Vec<T, D> gv_tot;
-  Mat<T, D> gC_tot;
-  g2p_output_cotangents(p, F, gx_out, gv_out, gC_out, gF_out, gv_tot, gC_tot);
-  const T c4 = T(4) * p.inv_dx * p.inv_dx;
+// One particle's inputs and the cotangents of its outputs, V-valued.
+template <typename V, int D>
+struct ParticleTape {
+  Vec<V, D> v;
+  Mat<V, D> C, F;
+  V m, vol;
+  Mat<V, D> P;   // total stress P_mat(F) + F S (total_pk1)
+  Mat<V, D> S;   // actuation; read only when p.has_actuation
+  Vec<V, D> gx, gv;
+  Mat<V, D> gC, gF;
+};
 
-  const Mat<T, D> P = total_pk1(p, F, mu, lam, S);
-  const Mat<T, D> G = affine_momentum(p, P, F, C, m, V);
-  Vec<T, D> mv;
-  for (int a = 0; a < D; ++a) mv[a] = m * v[a];
+// Gradients of one particle's inputs given the grid cotangents g_p (dL/dp_i),
+// g_m (dL/dm_i) and the recomputed v* of its stencil nodes; supplement eqs 72,
+// 75, 81, 84, 97, 101, plus mass and volume. Everything but the material's own
+// VJP: it leaves gP = dL/dP in `gP` and the rest of dL/dF in g.F, and the
+// caller adds pk1_vjp (with need.F, need.mu or need.lam), because the material
+// code branches (polar decomposition) and so runs per particle.
+// load_v / load_gp (off, c) and load_gm (off) read node `off` past the base.
+template <typename T, typename V, int D, typename S, typename LoadV, typename LoadGp, typename LoadGm>
+TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& need, const S& s,
+                                       LoadV&& load_v, LoadGp&& load_gp, LoadGm&& load_gm,
+                                       const ParticleTape<V, D>& t, ParticleGrads<V, D>& g, Mat<V, D>& gP) {
+  Vec<V, D> gv_tot;
+  Mat<V, D> gC_tot;
+  g2p_output_cotangents<T, V, D>(p, t.F, t.gx, t.gv, t.gC, t.gF, gv_tot, gC_tot);
+  const T c4 = T(4) * p.inv_dx * p.inv_dx;
+  const T kdt = T(-4) * p.inv_dx * p.inv_dx * p.dt;
+  const Mat<V, D> PFt = matmul_nt(t.P, t.F);
+  // G = kdt V P F^T + m C (affine_momentum), here scaled by dx.
+  Mat<V, D> Gdx, Kdx;
+  for (int a = 0; a < D; ++a)
+    for (int b = 0; b < D; ++b) {
+      Gdx(a, b) = V(p.dx) * ((V(kdt) * t.vol) * PFt(a, b) + t.m * t.C(a, b));
+      Kdx(a, b) = V(c4 * p.dx) * gC_tot(a, b);
+    }
 
   // dpos = (o - fx) dx is folded into per-particle terms so a node costs a few
   // multiply-adds: sum N g dpos^T = dx (sum N g o^T - (sum N g) fx^T), and the
   // factor of grad N in the x-gradient,
   //   g_m m + g_p.(m v + G dpos) + v*.(gv_tot + c4 gC_tot dpos) = g_m m + g_p.(a + Gdx o) + v*.(b + Kdx o).
-  T dw[3][D];
+  V dw[3][D];
   for (int d = 0; d < D; ++d)
-    for (int o = 0; o < 3; ++o) dw[o][d] = p.inv_dx * bspline_dweight(o, s.fx[d]);
-  const Mat<T, D> Gdx = p.dx * G;
-  const Mat<T, D> Kdx = (c4 * p.dx) * gC_tot;
-  const Vec<T, D> Gfx = matvec(Gdx, Vec<T, D>::load(s.fx));
-  const Vec<T, D> Kfx = matvec(Kdx, Vec<T, D>::load(s.fx));
-  Vec<T, D> a, b;
-  for (int d = 0; d < D; ++d) {
-    a[d] = mv[d] - Gfx[d];
-    b[d] = gv_tot[d] - Kfx[d];
+    for (int o = 0; o < 3; ++o) dw[o][d] = V(p.inv_dx) * bspline_dweight(o, s.fx[d]);
+  Vec<V, D> a, b;
+  for (int c = 0; c < D; ++c) {
+    V gfx = V(T(0)), kfx = V(T(0));
+    for (int e = 0; e < D; ++e) {
+      gfx += Gdx(c, e) * s.fx[e];
+      kfx += Kdx(c, e) * s.fx[e];
+    }
+    a[c] = t.m * t.v[c] - gfx;
+    b[c] = gv_tot[c] - kfx;
   }
 
-  Vec<T, D> sum_gp = Vec<T, D>::zero();    // sum N g_p
-  Mat<T, D> so_gp = Mat<T, D>::zero();     // sum N g_p o^T
-  T sum_gm = T(0);                         // sum N g_m
-  Vec<T, D> vs = Vec<T, D>::zero();        // sum N v* = v'
-  Mat<T, D> so_v = Mat<T, D>::zero();      // sum N v* o^T
-  Vec<T, D> gx = Vec<T, D>::zero();
+  Vec<V, D> sum_gp = Vec<V, D>::zero();  // sum N g_p
+  Mat<V, D> so_gp = Mat<V, D>::zero();   // sum N g_p o^T
+  V sum_gm = V(T(0));                    // sum N g_m
+  Vec<V, D> vs = Vec<V, D>::zero();      // sum N v* = v'
+  Mat<V, D> so_v = Mat<V, D>::zero();    // sum N v* o^T
+  Vec<V, D> gx = Vec<V, D>::zero();
 
-  stencil_rows<T, D>(s, p.res, [&](int oi, int oj, T wij, int64_t row) {
+  stencil_row_offsets<D>(p.res, [&](int oi, int oj, int64_t off) {
+    const V wij = row_weight<V, D>(s, oi, oj);
     // Moments of this row of 3 nodes along the last axis, then at the row's level.
-    T r_gp[D], r_v[D], r_gpk[D], r_vk[D], r_gm = T(0);
-    for (int c = 0; c < D; ++c) r_gp[c] = r_v[c] = r_gpk[c] = r_vk[c] = T(0);
-    T gx_r[D];
-    for (int d = 0; d < D; ++d) gx_r[d] = T(0);
+    V r_gp[D], r_v[D], r_gpk[D], r_vk[D], r_gm = V(T(0));
+    for (int c = 0; c < D; ++c) r_gp[c] = r_v[c] = r_gpk[c] = r_vk[c] = V(T(0));
+    V gx_r[D];
+    for (int d = 0; d < D; ++d) gx_r[d] = V(T(0));
     // Row-constant parts of the x-gradient factors and of grad N.
-    T a_r[D], b_r[D];
+    V a_r[D], b_r[D];
     for (int c = 0; c < D; ++c) {
-      a_r[c] = a[c] + T(oj) * Gdx(c, D - 2);
-      b_r[c] = b[c] + T(oj) * Kdx(c, D - 2);
+      a_r[c] = a[c] + V(T(oj)) * Gdx(c, D - 2);
+      b_r[c] = b[c] + V(T(oj)) * Kdx(c, D - 2);
       if (D == 3) {
-        a_r[c] += T(oi) * Gdx(c, 0);
-        b_r[c] += T(oi) * Kdx(c, 0);
+        a_r[c] += V(T(oi)) * Gdx(c, 0);
+        b_r[c] += V(T(oi)) * Kdx(c, 0);
       }
     }
     // grad N = (dw_i w_j w_k, w_i dw_j w_k, w_i w_j dw_k) in 3D; (dw_j w_k, w_j dw_k) in 2D.
-    T dn_r[D];
-    dn_r[D - 2] = (D == 3 ? s.w[oi][0] : T(1)) * dw[oj][D - 2];
-    if (D == 3) dn_r[0] = dw[oi][0] * s.w[oj][1];
+    V dn_r[D];
+    if constexpr (D == 3) {
+      dn_r[0] = dw[oi][0] * s.w[oj][1];
+      dn_r[1] = s.w[oi][0] * dw[oj][1];
+    } else {
+      dn_r[0] = dw[oj][0];
+    }
     dn_r[D - 1] = wij;
     TMPM_UNROLL
     for (int k = 0; k < 3; ++k) {
-      const int64_t lin = row + k;
-      const T* vi = grid_v + lin * D;
-      const T* gpi = grid_gp + lin * D;
-      const T gmi = grid_gm[lin];
-      const T wk = s.w[k][D - 1];
-      const T n = wij * wk;
+      const int64_t lin = off + k;
+      V vi[D], gpi[D];
       for (int c = 0; c < D; ++c) {
-        const T ngp = n * gpi[c], nv = n * vi[c];
+        vi[c] = load_v(lin, c);
+        gpi[c] = load_gp(lin, c);
+      }
+      const V gmi = load_gm(lin);
+      const V wk = s.w[k][D - 1];
+      const V n = wij * wk;
+      for (int c = 0; c < D; ++c) {
+        const V ngp = n * gpi[c], nv = n * vi[c];
         r_gp[c] += ngp;
         r_v[c] += nv;
-        r_gpk[c] += T(k) * ngp;
-        r_vk[c] += T(k) * nv;
+        r_gpk[c] += V(T(k)) * ngp;
+        r_vk[c] += V(T(k)) * nv;
       }
       r_gm += n * gmi;
       if (need.x) {
-        T scal = gmi * m;
+        V scal = gmi * t.m;
         for (int c = 0; c < D; ++c)
-          scal += gpi[c] * (a_r[c] + T(k) * Gdx(c, D - 1)) + vi[c] * (b_r[c] + T(k) * Kdx(c, D - 1));
+          scal += gpi[c] * (a_r[c] + V(T(k)) * Gdx(c, D - 1)) + vi[c] * (b_r[c] + V(T(k)) * Kdx(c, D - 1));
         for (int d = 0; d < D - 1; ++d) gx_r[d] += dn_r[d] * wk * scal;
         gx_r[D - 1] += dn_r[D - 1] * dw[k][D - 1] * scal;
       }
@@ -229,60 +303,95 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
       so_v(c, D - 1) += r_vk[c];
       sum_gp[c] += r_gp[c];
       vs[c] += r_v[c];
-      so_gp(c, D - 2) += T(oj) * r_gp[c];
-      so_v(c, D - 2) += T(oj) * r_v[c];
+      so_gp(c, D - 2) += V(T(oj)) * r_gp[c];
+      so_v(c, D - 2) += V(T(oj)) * r_v[c];
       if (D == 3) {
-        so_gp(c, 0) += T(oi) * r_gp[c];
-        so_v(c, 0) += T(oi) * r_v[c];
+        so_gp(c, 0) += V(T(oi)) * r_gp[c];
+        so_v(c, 0) += V(T(oi)) * r_v[c];
       }
     }
     sum_gm += r_gm;
   });
 
-  Mat<T, D> sum_gp_dpos, Bm;  // sum N g_p dpos^T = dL/dG, and sum N v* dpos^T
+  Mat<V, D> sum_gp_dpos;  // sum N g_p dpos^T = dL/dG
   for (int c = 0; c < D; ++c)
-    for (int e = 0; e < D; ++e) {
-      sum_gp_dpos(c, e) = (so_gp(c, e) - sum_gp[c] * s.fx[e]) * p.dx;
-      Bm(c, e) = (so_v(c, e) - vs[c] * s.fx[e]) * p.dx;
-    }
+    for (int e = 0; e < D; ++e) sum_gp_dpos(c, e) = (so_gp(c, e) - sum_gp[c] * s.fx[e]) * V(p.dx);
 
   if (need.x) {
     // dpos = x_i - x_p: P2G's G dpos and G2P's v* dpos^T both depend on x_p.
-    const Vec<T, D> Gt_gp = matvec_t(G, sum_gp);
-    const Vec<T, D> gCt_v = matvec_t(gC_tot, vs);
-    for (int d = 0; d < D; ++d) g.x[d] = gx_out[d] + gx[d] - Gt_gp[d] - c4 * gCt_v[d];
+    for (int d = 0; d < D; ++d) {
+      V gt = V(T(0)), kt = V(T(0));
+      for (int c = 0; c < D; ++c) {
+        gt += Gdx(c, d) * sum_gp[c];
+        kt += Kdx(c, d) * vs[c];
+      }
+      g.x[d] = t.gx[d] + gx[d] - gt * V(p.inv_dx) - kt * V(p.inv_dx);
+    }
   }
   if (need.v)
-    for (int a = 0; a < D; ++a) g.v[a] = m * sum_gp[a];
-  if (need.C) g.C = m * sum_gp_dpos;
-  const T kdt = T(-4) * p.inv_dx * p.inv_dx * p.dt;
+    for (int c = 0; c < D; ++c) g.v[c] = t.m * sum_gp[c];
+  if (need.C)
+    for (int c = 0; c < D; ++c)
+      for (int e = 0; e < D; ++e) g.C(c, e) = t.m * sum_gp_dpos(c, e);
   if (need.mass) {
-    T gm = sum_gm;
-    for (int a = 0; a < D; ++a) gm += sum_gp[a] * v[a];
-    g.mass = gm + ddot(sum_gp_dpos, C);
+    V gm = sum_gm;
+    for (int c = 0; c < D; ++c) gm += sum_gp[c] * t.v[c];
+    g.mass = gm + ddot(sum_gp_dpos, t.C);
   }
-  if (need.volume) g.volume = kdt * ddot(sum_gp_dpos, matmul_nt(P, F));
+  if (need.volume) g.volume = V(kdt) * ddot(sum_gp_dpos, PFt);
   const bool need_stress = need.F || need.mu || need.lam || need.actuation;
   if (need_stress) {
-    // G = k V P F^T + m C: cotangent of M = P F^T, then of P and F.
-    const Mat<T, D> gM = (kdt * V) * sum_gp_dpos;
-    const Mat<T, D> gP = matmul(gM, F);
-    Mat<T, D> gF = Mat<T, D>::zero();
+    // G = kdt V P F^T + m C: cotangent of M = P F^T, then of P and F.
+    Mat<V, D> gM;
+    for (int c = 0; c < D; ++c)
+      for (int e = 0; e < D; ++e) gM(c, e) = (V(kdt) * t.vol) * sum_gp_dpos(c, e);
+    gP = matmul(gM, t.F);
     if (need.F) {
-      const Mat<T, D> C_new = c4 * Bm;
-      Mat<T, D> A = Mat<T, D>::identity();
-      for (int a = 0; a < D; ++a)
-        for (int b = 0; b < D; ++b) A(a, b) += p.dt * C_new(a, b);
-      gF = matmul_tn(A, Mat<T, D>::load(gF_out)) + matmul_tn(gM, P);
-      if (S != nullptr) gF = gF + matmul_nt(gP, Mat<T, D>::load(S));
+      // F' = (I + dt C') F with C' = c4 sum N v* dpos^T.
+      Mat<V, D> A = Mat<V, D>::identity();
+      const V cdt = V(p.dt * c4 * p.dx);
+      for (int c = 0; c < D; ++c)
+        for (int e = 0; e < D; ++e) A(c, e) += cdt * (so_v(c, e) - vs[c] * s.fx[e]);
+      g.F = matmul_tn(A, t.gF) + matmul_tn(gM, t.P);
+      if (p.has_actuation) g.F = g.F + matmul_nt(gP, t.S);
+    } else {
+      g.F = Mat<V, D>::zero();
     }
-    T gmu = T(0), glam = T(0);
-    if (need.F || need.mu || need.lam) pk1_vjp<T, D>(p.material, F, mu, lam, gP, gF, gmu, glam);
-    g.F = gF;
-    g.mu = gmu;
-    g.lam = glam;
-    if (need.actuation) g.S = matmul_tn(F, gP);
+    if (need.actuation) g.S = matmul_tn(t.F, gP);
   }
+  g.mu = V(T(0));
+  g.lam = V(T(0));
+}
+
+// All gradients of one particle (the scalar path: CUDA). grid_*: the particle's
+// batch element ([n_nodes, D], [n_nodes, D], [n_nodes]).
+template <typename T, int D>
+TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, const Stencil<T, D>& s,
+                               const T* grid_v, const T* grid_gp, const T* grid_gm,
+                               const Vec<T, D>& v, const Mat<T, D>& C, const Mat<T, D>& F, T m, T V,
+                               T mu, T lam, const T* S, const T* gx_out, const T* gv_out,
+                               const T* gC_out, const T* gF_out, ParticleGrads<T, D>& g) {
+  ParticleTape<T, D> t;
+  t.v = v;
+  t.C = C;
+  t.F = F;
+  t.m = m;
+  t.vol = V;
+  t.P = total_pk1(p, F, mu, lam, S);
+  t.S = S != nullptr ? Mat<T, D>::load(S) : Mat<T, D>::zero();
+  t.gx = Vec<T, D>::load(gx_out);
+  t.gv = Vec<T, D>::load(gv_out);
+  t.gC = Mat<T, D>::load(gC_out);
+  t.gF = Mat<T, D>::load(gF_out);
+  const int64_t base = node_index<D>(s.base, p.res);
+  const T* v0 = grid_v + base * D;
+  const T* gp0 = grid_gp + base * D;
+  const T* gm0 = grid_gm + base;
+  Mat<T, D> gP;
+  particle_backward_stencil<T, T, D>(
+      p, need, s, [&](int64_t off, int c) { return v0[off * D + c]; },
+      [&](int64_t off, int c) { return gp0[off * D + c]; }, [&](int64_t off) { return gm0[off]; }, t, g, gP);
+  if (need.F || need.mu || need.lam) pk1_vjp<T, D>(p.material, F, mu, lam, gP, g.F, g.mu, g.lam);
 }
 
 }  // namespace torchmpm

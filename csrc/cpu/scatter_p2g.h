@@ -1,0 +1,147 @@
+// Scatter-form P2G on the CPU without atomics, bitwise reproducible.
+//
+// Sorted particles are cut into chunks of whole grid planes (axis 0; the batch
+// index counts as a further plane axis), each at least two planes thick, so a
+// node is reached by particles of at most two adjacent chunks. Even chunks
+// scatter in parallel, then odd ones: no two concurrent chunks share a node, and
+// every node sums its particles in one fixed order (its even chunk's, then its
+// odd chunk's, each in sorted order). The cut depends on the particles only, not
+// on the thread count, so results are bitwise equal across runs and threads.
+//
+// A node holds W values (W = 4 or 8: a SIMD register of floats or doubles),
+// and a particle adds N_ip (q_0 + sum_d o_d q_{1+d}) to the nodes of its
+// stencil, with o the node's offset in the stencil: the affine form
+// N (s, a + M dpos) with dpos = (o - fx) dx folded into q (make_scatter_q).
+#pragma once
+
+#include <ATen/Parallel.h>
+
+#include <cstring>
+#include <vector>
+
+#include "binning.h"
+#include "lanes.h"
+#include "torchmpm/stencil.h"
+#include "torchmpm/step_params.h"
+
+namespace torchmpm {
+namespace cpu {
+
+template <typename T, int W>
+using NodeLanes = Lanes<T, W>;
+
+template <typename T, int W>
+inline NodeLanes<T, W> load_node(const T* p) {
+  NodeLanes<T, W> r;
+  std::memcpy(&r.v, p, sizeof(r.v));
+  return r;
+}
+
+template <typename T, int W>
+inline void store_node(T* p, const NodeLanes<T, W>& x) {
+  std::memcpy(p, &x.v, sizeof(x.v));
+}
+
+// Adds to q (the lanes [lane0, lane0 + 1 + D) of q_0..q_D) the affine node
+// values N (s, a + M dpos): lane0 gets s, lane0 + 1 + i gets (a + M dpos)_i.
+// M: row-major D x D.
+template <typename T, int D, int W>
+inline void make_scatter_q(NodeLanes<T, W> (&q)[D + 1], int lane0, const T* fx, T s, const T* a, const T* M,
+                           T dx) {
+  q[0].set(lane0, s);
+  for (int i = 0; i < D; ++i) {
+    T mf = T(0);
+    for (int k = 0; k < D; ++k) mf += M[i * D + k] * fx[k];
+    q[0].set(lane0 + 1 + i, a[i] - mf * dx);
+  }
+  for (int d = 0; d < D; ++d) {
+    q[1 + d].set(lane0, T(0));
+    for (int i = 0; i < D; ++i) q[1 + d].set(lane0 + 1 + i, M[i * D + d] * dx);
+  }
+}
+
+// Chunk c of the sorted particles is [start[c], start[c + 1]).
+// phase[c] is c's index within its batch element, mod 2: the scatter runs all
+// phase-0 chunks, then all phase-1 ones.
+struct PlaneChunks {
+  std::vector<int64_t> start;
+  std::vector<int64_t> by_phase[2];
+  int64_t count() const { return static_cast<int64_t>(start.size()) - 1; }
+};
+
+// Per batch element about kChunks chunks of equal particle counts, whole
+// planes each, at least two planes thick. Chunks never span batch elements, so
+// an element's result does not depend on the others in the batch.
+template <typename T, int D>
+PlaneChunks plane_chunks(const StepParams<T>& p, const Bins& bins) {
+  constexpr int64_t kChunks = 32;
+  const int64_t R0 = p.res[0];
+  const int64_t plane_cells = p.n_nodes / R0;
+  const int64_t target = std::max<int64_t>(p.n_particles / kChunks, 1);
+  PlaneChunks ch;
+  ch.start.push_back(0);
+  for (int64_t b = 0; b < p.batch; ++b) {
+    int64_t first_plane = 0;  // of the open chunk
+    int local = 0;
+    for (int64_t pl = 0; pl + 1 < R0; ++pl) {
+      const int64_t end = bins.cell_start[(b * R0 + pl + 1) * plane_cells];
+      if (pl + 1 - first_plane >= 2 && R0 - (pl + 1) >= 2 && end - ch.start.back() >= target) {
+        ch.by_phase[local++ % 2].push_back(ch.count());
+        ch.start.push_back(end);
+        first_plane = pl + 1;
+      }
+    }
+    ch.by_phase[local % 2].push_back(ch.count());
+    ch.start.push_back(bins.cell_start[(b + 1) * R0 * plane_cells]);
+  }
+  return ch;
+}
+
+// Scatters every particle into grid [B * n_nodes, W] (lanes [0, W)), which must
+// be zero on the nodes particles reach. x: [B*N, D] positions. make_q(j, i, s, q)
+// fills q_0..q_D for the particle at sorted position j (flat index i) with
+// stencil s.
+template <typename T, int D, int W, typename MakeQ>
+void scatter_to_grid(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const T* x, T* grid,
+                     MakeQ&& make_q) {
+  using NL = NodeLanes<T, W>;
+  const int64_t n_chunks = ch.count();
+  auto run_chunk = [&](int64_t c) {
+    for (int64_t j = ch.start[c]; j < ch.start[c + 1]; ++j) {
+      const int64_t i = bins.order[j];
+      Stencil<T, D> s;
+      make_stencil<T, D>(x + i * D, p.inv_dx, p.res, s);
+      NL q[D + 1];
+      for (int d = 0; d <= D; ++d) q[d] = NL(T(0));
+      make_q(j, i, s, q);
+      T* g0 = grid + ((i / p.n_particles) * p.n_nodes + node_index<D>(s.base, p.res)) * W;
+      const int64_t sj = p.res[D - 1];
+      const NL qk = q[D];
+      auto row = [&](const NL& u, T wij, T* r) {
+        TMPM_UNROLL
+        for (int k = 0; k < 3; ++k) {
+          const NL add = NL(wij * s.w[k][D - 1]) * (u + NL(T(k)) * qk);
+          store_node<T, W>(r + k * W, load_node<T, W>(r + k * W) + add);
+        }
+      };
+      if constexpr (D == 3) {
+        const int64_t si = static_cast<int64_t>(p.res[1]) * p.res[2];
+        for (int oi = 0; oi < 3; ++oi)
+          for (int oj = 0; oj < 3; ++oj)
+            row(q[0] + NL(T(oi)) * q[1] + NL(T(oj)) * q[2], s.w[oi][0] * s.w[oj][1], g0 + (oi * si + oj * sj) * W);
+      } else {
+        for (int oj = 0; oj < 3; ++oj) row(q[0] + NL(T(oj)) * q[1], s.w[oj][0], g0 + oj * sj * W);
+      }
+    }
+  };
+  // Small scenes run on the calling thread, in the same chunk order.
+  const int64_t grain = bins.size < 4 * particle_grain<D>() ? n_chunks : 1;
+  for (const std::vector<int64_t>& phase : ch.by_phase) {
+    at::parallel_for(0, static_cast<int64_t>(phase.size()), grain, [&](int64_t lo, int64_t hi) {
+      for (int64_t c = lo; c < hi; ++c) run_chunk(phase[c]);
+    });
+  }
+}
+
+}  // namespace cpu
+}  // namespace torchmpm
