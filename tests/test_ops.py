@@ -49,9 +49,11 @@ def _forward_backward(inp, kw):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_bitwise_deterministic_across_runs_and_threads(dtype):
-    inp = random_inputs(3, B=2, N=2000, dtype=dtype, lo=0.2, hi=0.8, seed=4)
-    kw = step_kwargs(3, grid=32, dt=1e-4, bound=3, friction=0.5)
+@pytest.mark.parametrize("dim,N", [(3, 2000), (3, 30001), (2, 40001)])
+def test_bitwise_deterministic_across_runs_and_threads(dtype, dim, N):
+    # The larger sizes run the parallel paths (chunked scatter, lane batches).
+    inp = random_inputs(dim, B=2, N=N, dtype=dtype, lo=0.2, hi=0.8, seed=4)
+    kw = step_kwargs(dim, grid=32, dt=1e-4, bound=3, friction=0.5)
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(1)

@@ -60,3 +60,32 @@ def test_rollout_gradients_match_reference(device, material, dim):
     for a, b in zip(ours, ref):
         assert torch.isfinite(a).all()
         assert relative_error(a, b) < 1e-8
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("material", MATERIALS)
+@pytest.mark.parametrize("dim,N", [(2, 40001), (3, 30001)])
+def test_large_scene_matches_reference(device, material, dim, N):
+    # Enough particles for the kernels' parallel paths (chunked scatter, SIMD
+    # lane batches with a partial last batch), in a cloud dense enough that
+    # most cells hold several particles: one step, forward and every gradient.
+    inp = random_inputs(dim, B=2, N=N, dtype=torch.float64, device=device, lo=0.3, hi=0.6, speed=0.3,
+                        seed=7, deform=0.05)
+    inp["C"] = inp["C"] * 0.1
+    kw = step_kwargs(dim, grid=32, dt=1e-4, bound=3, friction=0.3, material=material)
+    names = ("x", "v", "C", "F", "mass", "volume", "mu", "lam", "actuation")
+
+    def run(step):
+        leaves = {k: inp[k].clone().requires_grad_() for k in names}
+        out = step(leaves["x"], leaves["v"], leaves["C"], leaves["F"], mass=leaves["mass"],
+                   volume=leaves["volume"], mu=leaves["mu"], lam=leaves["lam"], actuation=leaves["actuation"], **kw)
+        w = [torch.linspace(-1, 1, o.numel(), dtype=o.dtype, device=o.device).reshape(o.shape) for o in out]
+        grads = torch.autograd.grad(sum((o * wi).sum() for o, wi in zip(out, w)), [leaves[k] for k in names])
+        return [o.detach() for o in out], grads
+
+    ours, g_ours = run(torchmpm.mpm_step)
+    ref, g_ref = run(torchmpm.reference.mpm_step)
+    for name, a, b in zip("xvCF", ours, ref):
+        assert relative_error(a, b) < 1e-12, name
+    for name, a, b in zip(names, g_ours, g_ref):
+        assert relative_error(a, b) < 1e-10, name

@@ -70,18 +70,31 @@ inline Lanes<T, L> log(const Lanes<T, L>& x) {
   return r;
 }
 
-// Per-lane element offsets into one batch element's grid.
+// Per-lane int32 element offsets (into a particle array, or into one batch
+// element's grid).
 template <int L>
 struct LaneIndex {
   typedef int32_t vec_t __attribute__((vector_size(4 * L)));
   vec_t v;
+  static LaneIndex of(vec_t x) {
+    LaneIndex r;
+    r.v = x;
+    return r;
+  }
+  friend LaneIndex operator+(const LaneIndex& a, int32_t s) { return of(a.v + s); }
+  friend LaneIndex operator*(const LaneIndex& a, int32_t s) { return of(a.v * s); }
+  friend LaneIndex operator+(const LaneIndex& a, const LaneIndex& b) { return of(a.v + b.v); }
 };
 
-template <int L>
-inline LaneIndex<L> operator+(const LaneIndex<L>& a, int32_t s) {
-  LaneIndex<L> r;
-  r.v = a.v + s;
-  return r;
+// Truncation toward zero (floor for the non-negative values it is used on).
+template <typename T, int L>
+inline LaneIndex<L> truncate_to_index(const Lanes<T, L>& x) {
+  return LaneIndex<L>::of(__builtin_convertvector(x.v, typename LaneIndex<L>::vec_t));
+}
+
+template <typename T, int L>
+inline Lanes<T, L> index_to_lanes(const LaneIndex<L>& i) {
+  return Lanes<T, L>::of(__builtin_convertvector(i.v, typename Lanes<T, L>::vec_t));
 }
 
 // r[l] = base[idx[l]].
@@ -111,6 +124,22 @@ inline Lanes<T, L> gather(const T* base, const LaneIndex<L>& idx) {
   return r;
 }
 
+// base[idx[l]] = x[l]. Lanes with equal indices must hold equal values (the
+// padding lanes of a batch repeat its last particle), so their order is moot.
+template <typename T, int L>
+inline void scatter(T* base, const LaneIndex<L>& idx, const Lanes<T, L>& x) {
+#if defined(__AVX512F__)
+  if constexpr (sizeof(T) == 4 && L == 16) {
+    _mm512_i32scatter_ps(base, reinterpret_cast<__m512i>(idx.v), reinterpret_cast<__m512>(x.v), 4);
+    return;
+  } else if constexpr (sizeof(T) == 8 && L == 8) {
+    _mm512_i32scatter_pd(base, reinterpret_cast<__m256i>(idx.v), reinterpret_cast<__m512d>(x.v), 8);
+    return;
+  }
+#endif
+  for (int l = 0; l < L; ++l) base[idx.v[l]] = x[l];
+}
+
 // fx and weights of a batch's stencils, one lane per particle: what the shared
 // stencil loops read of a Stencil.
 template <typename V, int D>
@@ -137,6 +166,30 @@ template <typename V, int D, typename T>
 inline void get_lane(const Mat<V, D>& r, int l, T* dst) {
   for (int a = 0; a < D; ++a)
     for (int b = 0; b < D; ++b) dst[a * D + b] = r(a, b)[l];
+}
+
+// Lane l reads particle idx[l] of an array of D (or D*D) values per particle.
+template <typename T, int L, int D>
+inline void gather_lanes(Vec<Lanes<T, L>, D>& r, const T* src, const LaneIndex<L>& idx) {
+  const LaneIndex<L> o = idx * D;
+  for (int a = 0; a < D; ++a) r[a] = gather(src + a, o);
+}
+template <typename T, int L, int D>
+inline void gather_lanes(Mat<Lanes<T, L>, D>& r, const T* src, const LaneIndex<L>& idx) {
+  const LaneIndex<L> o = idx * (D * D);
+  for (int a = 0; a < D; ++a)
+    for (int b = 0; b < D; ++b) r(a, b) = gather(src + a * D + b, o);
+}
+template <typename T, int L, int D>
+inline void scatter_lanes(T* dst, const LaneIndex<L>& idx, const Vec<Lanes<T, L>, D>& r) {
+  const LaneIndex<L> o = idx * D;
+  for (int a = 0; a < D; ++a) scatter(dst + a, o, r[a]);
+}
+template <typename T, int L, int D>
+inline void scatter_lanes(T* dst, const LaneIndex<L>& idx, const Mat<Lanes<T, L>, D>& r) {
+  const LaneIndex<L> o = idx * (D * D);
+  for (int a = 0; a < D; ++a)
+    for (int b = 0; b < D; ++b) scatter(dst + a * D + b, o, r(a, b));
 }
 
 }  // namespace cpu

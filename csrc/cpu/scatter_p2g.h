@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "binning.h"
+#include "lane_batch.h"
 #include "lanes.h"
 #include "torchmpm/stencil.h"
 #include "torchmpm/step_params.h"
@@ -42,21 +43,46 @@ inline void store_node(T* p, const NodeLanes<T, W>& x) {
   std::memcpy(p, &x.v, sizeof(x.v));
 }
 
-// Adds to q (the lanes [lane0, lane0 + 1 + D) of q_0..q_D) the affine node
-// values N (s, a + M dpos): lane0 gets s, lane0 + 1 + i gets (a + M dpos)_i.
-// M: row-major D x D.
+// What one particle adds to the W-wide nodes of its stencil:
+// N_ip (q_0 + sum_d o_d q_{1+d}), weights w[o][d], base node `node` (flat,
+// batch offset included).
 template <typename T, int D, int W>
-inline void make_scatter_q(NodeLanes<T, W> (&q)[D + 1], int lane0, const T* fx, T s, const T* a, const T* M,
-                           T dx) {
-  q[0].set(lane0, s);
-  for (int i = 0; i < D; ++i) {
-    T mf = T(0);
-    for (int k = 0; k < D; ++k) mf += M[i * D + k] * fx[k];
-    q[0].set(lane0 + 1 + i, a[i] - mf * dx);
+struct ScatterRecord {
+  NodeLanes<T, W> q[D + 1];
+  T w[3][D];
+  int64_t node;
+};
+
+// Records of a lane batch: their weights and base nodes, q zeroed.
+template <typename T, int D, int W>
+void init_records(const StepParams<T>& p, const LaneBatch<T, D>& lb, ScatterRecord<T, D, W>* rec) {
+  for (int l = 0; l < lb.n; ++l) {
+    for (int d = 0; d <= D; ++d) rec[l].q[d] = NodeLanes<T, W>(T(0));
+    for (int o = 0; o < 3; ++o)
+      for (int d = 0; d < D; ++d) rec[l].w[o][d] = lb.s.w[o][d][l];
+    rec[l].node = lb.b * p.n_nodes + lb.base.v[l];
   }
-  for (int d = 0; d < D; ++d) {
-    q[1 + d].set(lane0, T(0));
-    for (int i = 0; i < D; ++i) q[1 + d].set(lane0 + 1 + i, M[i * D + d] * dx);
+}
+
+// Sets node lanes [lane0, lane0 + 1 + D) of the batch's records to the affine
+// node values N (s, a + M dpos), dpos = (o - fx) dx: lane0 gets s, lane0 + 1 + i
+// gets (a + M dpos)_i. V-valued inputs, one lane per record.
+template <typename T, int D, int W, typename V>
+void set_affine_records(const LaneBatch<T, D>& lb, ScatterRecord<T, D, W>* rec, int lane0, const V& s,
+                        const Vec<V, D>& a, const Mat<V, D>& M, T dx) {
+  V c0[D];
+  for (int i = 0; i < D; ++i) {
+    V mf = V(T(0));
+    for (int k = 0; k < D; ++k) mf += M(i, k) * lb.s.fx[k];
+    c0[i] = a[i] - mf * V(dx);
+  }
+  const Mat<V, D> Mdx = V(dx) * M;
+  for (int l = 0; l < lb.n; ++l) {
+    rec[l].q[0].set(lane0, s[l]);
+    for (int i = 0; i < D; ++i) {
+      rec[l].q[0].set(lane0 + 1 + i, c0[i][l]);
+      for (int d = 0; d < D; ++d) rec[l].q[1 + d].set(lane0 + 1 + i, Mdx(i, d)[l]);
+    }
   }
 }
 
@@ -97,45 +123,51 @@ PlaneChunks plane_chunks(const StepParams<T>& p, const Bins& bins) {
   return ch;
 }
 
-// Scatters every particle into grid [B * n_nodes, W] (lanes [0, W)), which must
-// be zero on the nodes particles reach. x: [B*N, D] positions. make_q(j, i, s, q)
-// fills q_0..q_D for the particle at sorted position j (flat index i) with
-// stencil s.
-template <typename T, int D, int W, typename MakeQ>
+// Scatters every particle into grid [B * n_nodes, W], which must be zero on
+// the nodes particles reach. make_records(lb, rec) fills the records of a lane
+// batch (init_records, then set_affine_records); a chunk's particles are cut
+// into such batches, and scattered one by one in sorted order.
+template <typename T, int D, int W, typename MakeRecords>
 void scatter_to_grid(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const T* x, T* grid,
-                     MakeQ&& make_q) {
+                     MakeRecords&& make_records) {
   using NL = NodeLanes<T, W>;
-  const int64_t n_chunks = ch.count();
+  constexpr int L = kLanes<T>;
+  const int64_t sj = p.res[D - 1];
+  const int64_t si = D == 3 ? static_cast<int64_t>(p.res[1]) * p.res[2] : 0;
   auto run_chunk = [&](int64_t c) {
-    for (int64_t j = ch.start[c]; j < ch.start[c + 1]; ++j) {
-      const int64_t i = bins.order[j];
-      Stencil<T, D> s;
-      make_stencil<T, D>(x + i * D, p.inv_dx, p.res, s);
-      NL q[D + 1];
-      for (int d = 0; d <= D; ++d) q[d] = NL(T(0));
-      make_q(j, i, s, q);
-      T* g0 = grid + ((i / p.n_particles) * p.n_nodes + node_index<D>(s.base, p.res)) * W;
-      const int64_t sj = p.res[D - 1];
-      const NL qk = q[D];
-      auto row = [&](const NL& u, T wij, T* r) {
-        TMPM_UNROLL
-        for (int k = 0; k < 3; ++k) {
-          const NL add = NL(wij * s.w[k][D - 1]) * (u + NL(T(k)) * qk);
-          store_node<T, W>(r + k * W, load_node<T, W>(r + k * W) + add);
+    ScatterRecord<T, D, W> rec[L];
+    LaneBatch<T, D> lb;
+    for (int64_t j0 = ch.start[c]; j0 < ch.start[c + 1]; j0 += L) {
+      lb.j0 = j0;
+      lb.n = static_cast<int>(std::min<int64_t>(L, ch.start[c + 1] - j0));
+      lb.b = bins.order[j0] / p.n_particles;
+      load_lane_batch<T, D>(p, bins, x, lb);
+      init_records<T, D, W>(p, lb, rec);
+      make_records(lb, rec);
+      for (int l = 0; l < lb.n; ++l) {
+        const ScatterRecord<T, D, W>& r = rec[l];
+        T* g0 = grid + r.node * W;
+        const NL qk = r.q[D];
+        auto row = [&](const NL& u, T wij, T* g) {
+          TMPM_UNROLL
+          for (int k = 0; k < 3; ++k) {
+            const NL add = NL(wij * r.w[k][D - 1]) * (u + NL(T(k)) * qk);
+            store_node<T, W>(g + k * W, load_node<T, W>(g + k * W) + add);
+          }
+        };
+        if constexpr (D == 3) {
+          for (int oi = 0; oi < 3; ++oi)
+            for (int oj = 0; oj < 3; ++oj)
+              row(r.q[0] + NL(T(oi)) * r.q[1] + NL(T(oj)) * r.q[2], r.w[oi][0] * r.w[oj][1],
+                  g0 + (oi * si + oj * sj) * W);
+        } else {
+          for (int oj = 0; oj < 3; ++oj) row(r.q[0] + NL(T(oj)) * r.q[1], r.w[oj][0], g0 + oj * sj * W);
         }
-      };
-      if constexpr (D == 3) {
-        const int64_t si = static_cast<int64_t>(p.res[1]) * p.res[2];
-        for (int oi = 0; oi < 3; ++oi)
-          for (int oj = 0; oj < 3; ++oj)
-            row(q[0] + NL(T(oi)) * q[1] + NL(T(oj)) * q[2], s.w[oi][0] * s.w[oj][1], g0 + (oi * si + oj * sj) * W);
-      } else {
-        for (int oj = 0; oj < 3; ++oj) row(q[0] + NL(T(oj)) * q[1], s.w[oj][0], g0 + oj * sj * W);
       }
     }
   };
   // Small scenes run on the calling thread, in the same chunk order.
-  const int64_t grain = bins.size < 4 * particle_grain<D>() ? n_chunks : 1;
+  const int64_t grain = bins.size < 4 * particle_grain<D>() ? ch.count() : 1;
   for (const std::vector<int64_t>& phase : ch.by_phase) {
     at::parallel_for(0, static_cast<int64_t>(phase.size()), grain, [&](int64_t lo, int64_t hi) {
       for (int64_t c = lo; c < hi; ++c) run_chunk(phase[c]);

@@ -10,6 +10,7 @@
 
 #include "../step_host.h"
 #include "binning.h"
+#include "lane_batch.h"
 #include "lanes.h"
 #include "node_rows.h"
 #include "scatter_p2g.h"
@@ -29,39 +30,12 @@ Bins bin_or_throw(const StepParams<T>& p, const T* x, const StepArgs& a) {
   TORCH_CHECK_VALUE(p.n_nodes * 8 < int64_t(INT32_MAX), "mpm_step (CPU): grid_res ", a.grid_res,
                     " has ", p.n_nodes, " nodes; the CPU backend supports at most ", INT32_MAX / 8,
                     " nodes per grid");
+  TORCH_CHECK_VALUE(p.batch * p.n_particles * 9 < int64_t(INT32_MAX), "mpm_step (CPU): B * N = ",
+                    p.batch * p.n_particles, " particles; the CPU backend supports at most ", INT32_MAX / 9);
   Bins bins = bin_particles<T, D>(p, x);
   TORCH_CHECK_VALUE(bins.bad_count == 0,
                     out_of_grid_message(bins.bad_count, bins.first_bad, p.n_particles, a.grid_res));
   return bins;
-}
-
-// Lane batches: kLanes<T> consecutive sorted particles of one batch element,
-// the last batch of an element padded by repeating its last particle (padding
-// lanes are computed and dropped). fn(b, j0, n): sorted positions [j0, j0 + n).
-template <typename T, int D, typename Fn>
-void for_each_lane_batch(const StepParams<T>& p, int64_t grain_particles, Fn&& fn) {
-  constexpr int L = kLanes<T>;
-  const int64_t N = p.n_particles, per_b = (N + L - 1) / L, total = p.batch * per_b;
-  const int64_t grain = p.batch * N < 2 * grain_particles ? total : std::max<int64_t>(grain_particles / L, 1);
-  at::parallel_for(0, total, grain, [&](int64_t lo, int64_t hi) {
-    for (int64_t t = lo; t < hi; ++t) {
-      const int64_t b = t / per_b, j0 = b * N + (t % per_b) * L;
-      fn(b, j0, static_cast<int>(std::min<int64_t>(L, (b + 1) * N - j0)));
-    }
-  });
-}
-
-// Loads lane l's stencil: fx, weights and its base node's offset (in values of
-// a W-wide node grid) into one batch element's grid.
-template <typename T, typename V, int D, int L>
-void set_stencil_lane(const StepParams<T>& p, const T* x, int l, LaneStencil<V, D>& ls, LaneIndex<L>& base) {
-  Stencil<T, D> s;
-  make_stencil<T, D>(x, p.inv_dx, p.res, s);
-  for (int d = 0; d < D; ++d) {
-    ls.fx[d].set(l, s.fx[d]);
-    for (int o = 0; o < 3; ++o) ls.w[o][d].set(l, s.w[o][d]);
-  }
-  base.v[l] = static_cast<int32_t>(node_index<D>(s.base, p.res));
 }
 
 // Node grids hold kFwdW values per node in the forward (m, then p or v*) and
@@ -70,32 +44,58 @@ void set_stencil_lane(const StepParams<T>& p, const T* x, int l, LaneStencil<V, 
 constexpr int kFwdW = 4;
 constexpr int kBwdW = 8;
 
+template <typename T, int L, int D>
+struct LaneState {
+  using V = Lanes<T, L>;
+  Vec<V, D> v;
+  Mat<V, D> C, F, S;
+  V m, vol, mu, lam;
+};
+
+template <typename T, int L, int D>
+void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, LaneState<T, L, D>& st) {
+  gather_lanes(st.v, in.v, i);
+  gather_lanes(st.C, in.C, i);
+  gather_lanes(st.F, in.F, i);
+  if (in.S != nullptr) {
+    gather_lanes(st.S, in.S, i);
+  } else {
+    st.S = Mat<Lanes<T, L>, D>::zero();
+  }
+  st.m = gather(in.mass, i);
+  st.vol = gather(in.volume, i);
+  st.mu = gather(in.mu, i);
+  st.lam = gather(in.lam, i);
+}
+
 // P2G (steps 1-4): N (m, m v + G dpos) into lanes [0, 1 + D) of a W-wide grid
-// that `rows` says is zeroed. With a non-null P_out, keeps each particle's
-// stress P ([B*N, D, D], sorted order), and, with W = kBwdW, also scatters the
-// G2P cotangent N (0, gv_tot + c4 gC_tot dpos) into lanes [4, 5 + D).
+// that is zero on the touched nodes. With W = kBwdW, also keeps each particle's
+// stress P ([B*N, D, D], sorted order) and scatters the G2P cotangent
+// N (0, gv_tot + c4 gC_tot dpos) into lanes [4, 5 + D).
 template <typename T, int D, int W>
 void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in, T* grid,
          T* P_out, const T* gxo, const T* gvo, const T* gCo, const T* gFo) {
+  constexpr int L = kLanes<T>;
+  using V = Lanes<T, L>;
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
-  scatter_to_grid<T, D, W>(p, bins, ch, in.x, grid, [&](int64_t j, int64_t i, const Stencil<T, D>& s,
-                                                          NodeLanes<T, W>(&q)[D + 1]) {
-    const Mat<T, D> F = Mat<T, D>::load(in.F + i * D * D);
-    const Mat<T, D> C = Mat<T, D>::load(in.C + i * D * D);
-    const T m = in.mass[i];
-    const Mat<T, D> P = total_pk1<T, D>(p, F, in.mu[i], in.lam[i], in.S ? in.S + i * D * D : nullptr);
-    const Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i]);
-    T mv[D];
-    for (int d = 0; d < D; ++d) mv[d] = m * in.v[i * D + d];
-    make_scatter_q<T, D, W>(q, 0, s.fx, m, mv, &G.a[0][0], p.dx);
+  scatter_to_grid<T, D, W>(p, bins, ch, in.x, grid, [&](const LaneBatch<T, D>& lb, ScatterRecord<T, D, W>* rec) {
+    LaneState<T, L, D> st;
+    gather_state<T, L, D>(in, lb.i, st);
+    const Mat<V, D> P = lane_total_pk1<T, D, L>(p, st.F, st.mu, st.lam, in.S ? &st.S : nullptr);
+    const Mat<V, D> G = affine_momentum<T, V, D>(p, P, st.F, st.C, st.m, st.vol);
+    Vec<V, D> mv;
+    for (int d = 0; d < D; ++d) mv[d] = st.m * st.v[d];
+    set_affine_records<T, D, W>(lb, rec, 0, st.m, mv, G, p.dx);
     if constexpr (W == kBwdW) {
-      P.store(P_out + j * D * D);
-      Vec<T, D> gv_tot;
-      Mat<T, D> gC_tot;
-      g2p_output_cotangents<T, D>(p, F, gxo + i * D, gvo + i * D, gCo + i * D * D, gFo + i * D * D, gv_tot,
-                                  gC_tot);
-      const Mat<T, D> K = c4 * gC_tot;
-      make_scatter_q<T, D, W>(q, 4, s.fx, T(0), gv_tot.a, &K.a[0][0], p.dx);
+      scatter_lanes(P_out, lb.j, P);
+      Vec<V, D> gx, gv, gv_tot;
+      Mat<V, D> gC, gF, gC_tot;
+      gather_lanes(gx, gxo, lb.i);
+      gather_lanes(gv, gvo, lb.i);
+      gather_lanes(gC, gCo, lb.i);
+      gather_lanes(gF, gFo, lb.i);
+      g2p_output_cotangents<T, V, D>(p, st.F, gx, gv, gC, gF, gv_tot, gC_tot);
+      set_affine_records<T, D, W>(lb, rec, 4, V(T(0)), gv_tot, V(c4) * gC_tot, p.dx);
     }
   });
 }
@@ -131,33 +131,20 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
     for (int d = 0; d < D; ++d) g[1 + d] = v[d];
   });
   // G2P (step 7), kLanes particles at a time.
-  for_each_lane_batch<T, D>(p, particle_grain<D>(), [&](int64_t b, int64_t j0, int n) {
-    const T* grid_b = grid + b * p.n_nodes * W;
-    LaneStencil<V, D> ls;
-    LaneIndex<L> base;
-    Vec<V, D> x;
-    Mat<V, D> F;
-    int64_t idx[L];
-    for (int l = 0; l < L; ++l) {
-      const int64_t i = bins.order[j0 + std::min(l, n - 1)];
-      idx[l] = i;
-      set_stencil_lane<T, V, D, L>(p, in.x + i * D, l, ls, base);
-      set_lane(x, l, in.x + i * D);
-      set_lane(F, l, in.F + i * D * D);
-    }
-    base.v *= W;
-    Vec<V, D> xn, vn;
-    Mat<V, D> Cn, Fn;
+  for_each_lane_batch<T, D>(p, bins, in.x, particle_grain<D>(), [&](const LaneBatch<T, D>& lb) {
+    const T* grid_b = grid + lb.b * p.n_nodes * W;
+    const LaneIndex<L> base = lb.base * W;
+    Vec<V, D> x, xn, vn;
+    Mat<V, D> F, Cn, Fn;
+    gather_lanes(x, in.x, lb.i);
+    gather_lanes(F, in.F, lb.i);
     g2p_gather<T, V, D>(
-        p, ls, [&](int64_t off, int c) { return gather(grid_b + 1 + c, base + static_cast<int32_t>(off * W)); }, x, F,
-        xn, vn, Cn, Fn);
-    for (int l = 0; l < n; ++l) {
-      const int64_t i = idx[l];
-      get_lane(xn, l, xo + i * D);
-      get_lane(vn, l, vo + i * D);
-      get_lane(Cn, l, Co + i * D * D);
-      get_lane(Fn, l, Fo + i * D * D);
-    }
+        p, lb.s, [&](int64_t off, int c) { return gather(grid_b + 1 + c, base + static_cast<int32_t>(off * W)); },
+        x, F, xn, vn, Cn, Fn);
+    scatter_lanes(xo, lb.i, xn);
+    scatter_lanes(vo, lb.i, vn);
+    scatter_lanes(Co, lb.i, Cn);
+    scatter_lanes(Fo, lb.i, Fn);
   });
 }
 
@@ -203,60 +190,40 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     }
   });
 
-  const bool need_vjp = need.F || need.mu || need.lam;
-  for_each_lane_batch<T, D>(p, particle_grain<D>() / 2, [&](int64_t b, int64_t j0, int n) {
-    const T* grid_b = grid + b * p.n_nodes * W;
-    LaneStencil<V, D> ls;
-    LaneIndex<L> base;
+  for_each_lane_batch<T, D>(p, bins, in.x, particle_grain<D>() / 2, [&](const LaneBatch<T, D>& lb) {
+    const T* grid_b = grid + lb.b * p.n_nodes * W;
+    const LaneIndex<L> base = lb.base * W;
+    LaneState<T, L, D> st;
+    gather_state<T, L, D>(in, lb.i, st);
     ParticleTape<V, D> t;
-    int64_t idx[L];
-    for (int l = 0; l < L; ++l) {
-      const int64_t j = j0 + std::min(l, n - 1), i = bins.order[j];
-      idx[l] = i;
-      set_stencil_lane<T, V, D, L>(p, in.x + i * D, l, ls, base);
-      set_lane(t.v, l, in.v + i * D);
-      set_lane(t.C, l, in.C + i * D * D);
-      set_lane(t.F, l, in.F + i * D * D);
-      t.m.set(l, in.mass[i]);
-      t.vol.set(l, in.volume[i]);
-      set_lane(t.P, l, P_sorted + j * D * D);
-      if (p.has_actuation) set_lane(t.S, l, in.S + i * D * D);
-      set_lane(t.gx, l, gxo + i * D);
-      set_lane(t.gv, l, gvo + i * D);
-      set_lane(t.gC, l, gCo + i * D * D);
-      set_lane(t.gF, l, gFo + i * D * D);
-    }
-    base.v *= W;
+    t.v = st.v;
+    t.C = st.C;
+    t.F = st.F;
+    t.S = st.S;
+    t.m = st.m;
+    t.vol = st.vol;
+    gather_lanes(t.P, P_sorted, lb.j);
+    gather_lanes(t.gx, gxo, lb.i);
+    gather_lanes(t.gv, gvo, lb.i);
+    gather_lanes(t.gC, gCo, lb.i);
+    gather_lanes(t.gF, gFo, lb.i);
     auto at = [&](int64_t off) { return base + static_cast<int32_t>(off * W); };
     ParticleGrads<V, D> g;
     Mat<V, D> gP;
     particle_backward_stencil<T, V, D>(
-        p, need, ls, [&](int64_t off, int c) { return gather(grid_b + 1 + c, at(off)); },
+        p, need, lb.s, [&](int64_t off, int c) { return gather(grid_b + 1 + c, at(off)); },
         [&](int64_t off, int c) { return gather(grid_b + 5 + c, at(off)); },
         [&](int64_t off) { return gather(grid_b + 4, at(off)); }, t, g, gP);
-    for (int l = 0; l < n; ++l) {
-      const int64_t i = idx[l];
-      if (need_vjp) {
-        // The material's own VJP per particle (it branches).
-        T Fl[D * D], gPl[D * D], gFl[D * D];
-        get_lane(t.F, l, Fl);
-        get_lane(gP, l, gPl);
-        get_lane(g.F, l, gFl);
-        Mat<T, D> gFm = Mat<T, D>::load(gFl);
-        T gmu_l = T(0), glam_l = T(0);
-        pk1_vjp<T, D>(p.material, Mat<T, D>::load(Fl), in.mu[i], in.lam[i], Mat<T, D>::load(gPl), gFm, gmu_l,
-                      glam_l);
-        if (need.F) gFm.store(gF + i * D * D);
-        if (need.mu) gmu[i] = gmu_l;
-        if (need.lam) glam[i] = glam_l;
-      }
-      if (need.x) get_lane(g.x, l, gx + i * D);
-      if (need.v) get_lane(g.v, l, gv + i * D);
-      if (need.C) get_lane(g.C, l, gC + i * D * D);
-      if (need.mass) gmass[i] = g.mass[l];
-      if (need.volume) gvol[i] = g.volume[l];
-      if (need.actuation) get_lane(g.S, l, gS + i * D * D);
-    }
+    if (need.F || need.mu || need.lam) lane_pk1_vjp<T, D, L>(p, st.F, st.mu, st.lam, gP, g.F, g.mu, g.lam);
+    if (need.x) scatter_lanes(gx, lb.i, g.x);
+    if (need.v) scatter_lanes(gv, lb.i, g.v);
+    if (need.C) scatter_lanes(gC, lb.i, g.C);
+    if (need.F) scatter_lanes(gF, lb.i, g.F);
+    if (need.mass) scatter(gmass, lb.i, g.mass);
+    if (need.volume) scatter(gvol, lb.i, g.volume);
+    if (need.mu) scatter(gmu, lb.i, g.mu);
+    if (need.lam) scatter(glam, lb.i, g.lam);
+    if (need.actuation) scatter_lanes(gS, lb.i, g.S);
   });
 }
 

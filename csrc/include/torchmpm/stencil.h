@@ -15,6 +15,16 @@ struct Stencil {
   T w[3][D];     // w[o][d]: weight of offset o on axis d
 };
 
+// Quadratic B-spline weights of the 3 nodes from fx = x / dx - base in
+// [0.5, 1.5). V: a scalar, or SIMD lanes of one (the CPU lane stencil).
+template <typename V>
+TMPM_HD void bspline_weights(const V& f, V& w0, V& w1, V& w2) {
+  const V a = V(1.5) - f, c = f - V(1), e = f - V(0.5);
+  w0 = V(0.5) * a * a;
+  w1 = V(0.75) - c * c;
+  w2 = V(0.5) * e * e;
+}
+
 // Fills `s` from a particle position. Returns false (and leaves `s` unusable) when
 // the position is not finite or its 3^dim stencil would leave the grid of `res`
 // nodes per axis: such a particle must be reported, never scattered.
@@ -31,9 +41,7 @@ TMPM_HD bool make_stencil(const T* x, T inv_dx, const int* res, Stencil<T, D>& s
     s.base[d] = ok ? static_cast<int>(b) : 0;
     const T f = xs - b;
     s.fx[d] = f;
-    s.w[0][d] = T(0.5) * (T(1.5) - f) * (T(1.5) - f);
-    s.w[1][d] = T(0.75) - (f - T(1)) * (f - T(1));
-    s.w[2][d] = T(0.5) * (f - T(0.5)) * (f - T(0.5));
+    bspline_weights(f, s.w[0][d], s.w[1][d], s.w[2][d]);
   }
   return ok;
 }

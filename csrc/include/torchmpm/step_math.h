@@ -20,16 +20,23 @@ TMPM_HD Mat<T, D> total_pk1(const StepParams<T>& p, const Mat<T, D>& F, T mu, T 
   return P;
 }
 
-// G_p = -4 inv_dx^2 dt V_p P_p F_p^T + m_p C_p (step 3).
-template <typename T, int D>
-TMPM_HD Mat<T, D> affine_momentum(const StepParams<T>& p, const Mat<T, D>& P, const Mat<T, D>& F,
-                                  const Mat<T, D>& C, T m, T V) {
-  const T k = T(-4) * p.inv_dx * p.inv_dx * p.dt * V;
-  const Mat<T, D> PFt = matmul_nt(P, F);
-  Mat<T, D> G;
+// G_p = -4 inv_dx^2 dt V_p P_p F_p^T + m_p C_p (step 3). V: the value type
+// (T, or SIMD lanes of T).
+template <typename T, typename V, int D>
+TMPM_HD Mat<V, D> affine_momentum(const StepParams<T>& p, const Mat<V, D>& P, const Mat<V, D>& F,
+                                  const Mat<V, D>& C, V m, V vol) {
+  const V k = V(T(-4) * p.inv_dx * p.inv_dx * p.dt) * vol;
+  const Mat<V, D> PFt = matmul_nt(P, F);
+  Mat<V, D> G;
   for (int i = 0; i < D; ++i)
     for (int j = 0; j < D; ++j) G(i, j) = k * PFt(i, j) + m * C(i, j);
   return G;
+}
+
+template <typename T, int D>
+TMPM_HD Mat<T, D> affine_momentum(const StepParams<T>& p, const Mat<T, D>& P, const Mat<T, D>& F,
+                                  const Mat<T, D>& C, T m, T vol) {
+  return affine_momentum<T, T, D>(p, P, F, C, m, vol);
 }
 
 // N_ip (a + M dpos): the momentum a particle gives a node in P2G (a = m v, M = G),
@@ -211,11 +218,11 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
   const T kdt = T(-4) * p.inv_dx * p.inv_dx * p.dt;
   const Mat<V, D> PFt = matmul_nt(t.P, t.F);
-  // G = kdt V P F^T + m C (affine_momentum), here scaled by dx.
-  Mat<V, D> Gdx, Kdx;
+  const Mat<V, D> G = affine_momentum<T, V, D>(p, t.P, t.F, t.C, t.m, t.vol);
+  Mat<V, D> Gdx, Kdx;  // G and c4 gC_tot, scaled by dx
   for (int a = 0; a < D; ++a)
     for (int b = 0; b < D; ++b) {
-      Gdx(a, b) = V(p.dx) * ((V(kdt) * t.vol) * PFt(a, b) + t.m * t.C(a, b));
+      Gdx(a, b) = V(p.dx) * G(a, b);
       Kdx(a, b) = V(c4 * p.dx) * gC_tot(a, b);
     }
 

@@ -1,0 +1,128 @@
+// Batches of kLanes<T> sorted particles for the CPU passes: which particles, their
+// stencils, and the material stress on lanes.
+#pragma once
+
+#include <ATen/Parallel.h>
+
+#include <algorithm>
+
+#include "binning.h"
+#include "lanes.h"
+#include "torchmpm/materials.h"
+#include "torchmpm/step_params.h"
+#include "workspace.h"
+
+namespace torchmpm {
+namespace cpu {
+
+// One batch: sorted positions [j0, j0 + n), n <= L, all of batch element b.
+// Padding lanes (l >= n) repeat the last particle: they compute the same
+// values, their stores write the same bits to the same place.
+template <typename T, int D>
+struct LaneBatch {
+  static constexpr int L = kLanes<T>;
+  using V = Lanes<T, L>;
+  int64_t b, j0;
+  int n;
+  LaneIndex<L> j;  // sorted positions
+  LaneIndex<L> i;  // flat particle indices b * N + p
+  LaneStencil<V, D> s;
+  LaneIndex<L> base;  // linear index of the stencil's base node in b's grid
+};
+
+// Fills the batch's indices and stencils from positions x [B*N, D]. Every
+// particle has passed binning, so x / dx - 0.5 >= 0 and truncation is floor;
+// the arithmetic is make_stencil's, so lanes and scalar code agree bitwise.
+template <typename T, int D>
+void load_lane_batch(const StepParams<T>& p, const Bins& bins, const T* x, LaneBatch<T, D>& lb) {
+  constexpr int L = LaneBatch<T, D>::L;
+  using V = typename LaneBatch<T, D>::V;
+  for (int l = 0; l < L; ++l) {
+    const int64_t jj = lb.j0 + std::min(l, lb.n - 1);
+    lb.j.v[l] = static_cast<int32_t>(jj);
+    lb.i.v[l] = static_cast<int32_t>(bins.order[jj]);
+  }
+  Vec<V, D> xv;
+  gather_lanes(xv, x, lb.i);
+  LaneIndex<L> lin = LaneIndex<L>::of(typename LaneIndex<L>::vec_t{});
+  for (int d = 0; d < D; ++d) {
+    const V xs = xv[d] * V(p.inv_dx);
+    const LaneIndex<L> bi = truncate_to_index(xs - V(T(0.5)));
+    const V f = xs - index_to_lanes<T, L>(bi);
+    lb.s.fx[d] = f;
+    bspline_weights(f, lb.s.w[0][d], lb.s.w[1][d], lb.s.w[2][d]);
+    lin = lin * p.res[d] + bi;
+  }
+  lb.base = lin;
+}
+
+// Calls fn(batch) for every batch of every batch element, batches in parallel.
+template <typename T, int D, typename Fn>
+void for_each_lane_batch(const StepParams<T>& p, const Bins& bins, const T* x, int64_t grain_particles, Fn&& fn) {
+  constexpr int L = kLanes<T>;
+  const int64_t N = p.n_particles, per_b = (N + L - 1) / L, total = p.batch * per_b;
+  const int64_t grain = p.batch * N < 2 * grain_particles ? total : std::max<int64_t>(grain_particles / L, 1);
+  at::parallel_for(0, total, grain, [&](int64_t lo, int64_t hi) {
+    LaneBatch<T, D> lb;
+    for (int64_t t = lo; t < hi; ++t) {
+      lb.b = t / per_b;
+      lb.j0 = lb.b * N + (t % per_b) * L;
+      lb.n = static_cast<int>(std::min<int64_t>(L, (lb.b + 1) * N - lb.j0));
+      load_lane_batch<T, D>(p, bins, x, lb);
+      fn(lb);
+    }
+  });
+}
+
+// Stress of a batch (P_mat(F) + F S). Neo-Hookean and linear run on the lanes;
+// fixed corotated runs lane by lane, as its polar decomposition branches.
+template <typename T, int D, int L>
+Mat<Lanes<T, L>, D> lane_total_pk1(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const Lanes<T, L>& mu,
+                                   const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>* S) {
+  using V = Lanes<T, L>;
+  Mat<V, D> P;
+  if (p.material == kFixedCorotated) {
+    for (int l = 0; l < L; ++l) {
+      T Fl[D * D], Pl[D * D];
+      get_lane(F, l, Fl);
+      fixed_corotated_pk1<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l]).store(Pl);
+      set_lane(P, l, Pl);
+    }
+  } else if (p.material == kLinear) {
+    P = linear_pk1<V, D>(F, mu, lam);
+  } else {
+    P = neo_hookean_pk1<V, D>(F, mu, lam);
+  }
+  if (S != nullptr) P = P + matmul(F, *S);
+  return P;
+}
+
+// Adds the material's VJP with cotangent gP into gF, gmu, glam (pk1_vjp), as
+// lane_total_pk1 splits the work.
+template <typename T, int D, int L>
+void lane_pk1_vjp(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const Lanes<T, L>& mu,
+                  const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>& gP, Mat<Lanes<T, L>, D>& gF, Lanes<T, L>& gmu,
+                  Lanes<T, L>& glam) {
+  if (p.material == kFixedCorotated) {
+    for (int l = 0; l < L; ++l) {
+      T Fl[D * D], gPl[D * D], gFl[D * D];
+      get_lane(F, l, Fl);
+      get_lane(gP, l, gPl);
+      get_lane(gF, l, gFl);
+      Mat<T, D> gFm = Mat<T, D>::load(gFl);
+      T gm = gmu[l], gl = glam[l];
+      fixed_corotated_pk1_vjp<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l], Mat<T, D>::load(gPl), gFm, gm, gl);
+      gFm.store(gFl);
+      set_lane(gF, l, gFl);
+      gmu.set(l, gm);
+      glam.set(l, gl);
+    }
+  } else if (p.material == kLinear) {
+    linear_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
+  } else {
+    neo_hookean_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
+  }
+}
+
+}  // namespace cpu
+}  // namespace torchmpm
