@@ -136,3 +136,10 @@ def test_opt_in_finite_check(inp):
         _call(inp)
     finally:
         torchmpm.set_check_finite(False)
+
+
+def test_grid_beyond_cpu_limit_is_refused(inp):
+    # 700^3 nodes: the CPU kernels address a grid with 32-bit offsets. Refused
+    # before anything is allocated, with the limit in the message.
+    with pytest.raises(ValueError, match=r"grid_res .* has 343000000 nodes; the CPU backend supports at most"):
+        _call(inp, grid_res=700, dx=1 / 700, dt=1e-5)

@@ -1,6 +1,8 @@
-// CPU forward and backward of one MLS-MPM step: binning, gather P2G with the
-// fused grid update and boundary, G2P; the backward recomputes the grid from the
-// step's inputs instead of storing it.
+// CPU forward and backward of one MLS-MPM step: binning, scatter P2G (two
+// phases of plane chunks, no atomics), the grid update and boundary on the
+// touched nodes, G2P on SIMD lanes. The backward recomputes the grid from the
+// step's inputs instead of storing it, scattering P2G and the G2P cotangent in
+// one pass, then runs the particle backward on lanes.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <ATen/ops/empty.h>

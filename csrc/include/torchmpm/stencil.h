@@ -52,16 +52,6 @@ TMPM_HD T bspline_dweight(int o, T f) {
   return o == 0 ? (f - T(1.5)) : (o == 1 ? T(-2) * (f - T(1)) : (f - T(0.5)));
 }
 
-// Offset o = (o_0, ..., o_{D-1}) in {0,1,2}^D, enumerated with axis 0 slowest
-// (the order the reference uses).
-template <int D>
-TMPM_HD void offset_of(int k, int* o) {
-  for (int d = D - 1; d >= 0; --d) {
-    o[d] = k % 3;
-    k /= 3;
-  }
-}
-
 // Linear node index, axis 0 slowest (the reference's layout).
 template <int D>
 TMPM_HD int64_t node_index(const int* node, const int* res) {
@@ -70,59 +60,35 @@ TMPM_HD int64_t node_index(const int* node, const int* res) {
   return lin;
 }
 
-// Calls fn(o) for every offset o in {0,1,2}^D, axis 0 slowest. Nested loops
-// rather than decoding a flat index: the divisions that decoding costs dominated
-// G2P.
+// The stencil as rows of 3 nodes along the last axis (adjacent in memory):
+// calls fn(oi, oj, off) with the offsets on the first axes (oi only in 3D, else
+// 0) and the linear offset of the row's first node from the base node. Callers
+// take moments level by level instead of per node.
 template <int D, typename Fn>
-TMPM_HD void for_each_offset(Fn&& fn) {
-  if constexpr (D == 2) {
-    TMPM_UNROLL
-    for (int i = 0; i < 3; ++i)
-      TMPM_UNROLL
-      for (int j = 0; j < 3; ++j) {
-        const int o[2] = {i, j};
-        fn(o);
-      }
-  } else {
-    TMPM_UNROLL
-    for (int i = 0; i < 3; ++i)
-      TMPM_UNROLL
-      for (int j = 0; j < 3; ++j)
-        TMPM_UNROLL
-        for (int k = 0; k < 3; ++k) {
-          const int o[3] = {i, j, k};
-          fn(o);
-        }
-  }
-}
-
-// Walks the stencil as rows of 3 nodes along the last axis, which are adjacent
-// in memory: calls fn(oi, oj, w, row) with the offsets on the first axes (oi only
-// in 3D, else 0), their weight product w = w[oi][0] w[oj][1] (3D) or w[oj][0]
-// (2D), and the linear node index of the row's first node. Callers take
-// moments level by level instead of per node.
-template <typename T, int D, typename Fn>
-TMPM_HD void stencil_rows(const Stencil<T, D>& s, const int* res, Fn&& fn) {
-  int node[D];
-  for (int d = 0; d < D; ++d) node[d] = s.base[d];
-  const int64_t base = node_index<D>(node, res);
+TMPM_HD void stencil_row_offsets(const int* res, Fn&& fn) {
   const int64_t sj = res[D - 1];
   if constexpr (D == 3) {
     const int64_t si = static_cast<int64_t>(res[1]) * res[2];
     TMPM_UNROLL
     for (int i = 0; i < 3; ++i)
       TMPM_UNROLL
-      for (int j = 0; j < 3; ++j) fn(i, j, s.w[i][0] * s.w[j][1], base + i * si + j * sj);
+      for (int j = 0; j < 3; ++j) fn(i, j, i * si + j * sj);
   } else {
     TMPM_UNROLL
-    for (int j = 0; j < 3; ++j) fn(0, j, s.w[j][0], base + j * sj);
+    for (int j = 0; j < 3; ++j) fn(0, j, j * sj);
   }
 }
 
-template <int D>
-struct StencilSize {
-  static constexpr int value = D == 2 ? 9 : 27;
-};
+// Product of the weights of the first axes of row (oi, oj): w[oi][0] w[oj][1]
+// (3D) or w[oj][0] (2D). S: a stencil (Stencil or a lane stencil).
+template <typename V, int D, typename S>
+TMPM_HD V row_weight(const S& s, int oi, int oj) {
+  if constexpr (D == 3) {
+    return s.w[oi][0] * s.w[oj][1];
+  } else {
+    return s.w[oj][0];
+  }
+}
 
 // Weight N_ip of offset o, multiplied in axis order like the reference.
 template <typename T, int D>
@@ -130,19 +96,6 @@ TMPM_HD T stencil_weight(const Stencil<T, D>& s, const int* o) {
   T n = T(1);
   for (int d = 0; d < D; ++d) n *= s.w[o[d]][d];
   return n;
-}
-
-// Gradient of N_ip with respect to the particle position x_p.
-template <typename T, int D>
-TMPM_HD Vec<T, D> stencil_weight_grad(const Stencil<T, D>& s, const int* o, T inv_dx) {
-  Vec<T, D> g;
-  for (int d = 0; d < D; ++d) {
-    T n = inv_dx * bspline_dweight(o[d], s.fx[d]);
-    for (int e = 0; e < D; ++e)
-      if (e != d) n *= s.w[o[e]][e];
-    g[d] = n;
-  }
-  return g;
 }
 
 // dpos = x_i - x_p = (o - fx) dx.

@@ -74,36 +74,6 @@ TMPM_HD void grid_update_vjp(T m, const Vec<T, D>& vhat, const Vec<T, D>& g_vpre
   g_m = -dot / m;
 }
 
-// The stencil as rows of 3 nodes along the last axis (adjacent in memory):
-// calls fn(oi, oj, off) with the offsets on the first axes (oi only in 3D, else
-// 0) and the linear offset of the row's first node from the base node. Callers
-// take moments level by level instead of per node.
-template <int D, typename Fn>
-TMPM_HD void stencil_row_offsets(const int* res, Fn&& fn) {
-  const int64_t sj = res[D - 1];
-  if constexpr (D == 3) {
-    const int64_t si = static_cast<int64_t>(res[1]) * res[2];
-    TMPM_UNROLL
-    for (int i = 0; i < 3; ++i)
-      TMPM_UNROLL
-      for (int j = 0; j < 3; ++j) fn(i, j, i * si + j * sj);
-  } else {
-    TMPM_UNROLL
-    for (int j = 0; j < 3; ++j) fn(0, j, j * sj);
-  }
-}
-
-// Product of the weights of the first axes of row (oi, oj): w[oi][0] w[oj][1]
-// (3D) or w[oj][0] (2D). S: a stencil (Stencil or a lane stencil).
-template <typename V, int D, typename S>
-TMPM_HD V row_weight(const S& s, int oi, int oj) {
-  if constexpr (D == 3) {
-    return s.w[oi][0] * s.w[oj][1];
-  } else {
-    return s.w[oj][0];
-  }
-}
-
 // G2P (step 7), written over a value type V: the scalar T for one particle, or
 // SIMD lanes of T for a batch of particles (the CPU). s: the stencil's fx and
 // weights (values of V); load_v(off, c): component c of v* at the node `off`
