@@ -63,7 +63,7 @@ void for_each_lane_batch(const StepParams<T>& p, const Bins& bins, const T* x, i
   const int64_t N = p.n_particles, per_b = (N + L - 1) / L, total = p.batch * per_b;
   const int64_t grain = p.batch * N < 2 * grain_particles ? total : std::max<int64_t>(grain_particles / L, 1);
   at::parallel_for(0, total, grain, [&](int64_t lo, int64_t hi) {
-    LaneBatch<T, D> lb;
+    LaneBatch<T, D> lb{};
     for (int64_t t = lo; t < hi; ++t) {
       lb.b = t / per_b;
       lb.j0 = lb.b * N + (t % per_b) * L;
@@ -80,7 +80,7 @@ template <typename T, int D, int L>
 Mat<Lanes<T, L>, D> lane_total_pk1(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const Lanes<T, L>& mu,
                                    const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>* S) {
   using V = Lanes<T, L>;
-  Mat<V, D> P;
+  Mat<V, D> P = Mat<V, D>::zero();
   if (p.material == kFixedCorotated) {
     for (int l = 0; l < L; ++l) {
       T Fl[D * D], Pl[D * D];

@@ -136,7 +136,7 @@ void scatter_to_grid(const StepParams<T>& p, const Bins& bins, const PlaneChunks
   const int64_t si = D == 3 ? static_cast<int64_t>(p.res[1]) * p.res[2] : 0;
   auto run_chunk = [&](int64_t c) {
     ScatterRecord<T, D, W> rec[L];
-    LaneBatch<T, D> lb;
+    LaneBatch<T, D> lb{};
     for (int64_t j0 = ch.start[c]; j0 < ch.start[c + 1]; j0 += L) {
       lb.j0 = j0;
       lb.n = static_cast<int>(std::min<int64_t>(L, ch.start[c + 1] - j0));
