@@ -89,3 +89,41 @@ def test_large_scene_matches_reference(device, material, dim, N):
         assert relative_error(a, b) < 1e-12, name
     for name, a, b in zip(names, g_ours, g_ref):
         assert relative_error(a, b) < 1e-10, name
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dim,res,N", [(2, (18, 27), 50), (3, (20, 13, 24), 40), (2, (40, 23), 40001),
+                                       (3, (21, 30, 17), 30001)])
+def test_anisotropic_grid_matches_reference(device, dim, res, N):
+    # A different node count per axis catches any axis mix-up in the kernels'
+    # node indexing, plane chunks and walls; particles reach the walls of the
+    # short axes. 20 steps, forward and the gradient of every input.
+    # From inside the low walls (3 cells: x < 0.094) to 4 cells below the end of
+    # the shortest axis, so wall nodes of every axis get particles.
+    inp = random_inputs(dim, B=2, N=N, dtype=torch.float64, device=device, lo=0.08, hi=(min(res) - 4) / 32,
+                        speed=1.0, seed=11, deform=0.05)
+    inp["C"] = inp["C"] * 0.1
+    for k in ("mass", "volume"):  # density about 1 at this dx
+        inp[k] = inp[k] * (1 / 32) ** dim
+    kw = step_kwargs(dim, grid=32, dt=2e-4, bound=3, friction=0.5)
+    kw["grid_res"] = res
+    params = {k: inp[k] for k in ("mass", "volume", "mu", "lam", "actuation")}
+    state = tuple(inp[k] for k in ("x", "v", "C", "F"))
+    steps = 20 if N < 1000 else 3
+
+    def run(step):
+        leaves = [t.clone().requires_grad_() for t in state]
+        pl = {k: (None if t is None else t.clone().requires_grad_()) for k, t in params.items()}
+        out = rollout(step, tuple(leaves), pl, kw, steps)
+        loss = sum((o * torch.cos(torch.arange(o.numel(), dtype=o.dtype, device=o.device).reshape(o.shape))).sum()
+                   for o in out)
+        grads = torch.autograd.grad(loss, leaves + [pl[k] for k in ("mass", "volume", "mu", "lam", "actuation")])
+        return [o.detach() for o in out], grads
+
+    ours, g_ours = run(torchmpm.mpm_step)
+    ref, g_ref = run(torchmpm.reference.mpm_step)
+    for name, a, b in zip("xvCF", ours, ref):
+        assert relative_error(a, b) < 1e-12, name
+    for i, (a, b) in enumerate(zip(g_ours, g_ref)):
+        assert relative_error(a, b) < 1e-9, i
+    assert torch.isfinite(ours[0]).all() and relative_error(ours[0], state[0]) > 1e-4
