@@ -17,10 +17,12 @@ enum WorkspaceSlot : int { kCells, kCellStart, kRows, kOrder, kStress, kGrid, kF
 
 // Particles per parallel chunk. A parallel region costs tens of microseconds
 // (far more when cores are oversubscribed), so scenes smaller than a few chunks
-// run on the calling thread. 3D particles cost ~4x more than 2D ones.
+// run on the calling thread. With the per-particle work on SIMD lanes a 2D
+// particle costs about as much as a 3D one did before; one grain for both
+// (measured on cube2d-6k: 2048 beats 8192 by ~20% with 2 threads).
 template <int D>
 constexpr int64_t particle_grain() {
-  return D == 2 ? 8192 : 2048;
+  return 2048;
 }
 
 template <typename T>
