@@ -8,7 +8,6 @@
 #include <climits>
 #include <cstdint>
 #include <cstring>
-#include <mutex>
 #include <vector>
 
 #include "torchmpm/stencil.h"
@@ -29,98 +28,107 @@ struct Bins {
 };
 
 // Cells share the node indexing (a cell is named by its base node). A stable
-// counting sort, so particles of one cell stay in index order: the result is
-// the same whatever the thread count. In parallel: the cell keys, then each
-// thread sorts the particles of its own range of whole planes (axis 0), ranges
-// balanced by a histogram of particles per plane.
+// counting sort, so particles of one cell stay in index order and the result is
+// unique: the same whatever the thread count or chunking. Two levels, each a
+// parallel linear pass: particles by plane (axis 0; batch elements count as
+// further planes) from per-chunk plane histograms, then each plane by cell.
 template <typename T, int D>
 Bins bin_particles(const StepParams<T>& p, const T* x) {
   const int64_t BN = p.batch * p.n_particles;
   const int64_t n_planes = p.batch * p.res[0];
   const int64_t plane_cells = p.n_nodes / p.res[0];
   const int R_last = p.res[D - 1];
+  const int64_t plane_rows = plane_cells / R_last;
   Bins bins;
   bins.size = BN;
   bins.n_rows = p.n_nodes / R_last;
+  const bool serial = BN < 2 * particle_grain<D>();
+  // Particle chunks for the first level; their histograms stay under 32 MB.
+  const int64_t n_chunks = std::max<int64_t>(
+      1, std::min<int64_t>({(BN + particle_grain<D>() - 1) / particle_grain<D>(),
+                            4 * static_cast<int64_t>(at::get_num_threads()), (int64_t(1) << 22) / n_planes}));
+  const int64_t chunk = (BN + n_chunks - 1) / n_chunks;
   int64_t* cell = workspace<int64_t>(kCells, BN);
-  // Particles per plane, summed over parallel chunks (integers: order-free).
-  std::vector<int64_t> plane_count(n_planes, 0);
-  std::mutex merge;
-  int64_t bad_count = 0, first_bad = BN;
-  at::parallel_for(0, BN, 2 * particle_grain<D>(), [&](int64_t lo, int64_t hi) {
-    std::vector<int64_t> local(n_planes, 0);
-    int64_t bad = 0, first = BN;
+  std::vector<int64_t> hist(n_chunks * n_planes, 0);  // [chunk][plane] counts, then first positions
+  std::vector<int64_t> bad(n_chunks, 0), first_bad(n_chunks, BN);
+  auto for_chunks = [&](auto&& fn) {
+    at::parallel_for(0, n_chunks, serial ? n_chunks : 1, [&](int64_t c0, int64_t c1) {
+      for (int64_t c = c0; c < c1; ++c) fn(c, c * chunk, std::min(BN, (c + 1) * chunk));
+    });
+  };
+  for_chunks([&](int64_t c, int64_t lo, int64_t hi) {
+    int64_t* h = hist.data() + c * n_planes;
     Stencil<T, D> s;
     for (int64_t i = lo; i < hi; ++i) {
       if (make_stencil<T, D>(x + i * D, p.inv_dx, p.res, s)) {
         const int64_t b = i / p.n_particles;
         cell[i] = b * p.n_nodes + node_index<D>(s.base, p.res);
-        ++local[b * p.res[0] + s.base[0]];
+        ++h[b * p.res[0] + s.base[0]];
       } else {
         cell[i] = -1;
-        if (bad++ == 0) first = i;
+        if (bad[c]++ == 0) first_bad[c] = i;
       }
     }
-    std::lock_guard<std::mutex> g(merge);
-    for (int64_t q = 0; q < n_planes; ++q) plane_count[q] += local[q];
-    bad_count += bad;
-    first_bad = std::min(first_bad, first);
   });
-  if (bad_count > 0) {
-    bins.bad_count = bad_count;
-    bins.first_bad = first_bad;
-    return bins;
+  for (int64_t c = 0; c < n_chunks; ++c) {
+    bins.bad_count += bad[c];
+    if (bad[c] > 0 && bins.first_bad < 0) bins.first_bad = first_bad[c];
   }
-  // First sorted position of every plane.
-  std::vector<int64_t> plane_start(n_planes + 1, 0);
-  for (int64_t q = 0; q < n_planes; ++q) plane_start[q + 1] = plane_start[q] + plane_count[q];
-  // Plane ranges of about equal particle counts, one per thread.
-  const int64_t n_ranges = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), BN / particle_grain<D>()));
-  std::vector<int64_t> range_plane(n_ranges + 1, n_planes);
-  range_plane[0] = 0;
-  for (int64_t r = 1, q = 0; r < n_ranges; ++r) {
-    while (q < n_planes && plane_start[q] < BN * r / n_ranges) ++q;
-    range_plane[r] = q;
+  if (bins.bad_count > 0) return bins;
+  // Plane-major, chunk-minor exclusive scan: where each chunk's particles of
+  // each plane go.
+  std::vector<int64_t> plane_start(n_planes + 1);
+  int64_t pos = 0;
+  for (int64_t q = 0; q < n_planes; ++q) {
+    plane_start[q] = pos;
+    for (int64_t c = 0; c < n_chunks; ++c) {
+      const int64_t n = hist[c * n_planes + q];
+      hist[c * n_planes + q] = pos;
+      pos += n;
+    }
   }
+  plane_start[n_planes] = BN;
+  int64_t* by_plane = workspace<int64_t>(kFill, BN);
+  for_chunks([&](int64_t c, int64_t lo, int64_t hi) {
+    int64_t* h = hist.data() + c * n_planes;
+    for (int64_t i = lo; i < hi; ++i) by_plane[h[cell[i] / plane_cells]++] = i;
+  });
+  // Second level: a counting sort of each plane's particles by cell.
   const int64_t n_cells = p.batch * p.n_nodes;
-  const int64_t n_rows = p.batch * bins.n_rows;
   int64_t* start = workspace<int64_t>(kCellStart, n_cells + 1);
-  int* rows = workspace<int>(kRows, 2 * n_rows);
+  int* rows = workspace<int>(kRows, 2 * p.batch * bins.n_rows);
   int* row_lo = rows;
-  int* row_hi = rows + n_rows;
+  int* row_hi = rows + p.batch * bins.n_rows;
   int64_t* order = workspace<int64_t>(kOrder, BN);
-  int64_t* fill = workspace<int64_t>(kFill, n_cells);
-  start[n_cells] = BN;
-  at::parallel_for(0, n_ranges, 1, [&](int64_t r0, int64_t r1) {
-    for (int64_t r = r0; r < r1; ++r) {
-      const int64_t c_lo = range_plane[r] * plane_cells, c_hi = range_plane[r + 1] * plane_cells;
-      if (c_lo == c_hi) continue;
-      const int64_t w_lo = c_lo / R_last, w_hi = c_hi / R_last;  // cell rows
-      // Counts per cell (in fill), occupied row ranges.
-      std::memset(fill + c_lo, 0, sizeof(int64_t) * (c_hi - c_lo));
-      std::fill(row_lo + w_lo, row_lo + w_hi, INT_MAX);
-      std::fill(row_hi + w_lo, row_hi + w_hi, -1);
-      for (int64_t i = 0; i < BN; ++i) {
-        const int64_t c = cell[i];
-        if (c < c_lo || c >= c_hi) continue;
-        ++fill[c];
-        const int64_t row = c / R_last;
-        const int k = static_cast<int>(c % R_last);
-        row_lo[row] = std::min(row_lo[row], k);
-        row_hi[row] = std::max(row_hi[row], k);
+  at::parallel_for(0, n_planes, serial ? n_planes : 1, [&](int64_t q0, int64_t q1) {
+    std::vector<int64_t> fill(plane_cells);
+    for (int64_t q = q0; q < q1; ++q) {
+      const int64_t c0 = q * plane_cells, w0 = q * plane_rows;
+      std::fill(row_lo + w0, row_lo + w0 + plane_rows, INT_MAX);
+      std::fill(row_hi + w0, row_hi + w0 + plane_rows, -1);
+      std::fill(fill.begin(), fill.end(), 0);
+      const int64_t k0 = plane_start[q], k1 = plane_start[q + 1];
+      for (int64_t k = k0; k < k1; ++k) {
+        const int64_t lc = cell[by_plane[k]] - c0;
+        ++fill[lc];
+        const int64_t row = w0 + lc / R_last;
+        const int kk = static_cast<int>(lc % R_last);
+        row_lo[row] = std::min(row_lo[row], kk);
+        row_hi[row] = std::max(row_hi[row], kk);
       }
-      int64_t pos = plane_start[range_plane[r]];
-      for (int64_t c = c_lo; c < c_hi; ++c) {
-        start[c] = pos;
-        pos += fill[c];
-        fill[c] = start[c];
+      int64_t at = k0;
+      for (int64_t lc = 0; lc < plane_cells; ++lc) {
+        start[c0 + lc] = at;
+        at += fill[lc];
+        fill[lc] = start[c0 + lc];
       }
-      for (int64_t i = 0; i < BN; ++i) {
-        const int64_t c = cell[i];
-        if (c >= c_lo && c < c_hi) order[fill[c]++] = i;
+      for (int64_t k = k0; k < k1; ++k) {
+        const int64_t i = by_plane[k];
+        order[fill[cell[i] - c0]++] = i;
       }
     }
   });
+  start[n_cells] = BN;
   bins.order = order;
   bins.cell_start = start;
   bins.row_lo = row_lo;
