@@ -46,28 +46,23 @@ Bins bin_or_throw(const StepParams<T>& p, const T* x, const StepArgs& a) {
 constexpr int kFwdW = 4;
 constexpr int kBwdW = 8;
 
+// The batch's particle state into the tape (v, C, F, S, m, vol), and its Lame
+// parameters.
 template <typename T, int L, int D>
-struct LaneState {
-  using V = Lanes<T, L>;
-  Vec<V, D> v;
-  Mat<V, D> C, F, S;
-  V m, vol, mu, lam;
-};
-
-template <typename T, int L, int D>
-void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, LaneState<T, L, D>& st) {
-  gather_lanes(st.v, in.v, i);
-  gather_lanes(st.C, in.C, i);
-  gather_lanes(st.F, in.F, i);
+void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, ParticleTape<Lanes<T, L>, D>& t, Lanes<T, L>& mu,
+                  Lanes<T, L>& lam) {
+  gather_lanes(t.v, in.v, i);
+  gather_lanes(t.C, in.C, i);
+  gather_lanes(t.F, in.F, i);
   if (in.S != nullptr) {
-    gather_lanes(st.S, in.S, i);
+    gather_lanes(t.S, in.S, i);
   } else {
-    st.S = Mat<Lanes<T, L>, D>::zero();
+    t.S = Mat<Lanes<T, L>, D>::zero();
   }
-  st.m = gather(in.mass, i);
-  st.vol = gather(in.volume, i);
-  st.mu = gather(in.mu, i);
-  st.lam = gather(in.lam, i);
+  t.m = gather(in.mass, i);
+  t.vol = gather(in.volume, i);
+  mu = gather(in.mu, i);
+  lam = gather(in.lam, i);
 }
 
 // P2G (steps 1-4): N (m, m v + G dpos) into lanes [0, 1 + D) of a W-wide grid
@@ -81,9 +76,10 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
   using V = Lanes<T, L>;
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
   scatter_to_grid<T, D, W>(p, bins, ch, in.x, grid, [&](const LaneBatch<T, D>& lb, ScatterRecord<T, D, W>* rec) {
-    LaneState<T, L, D> st;
-    gather_state<T, L, D>(in, lb.i, st);
-    const Mat<V, D> P = lane_total_pk1<T, D, L>(p, st.F, st.mu, st.lam, in.S ? &st.S : nullptr);
+    ParticleTape<V, D> st;
+    V mu, lam;
+    gather_state<T, L, D>(in, lb.i, st, mu, lam);
+    const Mat<V, D> P = lane_total_pk1<T, D, L>(p, st.F, mu, lam, in.S ? &st.S : nullptr);
     const Mat<V, D> G = affine_momentum<T, V, D>(p, P, st.F, st.C, st.m, st.vol);
     Vec<V, D> mv;
     for (int d = 0; d < D; ++d) mv[d] = st.m * st.v[d];
@@ -195,15 +191,9 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
   for_each_lane_batch<T, D>(p, bins, in.x, particle_grain<D>() / 2, [&](const LaneBatch<T, D>& lb) {
     const T* grid_b = grid + lb.b * p.n_nodes * W;
     const LaneIndex<L> base = lb.base * W;
-    LaneState<T, L, D> st;
-    gather_state<T, L, D>(in, lb.i, st);
     ParticleTape<V, D> t;
-    t.v = st.v;
-    t.C = st.C;
-    t.F = st.F;
-    t.S = st.S;
-    t.m = st.m;
-    t.vol = st.vol;
+    V mu, lam;
+    gather_state<T, L, D>(in, lb.i, t, mu, lam);
     gather_lanes(t.P, P_sorted, lb.j);
     gather_lanes(t.gx, gxo, lb.i);
     gather_lanes(t.gv, gvo, lb.i);
@@ -216,7 +206,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
         p, need, lb.s, [&](int64_t off, int c) { return gather(grid_b + 1 + c, at(off)); },
         [&](int64_t off, int c) { return gather(grid_b + 5 + c, at(off)); },
         [&](int64_t off) { return gather(grid_b + 4, at(off)); }, t, g, gP);
-    if (need.F || need.mu || need.lam) lane_pk1_vjp<T, D, L>(p, st.F, st.mu, st.lam, gP, g.F, g.mu, g.lam);
+    if (need.F || need.mu || need.lam) lane_pk1_vjp<T, D, L>(p, t.F, mu, lam, gP, g.F, g.mu, g.lam);
     if (need.x) scatter_lanes(gx, lb.i, g.x);
     if (need.v) scatter_lanes(gv, lb.i, g.v);
     if (need.C) scatter_lanes(gC, lb.i, g.C);
