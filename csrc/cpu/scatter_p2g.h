@@ -11,7 +11,7 @@
 // A node holds W values (W = 4 or 8: a SIMD register of floats or doubles),
 // and a particle adds N_ip (q_0 + sum_d o_d q_{1+d}) to the nodes of its
 // stencil, with o the node's offset in the stencil: the affine form
-// N (s, a + M dpos) with dpos = (o - fx) dx folded into q (make_scatter_q).
+// N (s, a + M dpos) with dpos = (o - fx) dx folded into q (set_affine_records).
 #pragma once
 
 #include <ATen/Parallel.h>
