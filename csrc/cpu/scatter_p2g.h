@@ -132,8 +132,6 @@ void scatter_to_grid(const StepParams<T>& p, const Bins& bins, const PlaneChunks
                      MakeRecords&& make_records) {
   using NL = NodeLanes<T, W>;
   constexpr int L = kLanes<T>;
-  const int64_t sj = p.res[D - 1];
-  const int64_t si = D == 3 ? static_cast<int64_t>(p.res[1]) * p.res[2] : 0;
   auto run_chunk = [&](int64_t c) {
     ScatterRecord<T, D, W> rec[L];
     LaneBatch<T, D> lb{};
@@ -147,22 +145,19 @@ void scatter_to_grid(const StepParams<T>& p, const Bins& bins, const PlaneChunks
       for (int l = 0; l < lb.n; ++l) {
         const ScatterRecord<T, D, W>& r = rec[l];
         T* g0 = grid + r.node * W;
-        const NL qk = r.q[D];
-        auto row = [&](const NL& u, T wij, T* g) {
+        // Row (oi, oj) of 3 nodes along the last axis: node k gets
+        // w_ij w_k (u + k q_D) with u = q_0 + oi q_1 + oj q_2 (3D), q_0 + oj q_1 (2D).
+        stencil_row_offsets<D>(p.res, [&](int oi, int oj, int64_t off) {
+          NL u = r.q[0] + NL(T(oj)) * r.q[D - 1];
+          if constexpr (D == 3) u += NL(T(oi)) * r.q[1];
+          const T wij = row_weight<T, D>(r, oi, oj);
+          T* g = g0 + off * W;
           TMPM_UNROLL
           for (int k = 0; k < 3; ++k) {
-            const NL add = NL(wij * r.w[k][D - 1]) * (u + NL(T(k)) * qk);
+            const NL add = NL(wij * r.w[k][D - 1]) * (u + NL(T(k)) * r.q[D]);
             store_node<T, W>(g + k * W, load_node<T, W>(g + k * W) + add);
           }
-        };
-        if constexpr (D == 3) {
-          for (int oi = 0; oi < 3; ++oi)
-            for (int oj = 0; oj < 3; ++oj)
-              row(r.q[0] + NL(T(oi)) * r.q[1] + NL(T(oj)) * r.q[2], r.w[oi][0] * r.w[oj][1],
-                  g0 + (oi * si + oj * sj) * W);
-        } else {
-          for (int oj = 0; oj < 3; ++oj) row(r.q[0] + NL(T(oj)) * r.q[1], r.w[oj][0], g0 + oj * sj * W);
-        }
+        });
       }
     }
   };
