@@ -18,12 +18,12 @@ namespace torchmpm {
 namespace cpu {
 
 struct Bins {
-  const int64_t* order = nullptr;       // [B*N] sorted position -> flat particle index b*N + p
-  const int64_t* cell_start = nullptr;  // [B*n_nodes + 1] first sorted position of each cell
-  const int* row_lo = nullptr;          // [B*n_rows] occupied range of the last axis in each cell row
+  const int64_t* order = nullptr;        // [B*N] sorted position -> flat particle index b*N + p
+  const int64_t* plane_start = nullptr;  // [B*res[0] + 1] first sorted position of each cell plane
+  const int* row_lo = nullptr;           // [B*n_rows] occupied range of the last axis in each cell row
   const int* row_hi = nullptr;
-  int64_t size = 0;                     // B*N
-  int64_t n_rows = 0;                   // cell rows per batch element: prod(res[0..D-2])
+  int64_t size = 0;                      // B*N
+  int64_t n_rows = 0;                    // cell rows per batch element: prod(res[0..D-2])
   int64_t bad_count = 0, first_bad = -1;
 };
 
@@ -31,7 +31,10 @@ struct Bins {
 // counting sort, so particles of one cell stay in index order and the result is
 // unique: the same whatever the thread count or chunking. Two levels, each a
 // parallel linear pass: particles by plane (axis 0; batch elements count as
-// further planes) from per-chunk plane histograms, then each plane by cell.
+// further planes) from per-chunk plane histograms, then each plane by cell,
+// counting over its occupied cell rows only. The first pass keeps each
+// particle's plane, row in the plane and cell in the plane, so the later
+// passes divide nothing (64-bit divisions were most of the binning's cost).
 template <typename T, int D>
 Bins bin_particles(const StepParams<T>& p, const T* x) {
   const int64_t BN = p.batch * p.n_particles;
@@ -48,7 +51,13 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
       1, std::min<int64_t>({(BN + particle_grain<D>() - 1) / particle_grain<D>(),
                             4 * static_cast<int64_t>(at::get_num_threads()), (int64_t(1) << 22) / n_planes}));
   const int64_t chunk = (BN + n_chunks - 1) / n_chunks;
-  int64_t* cell = workspace<int64_t>(kCells, BN);
+  // Per particle: plane (b * res[0] + base[0]), cell row within the plane
+  // (base[1] in 3D, 0 in 2D) and cell within the plane; all below 2^31
+  // (check_cpu_limits).
+  int32_t* keys = workspace<int32_t>(kCells, 3 * BN);
+  int32_t* plane = keys;
+  int32_t* row = keys + BN;
+  int32_t* cell = keys + 2 * BN;
   std::vector<int64_t> hist(n_chunks * n_planes, 0);  // [chunk][plane] counts, then first positions
   std::vector<int64_t> bad(n_chunks, 0), first_bad(n_chunks, BN);
   auto for_chunks = [&](auto&& fn) {
@@ -58,15 +67,21 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   };
   for_chunks([&](int64_t c, int64_t lo, int64_t hi) {
     int64_t* h = hist.data() + c * n_planes;
-    Stencil<T, D> s;
+    int64_t b = lo / p.n_particles, next_b = (b + 1) * p.n_particles;
+    int base[D];
     for (int64_t i = lo; i < hi; ++i) {
-      if (make_stencil<T, D>(x + i * D, p.inv_dx, p.res, s)) {
-        const int64_t b = i / p.n_particles;
-        cell[i] = b * p.n_nodes + node_index<D>(s.base, p.res);
-        ++h[b * p.res[0] + s.base[0]];
-      } else {
-        cell[i] = -1;
-        if (bad[c]++ == 0) first_bad[c] = i;
+      if (i == next_b) {
+        ++b;
+        next_b += p.n_particles;
+      }
+      if (stencil_base<T, D>(x + i * D, p.inv_dx, p.res, base)) {
+        const int32_t q = static_cast<int32_t>(b * p.res[0] + base[0]);
+        plane[i] = q;
+        row[i] = D == 3 ? base[1] : 0;
+        cell[i] = D == 3 ? base[1] * R_last + base[D - 1] : base[D - 1];
+        ++h[q];
+      } else if (bad[c]++ == 0) {
+        first_bad[c] = i;
       }
     }
   });
@@ -77,7 +92,7 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   if (bins.bad_count > 0) return bins;
   // Plane-major, chunk-minor exclusive scan: where each chunk's particles of
   // each plane go.
-  std::vector<int64_t> plane_start(n_planes + 1);
+  int64_t* plane_start = workspace<int64_t>(kCellStart, n_planes + 1);
   int64_t pos = 0;
   for (int64_t q = 0; q < n_planes; ++q) {
     plane_start[q] = pos;
@@ -91,11 +106,10 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   int64_t* by_plane = workspace<int64_t>(kFill, BN);
   for_chunks([&](int64_t c, int64_t lo, int64_t hi) {
     int64_t* h = hist.data() + c * n_planes;
-    for (int64_t i = lo; i < hi; ++i) by_plane[h[cell[i] / plane_cells]++] = i;
+    for (int64_t i = lo; i < hi; ++i) by_plane[h[plane[i]]++] = i;
   });
-  // Second level: a counting sort of each plane's particles by cell.
-  const int64_t n_cells = p.batch * p.n_nodes;
-  int64_t* start = workspace<int64_t>(kCellStart, n_cells + 1);
+  // Second level: a counting sort of each plane's particles by cell, in cell
+  // order over the occupied range of each occupied row.
   int* rows = workspace<int>(kRows, 2 * p.batch * bins.n_rows);
   int* row_lo = rows;
   int* row_hi = rows + p.batch * bins.n_rows;
@@ -103,34 +117,36 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   step_parallel_for(0, n_planes, serial ? n_planes : 1, [&](int64_t q0, int64_t q1) {
     std::vector<int64_t> fill(plane_cells);
     for (int64_t q = q0; q < q1; ++q) {
-      const int64_t c0 = q * plane_cells, w0 = q * plane_rows;
-      std::fill(row_lo + w0, row_lo + w0 + plane_rows, INT_MAX);
-      std::fill(row_hi + w0, row_hi + w0 + plane_rows, -1);
-      std::fill(fill.begin(), fill.end(), 0);
+      int* lo = row_lo + q * plane_rows;
+      int* hi = row_hi + q * plane_rows;
+      std::fill(lo, lo + plane_rows, INT_MAX);
+      std::fill(hi, hi + plane_rows, -1);
       const int64_t k0 = plane_start[q], k1 = plane_start[q + 1];
       for (int64_t k = k0; k < k1; ++k) {
-        const int64_t lc = cell[by_plane[k]] - c0;
-        ++fill[lc];
-        const int64_t row = w0 + lc / R_last;
-        const int kk = static_cast<int>(lc % R_last);
-        row_lo[row] = std::min(row_lo[row], kk);
-        row_hi[row] = std::max(row_hi[row], kk);
+        const int64_t i = by_plane[k];
+        const int r = row[i], kk = cell[i] - r * R_last;
+        lo[r] = std::min(lo[r], kk);
+        hi[r] = std::max(hi[r], kk);
       }
+      for (int64_t r = 0; r < plane_rows; ++r)
+        if (hi[r] >= 0) std::fill(fill.data() + r * R_last + lo[r], fill.data() + r * R_last + hi[r] + 1, 0);
+      for (int64_t k = k0; k < k1; ++k) ++fill[cell[by_plane[k]]];
       int64_t at = k0;
-      for (int64_t lc = 0; lc < plane_cells; ++lc) {
-        start[c0 + lc] = at;
-        at += fill[lc];
-        fill[lc] = start[c0 + lc];
+      for (int64_t r = 0; r < plane_rows; ++r) {
+        for (int64_t lc = r * R_last + lo[r], e = r * R_last + hi[r]; lc <= e; ++lc) {
+          const int64_t n = fill[lc];
+          fill[lc] = at;
+          at += n;
+        }
       }
       for (int64_t k = k0; k < k1; ++k) {
         const int64_t i = by_plane[k];
-        order[fill[cell[i] - c0]++] = i;
+        order[fill[cell[i]]++] = i;
       }
     }
   });
-  start[n_cells] = BN;
   bins.order = order;
-  bins.cell_start = start;
+  bins.plane_start = plane_start;
   bins.row_lo = row_lo;
   bins.row_hi = row_hi;
   return bins;

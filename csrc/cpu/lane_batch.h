@@ -74,19 +74,24 @@ void for_each_lane_batch(const StepParams<T>& p, const Bins& bins, const T* x, i
   });
 }
 
-// Stress of a batch (P_mat(F) + F S). Neo-Hookean and linear run on the lanes;
-// fixed corotated runs lane by lane, as its polar decomposition branches.
+// Stress of a batch (P_mat(F) + F S). Neo-Hookean, linear and 2D fixed
+// corotated (its polar rotation is closed-form) run on the lanes; 3D fixed
+// corotated runs lane by lane, as its polar decomposition iterates and branches.
 template <typename T, int D, int L>
 Mat<Lanes<T, L>, D> lane_total_pk1(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const Lanes<T, L>& mu,
                                    const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>* S) {
   using V = Lanes<T, L>;
   Mat<V, D> P = Mat<V, D>::zero();
   if (p.material == kFixedCorotated) {
+    if constexpr (D == 2) {
+      P = fixed_corotated_pk1<V, D>(F, mu, lam);
+    } else {
     for (int l = 0; l < L; ++l) {
       T Fl[D * D], Pl[D * D];
       get_lane(F, l, Fl);
       fixed_corotated_pk1<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l]).store(Pl);
       set_lane(P, l, Pl);
+    }
     }
   } else if (p.material == kLinear) {
     P = linear_pk1<V, D>(F, mu, lam);
@@ -104,6 +109,9 @@ void lane_pk1_vjp(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const La
                   const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>& gP, Mat<Lanes<T, L>, D>& gF, Lanes<T, L>& gmu,
                   Lanes<T, L>& glam) {
   if (p.material == kFixedCorotated) {
+    if constexpr (D == 2) {
+      fixed_corotated_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
+    } else {
     for (int l = 0; l < L; ++l) {
       T Fl[D * D], gPl[D * D], gFl[D * D];
       get_lane(F, l, Fl);
@@ -116,6 +124,7 @@ void lane_pk1_vjp(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const La
       set_lane(gF, l, gFl);
       gmu.set(l, gm);
       glam.set(l, gl);
+    }
     }
   } else if (p.material == kLinear) {
     linear_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);

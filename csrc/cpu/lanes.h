@@ -70,6 +70,31 @@ inline Lanes<T, L> log(const Lanes<T, L>& x) {
   return r;
 }
 
+// Element-wise square root, found by argument-dependent lookup from the shared
+// code (the 2D polar rotation). IEEE sqrt rounds correctly, so each lane is
+// bitwise the scalar std::sqrt.
+template <typename T, int L>
+inline Lanes<T, L> sqrt(const Lanes<T, L>& x) {
+  using V = Lanes<T, L>;
+#if defined(__AVX512F__)
+  if constexpr (sizeof(T) == 4 && L == 16) {
+    return V::of(reinterpret_cast<typename V::vec_t>(_mm512_sqrt_ps(reinterpret_cast<__m512>(x.v))));
+  } else if constexpr (sizeof(T) == 8 && L == 8) {
+    return V::of(reinterpret_cast<typename V::vec_t>(_mm512_sqrt_pd(reinterpret_cast<__m512d>(x.v))));
+  }
+#endif
+#if defined(__AVX2__)
+  if constexpr (sizeof(T) == 4 && L == 8) {
+    return V::of(reinterpret_cast<typename V::vec_t>(_mm256_sqrt_ps(reinterpret_cast<__m256>(x.v))));
+  } else if constexpr (sizeof(T) == 8 && L == 4) {
+    return V::of(reinterpret_cast<typename V::vec_t>(_mm256_sqrt_pd(reinterpret_cast<__m256d>(x.v))));
+  }
+#endif
+  V r;
+  for (int l = 0; l < L; ++l) r.set(l, std::sqrt(x[l]));
+  return r;
+}
+
 // Per-lane int32 element offsets (into a particle array, or into one batch
 // element's grid).
 template <int L>
@@ -97,11 +122,21 @@ inline Lanes<T, L> index_to_lanes(const LaneIndex<L>& i) {
   return Lanes<T, L>::of(__builtin_convertvector(i.v, typename Lanes<T, L>::vec_t));
 }
 
+// Lanes are gathered from scalar loads unless the build defines
+// TORCHMPM_HW_GATHER=1. Hardware gathers are microcoded and slower than scalar
+// loads on AMD cores before Zen 5, and Intel's Gather Data Sampling microcode
+// mitigation (2023) slows them on most Intel cores since; GCC's generic tuning
+// stopped emitting them for the same reasons. On the Zen 1 machine of
+// benchmarks/RESULTS.md they made the walker's step about 1.5x slower.
+#ifndef TORCHMPM_HW_GATHER
+#define TORCHMPM_HW_GATHER 0
+#endif
+
 // r[l] = base[idx[l]].
 template <typename T, int L>
 inline Lanes<T, L> gather(const T* base, const LaneIndex<L>& idx) {
   using V = Lanes<T, L>;
-#if defined(__AVX512F__)
+#if TORCHMPM_HW_GATHER && defined(__AVX512F__)
   if constexpr (sizeof(T) == 4 && L == 16) {
     return V::of(reinterpret_cast<typename V::vec_t>(
         _mm512_i32gather_ps(reinterpret_cast<__m512i>(idx.v), base, 4)));
@@ -110,7 +145,7 @@ inline Lanes<T, L> gather(const T* base, const LaneIndex<L>& idx) {
         _mm512_i32gather_pd(reinterpret_cast<__m256i>(idx.v), base, 8)));
   }
 #endif
-#if defined(__AVX2__)
+#if TORCHMPM_HW_GATHER && defined(__AVX2__)
   if constexpr (sizeof(T) == 4 && L == 8) {
     return V::of(reinterpret_cast<typename V::vec_t>(
         _mm256_i32gather_ps(reinterpret_cast<const float*>(base), reinterpret_cast<__m256i>(idx.v), 4)));
@@ -168,14 +203,68 @@ inline void get_lane(const Mat<V, D>& r, int l, T* dst) {
     for (int b = 0; b < D; ++b) dst[a * D + b] = r(a, b)[l];
 }
 
+#if defined(__AVX2__) && !defined(__AVX512F__)
+// 2D records on AVX2 lanes: each particle's 2 or 4 values are one load, and
+// the lanes a transpose of the loaded rows (fewer instructions than one load
+// per value; the same bits).
+inline void load_rows_transposed(Vec<Lanes<float, 8>, 2>& r, const float* src, const LaneIndex<8>& idx) {
+  // 64-bit loads through __m128i / __m64, which may alias the floats.
+  auto pair = [&](int l0, int l1) {
+    const __m128 lo = _mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(src + 2 * int64_t(idx.v[l0]))));
+    return _mm_loadh_pi(lo, reinterpret_cast<const __m64*>(src + 2 * int64_t(idx.v[l1])));
+  };
+  // q0 = x0 y0 x1 y1 | x4 y4 x5 y5, q1 = x2 y2 x3 y3 | x6 y6 x7 y7
+  const __m256 q0 = _mm256_insertf128_ps(_mm256_castps128_ps256(pair(0, 1)), pair(4, 5), 1);
+  const __m256 q1 = _mm256_insertf128_ps(_mm256_castps128_ps256(pair(2, 3)), pair(6, 7), 1);
+  r[0] = Lanes<float, 8>::of(reinterpret_cast<Lanes<float, 8>::vec_t>(_mm256_shuffle_ps(q0, q1, 0x88)));
+  r[1] = Lanes<float, 8>::of(reinterpret_cast<Lanes<float, 8>::vec_t>(_mm256_shuffle_ps(q0, q1, 0xDD)));
+}
+inline void load_rows_transposed(Mat<Lanes<float, 8>, 2>& r, const float* src, const LaneIndex<8>& idx) {
+  auto row = [&](int l) { return _mm_loadu_ps(src + 4 * int64_t(idx.v[l])); };
+  auto two = [&](int l0, int l1) { return _mm256_insertf128_ps(_mm256_castps128_ps256(row(l0)), row(l1), 1); };
+  const __m256 t0 = two(0, 4), t1 = two(1, 5), t2 = two(2, 6), t3 = two(3, 7);
+  const __m256 u0 = _mm256_unpacklo_ps(t0, t1), u1 = _mm256_unpackhi_ps(t0, t1);  // a0 a1 b0 b1, c0 c1 d0 d1
+  const __m256 u2 = _mm256_unpacklo_ps(t2, t3), u3 = _mm256_unpackhi_ps(t2, t3);  // a2 a3 b2 b3, c2 c3 d2 d3
+  auto of = [](__m256 x) { return Lanes<float, 8>::of(reinterpret_cast<Lanes<float, 8>::vec_t>(x)); };
+  r(0, 0) = of(_mm256_shuffle_ps(u0, u2, 0x44));
+  r(0, 1) = of(_mm256_shuffle_ps(u0, u2, 0xEE));
+  r(1, 0) = of(_mm256_shuffle_ps(u1, u3, 0x44));
+  r(1, 1) = of(_mm256_shuffle_ps(u1, u3, 0xEE));
+}
+inline void load_rows_transposed(Vec<Lanes<double, 4>, 2>& r, const double* src, const LaneIndex<4>& idx) {
+  auto row = [&](int l) { return _mm_loadu_pd(src + 2 * int64_t(idx.v[l])); };
+  const __m256d t0 = _mm256_insertf128_pd(_mm256_castpd128_pd256(row(0)), row(2), 1);  // x0 y0 | x2 y2
+  const __m256d t1 = _mm256_insertf128_pd(_mm256_castpd128_pd256(row(1)), row(3), 1);  // x1 y1 | x3 y3
+  r[0] = Lanes<double, 4>::of(reinterpret_cast<Lanes<double, 4>::vec_t>(_mm256_unpacklo_pd(t0, t1)));
+  r[1] = Lanes<double, 4>::of(reinterpret_cast<Lanes<double, 4>::vec_t>(_mm256_unpackhi_pd(t0, t1)));
+}
+inline void load_rows_transposed(Mat<Lanes<double, 4>, 2>& r, const double* src, const LaneIndex<4>& idx) {
+  auto row = [&](int l) { return _mm256_loadu_pd(src + 4 * int64_t(idx.v[l])); };
+  const __m256d r0 = row(0), r1 = row(1), r2 = row(2), r3 = row(3);
+  const __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1);  // a0 a1 c0 c1, b0 b1 d0 d1
+  const __m256d t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);  // a2 a3 c2 c3, b2 b3 d2 d3
+  auto of = [](__m256d x) { return Lanes<double, 4>::of(reinterpret_cast<Lanes<double, 4>::vec_t>(x)); };
+  r(0, 0) = of(_mm256_permute2f128_pd(t0, t2, 0x20));
+  r(0, 1) = of(_mm256_permute2f128_pd(t1, t3, 0x20));
+  r(1, 0) = of(_mm256_permute2f128_pd(t0, t2, 0x31));
+  r(1, 1) = of(_mm256_permute2f128_pd(t1, t3, 0x31));
+}
+#endif
+
 // Lane l reads particle idx[l] of an array of D (or D*D) values per particle.
 template <typename T, int L, int D>
 inline void gather_lanes(Vec<Lanes<T, L>, D>& r, const T* src, const LaneIndex<L>& idx) {
+#if defined(__AVX2__) && !defined(__AVX512F__)
+  if constexpr (D == 2 && L * sizeof(T) == 32) return load_rows_transposed(r, src, idx);
+#endif
   const LaneIndex<L> o = idx * D;
   for (int a = 0; a < D; ++a) r[a] = gather(src + a, o);
 }
 template <typename T, int L, int D>
 inline void gather_lanes(Mat<Lanes<T, L>, D>& r, const T* src, const LaneIndex<L>& idx) {
+#if defined(__AVX2__) && !defined(__AVX512F__)
+  if constexpr (D == 2 && L * sizeof(T) == 32) return load_rows_transposed(r, src, idx);
+#endif
   const LaneIndex<L> o = idx * (D * D);
   for (int a = 0; a < D; ++a)
     for (int b = 0; b < D; ++b) r(a, b) = gather(src + a * D + b, o);

@@ -102,7 +102,6 @@ template <typename T, int D>
 PlaneChunks plane_chunks(const StepParams<T>& p, const Bins& bins) {
   constexpr int64_t kChunks = 32;
   const int64_t R0 = p.res[0];
-  const int64_t plane_cells = p.n_nodes / R0;
   const int64_t target = std::max<int64_t>(p.n_particles / kChunks, 1);
   PlaneChunks ch;
   ch.start.push_back(0);
@@ -110,7 +109,7 @@ PlaneChunks plane_chunks(const StepParams<T>& p, const Bins& bins) {
     int64_t first_plane = 0;  // of the open chunk
     int local = 0;
     for (int64_t pl = 0; pl + 1 < R0; ++pl) {
-      const int64_t end = bins.cell_start[(b * R0 + pl + 1) * plane_cells];
+      const int64_t end = bins.plane_start[b * R0 + pl + 1];
       if (pl + 1 - first_plane >= 2 && R0 - (pl + 1) >= 2 && end - ch.start.back() >= target) {
         ch.by_phase[local++ % 2].push_back(ch.count());
         ch.start.push_back(end);
@@ -118,7 +117,7 @@ PlaneChunks plane_chunks(const StepParams<T>& p, const Bins& bins) {
       }
     }
     ch.by_phase[local % 2].push_back(ch.count());
-    ch.start.push_back(bins.cell_start[(b + 1) * R0 * plane_cells]);
+    ch.start.push_back(bins.plane_start[(b + 1) * R0]);
   }
   return ch;
 }

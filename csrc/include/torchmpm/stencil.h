@@ -25,25 +25,43 @@ TMPM_HD void bspline_weights(const V& f, V& w0, V& w1, V& w2) {
   w2 = V(0.5) * e * e;
 }
 
+// floor(xs - 0.5) for xs = x / dx on an axis of `res` nodes, in `b`. False
+// when xs is not finite or the 3-node stencil from b would leave the axis.
+// Compared in floating point before the int conversion, which is undefined for
+// values out of int range.
+template <typename T>
+TMPM_HD bool stencil_axis_base(T xs, int res, T& b) {
+  if (!(xs == xs) || !(xs - xs == T(0))) return false;  // NaN or inf
+  b = floor(xs - T(0.5));
+  return b >= T(0) && b + T(2) <= T(res - 1);
+}
+
+// The stencil's base node alone (the CPU binning), with make_stencil's test.
+template <typename T, int D>
+TMPM_HD bool stencil_base(const T* x, T inv_dx, const int* res, int* base) {
+  for (int d = 0; d < D; ++d) {
+    T b;
+    if (!stencil_axis_base(x[d] * inv_dx, res[d], b)) return false;
+    base[d] = static_cast<int>(b);
+  }
+  return true;
+}
+
 // Fills `s` from a particle position. Returns false (and leaves `s` unusable) when
 // the position is not finite or its 3^dim stencil would leave the grid of `res`
 // nodes per axis: such a particle must be reported, never scattered.
 template <typename T, int D>
 TMPM_HD bool make_stencil(const T* x, T inv_dx, const int* res, Stencil<T, D>& s) {
-  bool ok = true;
   for (int d = 0; d < D; ++d) {
     const T xs = x[d] * inv_dx;
-    if (!(xs == xs) || !(xs - xs == T(0))) return false;  // NaN or inf
-    const T b = floor(xs - T(0.5));
-    // Compare in floating point before the int conversion, which is undefined
-    // for values out of int range.
-    if (!(b >= T(0)) || !(b + T(2) <= T(res[d] - 1))) ok = false;
-    s.base[d] = ok ? static_cast<int>(b) : 0;
+    T b;
+    if (!stencil_axis_base(xs, res[d], b)) return false;
+    s.base[d] = static_cast<int>(b);
     const T f = xs - b;
     s.fx[d] = f;
     bspline_weights(f, s.w[0][d], s.w[1][d], s.w[2][d]);
   }
-  return ok;
+  return true;
 }
 
 // d w[o][d] / d fx[d].
