@@ -76,7 +76,9 @@ def replay(calls: List[tuple]) -> float:
     """CPU seconds of the recorded kernel calls alone (no autograd, no Python around them)."""
     import torch
 
-    with torch.no_grad():
+    # Below the autograd key, as the rollout calls them: above it, even under
+    # no_grad, each call would also run torch.library's Python autograd wrapper.
+    with torch.no_grad(), torch._C._AutoDispatchBelowAutograd():
         c = time.process_time()
         for func, args in calls:
             func(*args)

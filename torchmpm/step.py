@@ -1,7 +1,7 @@
 """The public step, :func:`mpm_step`: validation, then the compiled kernels."""
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple, Union
+from typing import List, Optional, Sequence, Tuple, Union
 
 import torch
 
@@ -206,6 +206,20 @@ class PreparedStep:
             None if plastic is None else plastic.contiguous())
         self._restack = plastic is not None and plastic.requires_grad
         self.carries_Jp = self.materials.Jp is not None
+
+    def open_loop_args(self) -> Optional[Tuple[List[torch.Tensor], tuple]]:
+        """``([mass, volume, mu, lam] as [B, N], the op's scalars)`` for a fused rollout, or None.
+
+        None unless every step would get the same tensors and nothing but the
+        elastic step: no Jp, no plastic parameters, no material ids or F* (one
+        elastic model), no parameter broadcast anew per step, ``set_check_finite``
+        off (torchmpm/simulator/open_loop.py).
+        """
+        params = [once for _, _, once in self._per_particle]
+        if (any(p is None for p in params) or self.carries_Jp or self._plastic is not None or self._restack
+                or self.materials.ids is not None or _ops.has_trial(self._scalars[-1]) or _check_finite):
+            return None
+        return params, self._scalars
 
     def __call__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor,
                  actuation: Optional[torch.Tensor] = None, colliders=None,

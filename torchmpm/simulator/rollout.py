@@ -33,7 +33,8 @@ from torch.utils.checkpoint import checkpoint
 from ..progress import ProgressBar
 from .state import RECORDABLE, STATE_FIELDS, RolloutResult, State, as_state
 
-__all__ = ["rollout", "needs_observation", "open_loop_rows", "Controller", "RolloutStep"]
+__all__ = ["rollout", "check_rollout_args", "needs_observation", "open_loop_rows", "open_loop_table", "Controller",
+           "RolloutStep"]
 
 #: ``controller(t: int, obs: Tensor[B, obs_dim]) -> Tensor[B, n_actuators]``
 Controller = Callable[[int, torch.Tensor], torch.Tensor]
@@ -41,7 +42,9 @@ Controller = Callable[[int, torch.Tensor], torch.Tensor]
 RolloutStep = Callable[[int, State, Optional[torch.Tensor]], State]
 
 
-def _check_args(steps: int, checkpoint_every: Optional[int], record: Sequence[str], controller, observe) -> None:
+def check_rollout_args(steps: int, checkpoint_every: Optional[int], record: Sequence[str], controller,
+                       observe) -> None:
+    """Raise ValueError for arguments :func:`rollout` refuses (``steps``, ``checkpoint_every``, ``record``)."""
     if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
         raise ValueError(f"steps must be an int >= 1, got {steps!r}")
     if checkpoint_every is not None and (not isinstance(checkpoint_every, int) or isinstance(checkpoint_every, bool)
@@ -60,9 +63,9 @@ def _defining_class(cls: type, name: str) -> Optional[type]:
     return next((k for k in cls.__mro__ if name in vars(k)), None)
 
 
-def open_loop_rows(controller: Optional[Controller], t0: int, steps: int,
-                   batch_size: int) -> Optional[Tuple[torch.Tensor, ...]]:
-    """The controller's activations for steps ``t0 .. t0 + steps - 1`` from its ``activation_table``, one per step.
+def open_loop_table(controller: Optional[Controller], t0: int, steps: int,
+                    batch_size: int) -> Optional[torch.Tensor]:
+    """The controller's activations for steps ``t0 .. t0 + steps - 1`` from its ``activation_table``.
 
     None (call the controller at every step) unless it is an open-loop ``nn.Module``
     (``uses_observation = False``) without forward hooks whose ``forward`` is
@@ -70,7 +73,7 @@ def open_loop_rows(controller: Optional[Controller], t0: int, steps: int,
     overrides only ``forward`` is called step by step.
 
     Returns:
-        ``steps`` tensors ``[B, n_actuators]`` (views of one ``[steps, B, n_actuators]`` table).
+        ``[steps, B, n_actuators]``.
     """
     if not isinstance(controller, torch.nn.Module) or getattr(controller, "uses_observation", True):
         return None
@@ -84,7 +87,14 @@ def open_loop_rows(controller: Optional[Controller], t0: int, steps: int,
         raise ValueError(f"{type(controller).__name__}.activation_table({t0}, {steps}, {batch_size}) must return "
                          f"a tensor of shape [{steps}, {batch_size}, n_actuators], got "
                          f"{list(table.shape) if isinstance(table, torch.Tensor) else type(table).__name__}")
-    return table.unbind(0)
+    return table
+
+
+def open_loop_rows(controller: Optional[Controller], t0: int, steps: int,
+                   batch_size: int) -> Optional[Tuple[torch.Tensor, ...]]:
+    """:func:`open_loop_table` as ``steps`` tensors ``[B, n_actuators]`` (views of the table), or None."""
+    table = open_loop_table(controller, t0, steps, batch_size)
+    return None if table is None else table.unbind(0)
 
 
 def needs_observation(controller: Optional[Controller], record: Sequence[str]) -> bool:
@@ -133,7 +143,7 @@ def rollout(step: RolloutStep, state: State, steps: int, *, controller: Optional
     Returns:
         :class:`RolloutResult` with the final state and what was recorded.
     """
-    _check_args(steps, checkpoint_every, record, controller, observe)
+    check_rollout_args(steps, checkpoint_every, record, controller, observe)
     state = as_state(state)
     B = state.batch_size
     want_obs = observe is not None and needs_observation(controller, record)

@@ -31,7 +31,9 @@ from ..observations import group_observation, group_weights, observation_dim
 from ..physics import DEFAULT_CFL_LIMIT, check_stability, rest_state
 from ..progress import ProgressBar
 from .quantities import PLASTIC_QUANTITIES, Bounds, ParticleQuantities, TensorLike, check_positions
-from .rollout import Controller, needs_observation, rollout
+from ..step import PreparedStep
+from .open_loop import fused_rollout
+from .rollout import Controller, check_rollout_args, needs_observation, open_loop_table, rollout
 from .state import RolloutResult, State, as_state
 
 __all__ = ["Simulator", "StepFn", "default_step_fn"]
@@ -580,6 +582,21 @@ class Simulator(ParticleQuantities):
 
         step_fn = self._step_function(state, params)
         channel, basis, strength = self.act_channel, self.act_basis, self.strength  # check_action checked `a`
+        if (controller is not None and not record and callback is None and not progress and self.colliders is None
+                and not self.n_fixed and isinstance(step_fn, PreparedStep)
+                and (checkpoint_every is None or not torch.is_grad_enabled())):
+            # An open-loop controller's table drives the whole rollout as one autograd node.
+            check_rollout_args(steps, checkpoint_every, record, controller, None)
+
+            def make_table() -> Optional[torch.Tensor]:
+                table = open_loop_table(controller, t0, steps, B)
+                if table is not None:
+                    act.check_activation(table[0], B, self.n_actuators, controller)
+                return table
+
+            final = fused_rollout(step_fn, state, make_table, channel, basis, strength)
+            if final is not None:
+                return RolloutResult(final, steps=steps)
 
         def step(t: int, s: State, a: Optional[torch.Tensor]) -> State:
             return self._step(t, s, step_fn, None if a is None else act.actuation_stress(a, channel, basis, strength))

@@ -1,0 +1,135 @@
+"""An open-loop rollout on the CPU as one autograd node (issue 12.5: less fixed cost per step).
+
+A rollout driven by an activation table (an open-loop controller: ``uses_observation
+= False`` and ``activation_table``, :func:`torchmpm.simulator.rollout.open_loop_rows`)
+needs no Python between its steps: each step is the actuation-stress op on the
+step's row of the table, then the step op. :class:`_OpenLoopRollout` runs the
+whole loop inside one ``autograd.Function``: the forward calls the two compiled
+ops per step below the autograd key and keeps each step's input state; the
+backward walks the steps in reverse, calling ``mpm_step_backward`` and
+``actuation_stress_backward`` per step, and sums the per-particle parameters'
+gradients in the order autograd sums them over a step-by-step rollout (last
+step first). No autograd node, saved context or Python wrapper per step: the
+same kernels on the same inputs, so the final state and every gradient are
+bitwise those of the step-by-step loop (``tests/test_open_loop.py``).
+
+:func:`fused_rollout` says when it applies (see its docstring); everywhere else
+:meth:`torchmpm.Simulator.rollout` takes the general loop.
+"""
+from __future__ import annotations
+
+from typing import Callable, List, Optional, Tuple
+
+import torch
+from torch.autograd.function import once_differentiable
+
+from .state import State
+
+__all__ = ["fused_rollout"]
+
+
+class _OpenLoopRollout(torch.autograd.Function):
+    """``steps`` steps from ``(x, v, C, F)`` with ``S_t = actuation_stress(table[t])``; returns the last state.
+
+    Args of ``apply(plan, table, x, v, C, F, mass, volume, mu, lam)``:
+        plan: ``(channel [N, m] int64, basis [N, m, dim, dim], strength, scalars, keep)``;
+            ``scalars`` the step op's non-tensor arguments, ``keep`` whether to keep the
+            states for a backward.
+        table: ``[T, B, n_actuators]`` activations, the state's dtype, contiguous.
+        x, v, C, F: ``[B, N, dim]``, ``[B, N, dim, dim]`` contiguous.
+        mass, volume, mu, lam: ``[B, N]`` contiguous, as the step op takes them.
+    """
+
+    @staticmethod
+    def forward(ctx, plan, table, x, v, C, F, mass, volume, mu, lam):
+        channel, basis, strength, scalars, keep = plan
+        params = (mass, volume, mu, lam)
+        # The first state is an input (save_for_backward checks it is not modified in place
+        # before the backward); the later ones exist only here.
+        ctx.save_for_backward(table, x, v, C, F, *params)
+        states: List[Tuple[torch.Tensor, ...]] = []
+        with torch._C._AutoDispatchBelowAutograd():
+            for t in range(table.shape[0]):
+                S = torch.ops.torchmpm.actuation_stress(table[t], channel, basis, strength)
+                if keep and t > 0:
+                    states.append((x, v, C, F))
+                x, v, C, F = torch.ops.torchmpm.mpm_step_forward(x, v, C, F, *params, S, *scalars)[:4]
+        ctx.states = states
+        ctx.plan = plan
+        return x, v, C, F
+
+    @staticmethod
+    @once_differentiable  # a gradient of these gradients raises (as the step op's does)
+    def backward(ctx, gx, gv, gC, gF):
+        table, x0, v0, C0, F0, *params = ctx.saved_tensors
+        channel, basis, strength, scalars, _ = ctx.plan
+        states = [(x0, v0, C0, F0)] + ctx.states
+        ctx.states = None  # each step's state is dropped once its backward has run
+        needs = ctx.needs_input_grad
+        want_table, want_state, want_params = needs[1], needs[2:6], needs[6:10]
+        cot = [torch.zeros_like(s) if g is None else g.contiguous() for g, s in zip((gx, gv, gC, gF), states[0])]
+        param_grads: List[Optional[torch.Tensor]] = [None] * 4
+        rows: List[Optional[torch.Tensor]] = [None] * len(states)
+        no_extras = (None,) * 7  # colliders (2), material_id, plastic, Jp, F_trial, grad_Jp
+        with torch._C._AutoDispatchBelowAutograd():
+            for t in range(len(states) - 1, -1, -1):
+                x, v, C, F = states[t]
+                states[t] = None
+                S = torch.ops.torchmpm.actuation_stress(table[t], channel, basis, strength)
+                # A state after step 0 depends on everything that needs a gradient, so it needs
+                # its own whenever anything does; step 0 gets the rollout's inputs.
+                state_needs = list(want_state) if t == 0 else [True] * 4
+                step_needs = state_needs + list(want_params) + [want_table, False, False, False]
+                out = torch.ops.torchmpm.mpm_step_backward(*cot, x, v, C, F, *params, S, *scalars, *no_extras,
+                                                           step_needs)
+                cot = out[:4]
+                for k in range(4):
+                    if want_params[k]:
+                        # Autograd's order: the last step's gradient first, each earlier one added to the sum.
+                        param_grads[k] = out[4 + k] if param_grads[k] is None else param_grads[k] + out[4 + k]
+                if want_table:
+                    rows[t] = torch.ops.torchmpm.actuation_stress_backward(out[8], table[t], channel, basis,
+                                                                           strength, [True, False])[0]
+        grad_table = torch.stack(rows) if want_table else None
+        grad_state = [g if want else None for g, want in zip(cot, want_state)]
+        return (None, grad_table, *grad_state, *param_grads)
+
+
+def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torch.Tensor]], channel: torch.Tensor,
+                  basis: torch.Tensor, strength: float) -> Optional[State]:
+    """The state after the table's ``T`` steps as one autograd node, or None where that does not apply.
+
+    It applies on the CPU with the compiled kernels, eager mode, an elastic scene of
+    one material (``prepared.open_loop_args()``: no Jp, no plastic parameters, each
+    per-particle parameter the same tensor at every step, ``set_check_finite`` off)
+    and a number ``strength``. The caller owns the rest of the decision: no
+    colliders, pinned particles, recording, callback, checkpoints or progress bar.
+
+    Args:
+        prepared: the rollout's :class:`torchmpm.step.PreparedStep`.
+        state: the initial :class:`State` (``x [B, N, dim]`` ...), without Jp.
+        make_table: returns the ``[T, B, n_actuators]`` floating activations (the controller's
+            table, shape-checked), or None for a controller without one; called only
+            once the rest applies.
+        channel: ``[N, m]`` int64 padded channels; basis: ``[N, m, dim, dim]``.
+        strength: the actuation strength.
+    Returns:
+        The final :class:`State`, or None.
+    """
+    from .. import _actuation_op  # noqa: PLC0415 (loads the extension)
+
+    args = prepared.open_loop_args()
+    x = state.x
+    if (args is None or x.device.type != "cpu" or isinstance(strength, torch.Tensor) or state.Jp is not None
+            or not _actuation_op.available() or torch.compiler.is_compiling()
+            or torch._C._are_functorch_transforms_active()):
+        return None
+    params, scalars = args
+    table = make_table()
+    if table is None:
+        return None
+    table = table.to(x.dtype).contiguous()
+    inputs = (table, *(t.contiguous() for t in state.fields()[:4]), *params)
+    keep = torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
+    plan = (channel.contiguous(), basis.to(x.dtype).contiguous(), float(strength), tuple(scalars), keep)
+    return State(*_OpenLoopRollout.apply(plan, *inputs))
