@@ -21,7 +21,6 @@ from __future__ import annotations
 from typing import Callable, List, Optional, Tuple
 
 import torch
-from torch.autograd.function import once_differentiable
 
 from .state import State
 
@@ -59,12 +58,30 @@ class _OpenLoopRollout(torch.autograd.Function):
         return x, v, C, F
 
     @staticmethod
-    @once_differentiable  # a gradient of these gradients raises (as the step op's does)
     def backward(ctx, gx, gv, gC, gF):
+        create_graph = torch.is_grad_enabled()
+        with torch.no_grad():
+            grads = _OpenLoopRollout._vjp(ctx, gx, gv, gC, gF)
+        if create_graph:
+            # The kernels' gradients are not differentiable again: tie them to what they depend
+            # on through a node whose backward raises, so that a double backward fails loudly
+            # instead of missing this node's terms.
+            deps = [t for t in (*ctx.saved_tensors, gx, gv, gC, gF) if t is not None and t.requires_grad]
+            given = [i for i, g in enumerate(grads) if g is not None]
+            if deps and given:
+                tied = _NoSecondDerivative.apply(len(given), *(grads[i] for i in given), *deps)
+                grads = list(grads)
+                for i, g in zip(given, tied):
+                    grads[i] = g
+                grads = tuple(grads)
+        return grads
+
+    @staticmethod
+    def _vjp(ctx, gx, gv, gC, gF):
         table, x0, v0, C0, F0, *params = ctx.saved_tensors
         channel, basis, strength, scalars, _ = ctx.plan
+        # Kept whole (a retained graph runs this again); freed with the graph.
         states = [(x0, v0, C0, F0)] + ctx.states
-        ctx.states = None  # each step's state is dropped once its backward has run
         needs = ctx.needs_input_grad
         want_table, want_state, want_params = needs[1], needs[2:6], needs[6:10]
         cot = [torch.zeros_like(s) if g is None else g.contiguous() for g, s in zip((gx, gv, gC, gF), states[0])]
@@ -74,7 +91,6 @@ class _OpenLoopRollout(torch.autograd.Function):
         with torch._C._AutoDispatchBelowAutograd():
             for t in range(len(states) - 1, -1, -1):
                 x, v, C, F = states[t]
-                states[t] = None
                 S = torch.ops.torchmpm.actuation_stress(table[t], channel, basis, strength)
                 # A state after step 0 depends on everything that needs a gradient, so it needs
                 # its own whenever anything does; step 0 gets the rollout's inputs.
@@ -93,6 +109,22 @@ class _OpenLoopRollout(torch.autograd.Function):
         grad_table = torch.stack(rows) if want_table else None
         grad_state = [g if want else None for g, want in zip(cot, want_state)]
         return (None, grad_table, *grad_state, *param_grads)
+
+
+class _NoSecondDerivative(torch.autograd.Function):
+    """Passes ``n`` gradients through (copies); its own backward raises: no double backward."""
+
+    @staticmethod
+    def forward(ctx, n, *tensors):
+        return tuple(t.clone() for t in tensors[:n])
+
+    @staticmethod
+    def backward(ctx, *grads):
+        raise RuntimeError(
+            "torchmpm: the fused open-loop rollout (Simulator.rollout with an open-loop controller on the CPU) "
+            "has no second derivative: a gradient of its gradient (create_graph=True, then backward through "
+            "the result) is not implemented. Differentiate it once, or step with the pure-PyTorch "
+            "torchmpm.reference.mpm_step (Simulator(step_fn=...)) for higher-order derivatives.")
 
 
 def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torch.Tensor]], channel: torch.Tensor,
