@@ -18,13 +18,34 @@ bitwise those of the step-by-step loop (``tests/test_open_loop.py``).
 """
 from __future__ import annotations
 
-from typing import Callable, List, Optional, Tuple
+import contextlib
+import gc
+from typing import Callable, Iterator, List, Optional, Tuple
 
 import torch
 
 from .state import State
 
 __all__ = ["fused_rollout"]
+
+
+@contextlib.contextmanager
+def _no_cyclic_gc() -> Iterator[None]:
+    """Python's cyclic garbage collector paused (and restored) around the loops.
+
+    Each step leaves a few tensors that live until the backward; every few
+    hundred of them the collector runs, and the full collections walk every
+    object of the process (about 200,000 with torch imported): 5-8% of the
+    walker's iteration. The loops create no reference cycles, so pausing it
+    frees nothing later than it would have been.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 class _OpenLoopRollout(torch.autograd.Function):
@@ -47,12 +68,13 @@ class _OpenLoopRollout(torch.autograd.Function):
         # before the backward); the later ones exist only here.
         ctx.save_for_backward(table, x, v, C, F, *params)
         states: List[Tuple[torch.Tensor, ...]] = []
-        with torch._C._AutoDispatchBelowAutograd():
+        stress, step = torch.ops.torchmpm.actuation_stress.default, torch.ops.torchmpm.mpm_step_forward.default
+        with torch._C._AutoDispatchBelowAutograd(), _no_cyclic_gc():
             for t in range(table.shape[0]):
-                S = torch.ops.torchmpm.actuation_stress(table[t], channel, basis, strength)
+                S = stress(table[t], channel, basis, strength)
                 if keep and t > 0:
                     states.append((x, v, C, F))
-                x, v, C, F = torch.ops.torchmpm.mpm_step_forward(x, v, C, F, *params, S, *scalars)[:4]
+                x, v, C, F = step(x, v, C, F, *params, S, *scalars)[:4]
         ctx.states = states
         ctx.plan = plan
         return x, v, C, F
@@ -88,24 +110,25 @@ class _OpenLoopRollout(torch.autograd.Function):
         param_grads: List[Optional[torch.Tensor]] = [None] * 4
         rows: List[Optional[torch.Tensor]] = [None] * len(states)
         no_extras = (None,) * 7  # colliders (2), material_id, plastic, Jp, F_trial, grad_Jp
-        with torch._C._AutoDispatchBelowAutograd():
+        ops = torch.ops.torchmpm
+        stress, step_vjp, stress_vjp = (ops.actuation_stress.default, ops.mpm_step_backward.default,
+                                        ops.actuation_stress_backward.default)
+        with torch._C._AutoDispatchBelowAutograd(), _no_cyclic_gc():
             for t in range(len(states) - 1, -1, -1):
                 x, v, C, F = states[t]
-                S = torch.ops.torchmpm.actuation_stress(table[t], channel, basis, strength)
+                S = stress(table[t], channel, basis, strength)
                 # A state after step 0 depends on everything that needs a gradient, so it needs
                 # its own whenever anything does; step 0 gets the rollout's inputs.
                 state_needs = list(want_state) if t == 0 else [True] * 4
                 step_needs = state_needs + list(want_params) + [want_table, False, False, False]
-                out = torch.ops.torchmpm.mpm_step_backward(*cot, x, v, C, F, *params, S, *scalars, *no_extras,
-                                                           step_needs)
+                out = step_vjp(*cot, x, v, C, F, *params, S, *scalars, *no_extras, step_needs)
                 cot = out[:4]
                 for k in range(4):
                     if want_params[k]:
                         # Autograd's order: the last step's gradient first, each earlier one added to the sum.
                         param_grads[k] = out[4 + k] if param_grads[k] is None else param_grads[k] + out[4 + k]
                 if want_table:
-                    rows[t] = torch.ops.torchmpm.actuation_stress_backward(out[8], table[t], channel, basis,
-                                                                           strength, [True, False])[0]
+                    rows[t] = stress_vjp(out[8], table[t], channel, basis, strength, [True, False])[0]
         grad_table = torch.stack(rows) if want_table else None
         grad_state = [g if want else None for g, want in zip(cot, want_state)]
         return (None, grad_table, *grad_state, *param_grads)
