@@ -132,7 +132,7 @@ def run(args) -> dict:
               "torch": torch.__version__, "steps": args.steps, "repeats": args.repeats,
               "n_particles": sim.n_particles, "grid_res": list(sim.grid_res),
               "load_average_start": os.getloadavg()[0], "tables": {}, "breakdown": {},
-              "actuation": args.actuation}
+              "actuation": args.actuation, "rollout": args.rollout}
     for th in threads:
         n = th or default_threads
         torch.set_num_threads(n)
@@ -165,7 +165,7 @@ def markdown(res: dict) -> str:
     steps = res["steps"]
     lines = [f"{res['machine']}, torch {res['torch']}, walker {res['n_particles']} particles, grid "
              f"{'x'.join(map(str, res['grid_res']))}, float32, {steps} steps, median of {res['repeats']}, "
-             f"actuation stress: {res.get('actuation', 'op')}; "
+             f"actuation stress: {res.get('actuation', 'op')}, rollout: {res.get('rollout', 'loop')}; "
              f"load average {res['load_average_start']:.1f} -> {res['load_average_end']:.1f}", ""]
     for n, table in res["tables"].items():
         one = table[min(table)]
@@ -210,10 +210,19 @@ def main(argv=None) -> None:
     p.add_argument("--actuation", choices=("op", "aten"), default="op",
                    help="how the rollout forms the actuation stress: the compiled op (default, what users get) or "
                         "the ATen reference torchmpm.actuation.actuation_stress_aten (the path before the op, "
-                        "for an A/B with the same kernels)")
+                        "for an A/B with the same kernels; implies --rollout loop)")
+    p.add_argument("--rollout", choices=("fused", "loop"), default="fused",
+                   help="fused (default, what users get): Simulator.rollout runs the open-loop rollout as one "
+                        "autograd node (torchmpm/simulator/open_loop.py); loop: step by step, one autograd node "
+                        "per step (the path before it, same kernels)")
     args = p.parse_args(argv)
     if args.actuation == "aten":
         torchmpm.actuation.actuation_stress = torchmpm.actuation.actuation_stress_aten
+        args.rollout = "loop"  # the fused rollout calls the op itself
+    if args.rollout == "loop":
+        import torchmpm.simulator.simulator as simulator_module  # noqa: PLC0415
+
+        simulator_module.fused_rollout = lambda *a, **k: None
     if 1 not in [int(b) for b in args.batches.split(",")]:
         sys.exit("--batches must include 1 (the reference for the per-environment ratio)")
     res = run(args)
