@@ -128,7 +128,7 @@ def test_fused_double_backward_raises():
 
 
 @pytest.mark.parametrize("case", ["record", "callback", "checkpoint", "closed_loop", "pinned", "hook",
-                                  "shared_parameter_batch"])
+                                  "shared_parameter_batch", "basis_grad"])
 def test_general_loop_where_the_fused_path_does_not_apply(case, monkeypatch):
     kw = {}
     sim = block(2, torch.float64, n=4)
@@ -149,6 +149,8 @@ def test_general_loop_where_the_fused_path_does_not_apply(case, monkeypatch):
         ctrl = sine(sim, torch.float64)
     elif case == "hook":
         ctrl.register_forward_hook(lambda *a: None)
+    if case == "basis_grad":  # a learnable actuation basis: the fused node would drop its gradient
+        sim.act_basis.requires_grad_()
     batch = 1
     if case == "shared_parameter_batch":  # one learnable [N] modulus over a batch of 2
         sim.make_parameter("E")

@@ -154,8 +154,8 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
                   basis: torch.Tensor, strength: float) -> Optional[State]:
     """The state after the table's ``T`` steps as one autograd node, or None where that does not apply.
 
-    It applies on the CPU with the compiled kernels, eager mode, an elastic scene of
-    one material (``prepared.open_loop_args()``: no Jp, no plastic parameters, each
+    It applies on the CPU with the compiled kernels, eager mode, an actuation basis
+    that needs no gradient, an elastic scene of one material (``prepared.open_loop_args()``: no Jp, no plastic parameters, each
     per-particle parameter the same tensor at every step, ``set_check_finite`` off)
     and a number ``strength``. The caller owns the rest of the decision: no
     colliders, pinned particles, recording, callback, checkpoints or progress bar.
@@ -176,6 +176,7 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
     args = prepared.open_loop_args()
     x = state.x
     if (args is None or x.device.type != "cpu" or isinstance(strength, torch.Tensor) or state.Jp is not None
+            or basis.requires_grad  # the node differentiates the activations only
             or not _actuation_op.available() or torch.compiler.is_compiling()
             or torch._C._are_functorch_transforms_active()):
         return None
