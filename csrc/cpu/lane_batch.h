@@ -86,12 +86,12 @@ Mat<Lanes<T, L>, D> lane_total_pk1(const StepParams<T>& p, const Mat<Lanes<T, L>
     if constexpr (D == 2) {
       P = fixed_corotated_pk1<V, D>(F, mu, lam);
     } else {
-    for (int l = 0; l < L; ++l) {
-      T Fl[D * D], Pl[D * D];
-      get_lane(F, l, Fl);
-      fixed_corotated_pk1<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l]).store(Pl);
-      set_lane(P, l, Pl);
-    }
+      for (int l = 0; l < L; ++l) {
+        T Fl[D * D], Pl[D * D];
+        get_lane(F, l, Fl);
+        fixed_corotated_pk1<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l]).store(Pl);
+        set_lane(P, l, Pl);
+      }
     }
   } else if (p.material == kLinear) {
     P = linear_pk1<V, D>(F, mu, lam);
@@ -112,19 +112,19 @@ void lane_pk1_vjp(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const La
     if constexpr (D == 2) {
       fixed_corotated_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
     } else {
-    for (int l = 0; l < L; ++l) {
-      T Fl[D * D], gPl[D * D], gFl[D * D];
-      get_lane(F, l, Fl);
-      get_lane(gP, l, gPl);
-      get_lane(gF, l, gFl);
-      Mat<T, D> gFm = Mat<T, D>::load(gFl);
-      T gm = gmu[l], gl = glam[l];
-      fixed_corotated_pk1_vjp<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l], Mat<T, D>::load(gPl), gFm, gm, gl);
-      gFm.store(gFl);
-      set_lane(gF, l, gFl);
-      gmu.set(l, gm);
-      glam.set(l, gl);
-    }
+      for (int l = 0; l < L; ++l) {
+        T Fl[D * D], gPl[D * D], gFl[D * D];
+        get_lane(F, l, Fl);
+        get_lane(gP, l, gPl);
+        get_lane(gF, l, gFl);
+        Mat<T, D> gFm = Mat<T, D>::load(gFl);
+        T gm = gmu[l], gl = glam[l];
+        fixed_corotated_pk1_vjp<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l], Mat<T, D>::load(gPl), gFm, gm, gl);
+        gFm.store(gFl);
+        set_lane(gF, l, gFl);
+        gmu.set(l, gm);
+        glam.set(l, gl);
+      }
     }
   } else if (p.material == kLinear) {
     linear_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);

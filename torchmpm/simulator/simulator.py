@@ -31,7 +31,6 @@ from ..observations import group_observation, group_weights, observation_dim
 from ..physics import DEFAULT_CFL_LIMIT, check_stability, rest_state
 from ..progress import ProgressBar
 from .quantities import PLASTIC_QUANTITIES, Bounds, ParticleQuantities, TensorLike, check_positions
-from ..step import PreparedStep
 from .open_loop import fused_rollout
 from .rollout import Controller, check_rollout_args, needs_observation, open_loop_table, rollout
 from .state import RolloutResult, State, as_state
@@ -557,6 +556,12 @@ class Simulator(ParticleQuantities):
             progress: True (or a :class:`ProgressBar`) to show forward progress.
         Returns:
             :class:`RolloutResult` with the final state and what was recorded.
+
+        An open-loop controller (``activation_table``) on the CPU, without ``record``,
+        ``callback``, ``progress``, checkpoints, colliders or pinned particles, in an
+        elastic one-material scene, runs the whole rollout as one autograd node
+        (:mod:`torchmpm.simulator.open_loop`): bitwise the same state and gradients,
+        less host time per step.
         """
         if state is None:
             state = self.initial_state(1)
@@ -582,6 +587,8 @@ class Simulator(ParticleQuantities):
 
         step_fn = self._step_function(state, params)
         channel, basis, strength = self.act_channel, self.act_basis, self.strength  # check_action checked `a`
+        from ..step import PreparedStep  # at call time, as in _step_function
+
         if (controller is not None and not record and callback is None and not progress and self.colliders is None
                 and not self.n_fixed and isinstance(step_fn, PreparedStep)
                 and (checkpoint_every is None or not torch.is_grad_enabled())):
