@@ -11,9 +11,13 @@ thread, which a shared machine's load disturbs far less than wall time. For
 each iteration the script also replays the step kernels alone: every
 ``torchmpm::mpm_step_forward`` and ``torchmpm::mpm_step_backward`` call the
 iteration made, recorded with their arguments by a ``TorchDispatchMode``, run
-again without autograd or any Python around them. ``python = iteration -
-kernels`` is then everything else: the controller, actuation-stress assembly,
-argument checks, the rollout loop and autograd's bookkeeping.
+again without autograd or any Python around them. Where the rollout is the
+fused open-loop node, its two calls (``torchmpm::open_loop_rollout`` and
+``_backward``, C++ loops over the step and actuation-stress kernels) are what
+is recorded and replayed, so there the kernels include the actuation stress.
+``python = iteration - kernels`` is then everything else: the controller,
+actuation-stress assembly (outside the fused node), argument checks, the rollout
+loop and autograd's bookkeeping.
 
 Each child also times one ``torchmpm.mpm_step`` call on a tiny scene (16
 particles, grid 16^2, float32, so the kernels take little) with inputs that
@@ -55,7 +59,12 @@ def kernel_calls(fn) -> List[tuple]:
     import torch
     from torch.utils._python_dispatch import TorchDispatchMode
 
-    kernel_ops = (torch.ops.torchmpm.mpm_step_forward.default, torch.ops.torchmpm.mpm_step_backward.default)
+    ops = torch.ops.torchmpm
+    # The fused open-loop rollout's two ops loop over the step and actuation kernels in C++
+    # (csrc/cpu/open_loop_cpu.cpp), where this mode does not see the calls: replayed whole.
+    kernel_ops = [ops.mpm_step_forward.default, ops.mpm_step_backward.default]
+    if hasattr(ops, "open_loop_rollout"):
+        kernel_ops += [ops.open_loop_rollout.default, ops.open_loop_rollout_backward.default]
 
     class Record(TorchDispatchMode):
         def __init__(self) -> None:

@@ -36,6 +36,8 @@ TORCH_LIBRARY(torchmpm, m) {
   m.def(torchmpm::schema::kStepBackward);
   m.def(torchmpm::schema::kActuationStress);
   m.def(torchmpm::schema::kActuationStressBackward);
+  m.def(torchmpm::schema::kOpenLoopRollout);
+  m.def(torchmpm::schema::kOpenLoopRolloutBackward);
   m.def("build_hash() -> str", &build_hash);
   m.def("built_with_cuda() -> bool", &built_with_cuda);
   m.def("material_names() -> str[]", &material_names);

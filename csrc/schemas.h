@@ -46,5 +46,24 @@ inline constexpr const char* kActuationStressBackward =
     "actuation_stress_backward(Tensor grad_stress, Tensor activation, Tensor channel, Tensor basis, "
     "float strength, bool[] needs_grad) -> Tensor[]";
 
+// An open-loop rollout of T steps as one call (torchmpm/simulator/open_loop.py):
+// step t takes the actuation stress of table[t] ([T, B, n_actuators]) and the
+// elastic step of one material, no colliders. Returns the final (x, v, C, F),
+// then with keep the inputs of steps 1 .. T-1, four tensors each.
+inline constexpr const char* kOpenLoopRollout =
+    "open_loop_rollout(Tensor table, Tensor channel, Tensor basis, float strength, Tensor x, Tensor v, "
+    "Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, Tensor lam, float dx, float dt, "
+    "int[] grid_res, float[] gravity, int bound, float friction, int material, bool keep) -> Tensor[]";
+
+// Its backward: states are the inputs of steps 0 .. T-1, four tensors each;
+// needs_grad and the result follow (table, x, v, C, F, mass, volume, mu, lam),
+// an entry not needed being an empty tensor. Every gradient is summed as
+// autograd sums it over the same steps taken one node at a time.
+inline constexpr const char* kOpenLoopRolloutBackward =
+    "open_loop_rollout_backward(Tensor grad_x, Tensor grad_v, Tensor grad_C, Tensor grad_F, Tensor table, "
+    "Tensor channel, Tensor basis, float strength, Tensor[] states, Tensor mass, Tensor volume, Tensor mu, "
+    "Tensor lam, float dx, float dt, int[] grid_res, float[] gravity, int bound, float friction, "
+    "int material, bool[] needs_grad) -> Tensor[]";
+
 }  // namespace schema
 }  // namespace torchmpm

@@ -177,3 +177,59 @@ def test_fused_rollout_checks_the_table(monkeypatch):
         sim.rollout(None, 3, Wrong())
     with pytest.raises(ValueError, match="steps must be an int >= 1"):
         sim.rollout(None, 0, sine(sim, torch.float64))
+
+
+def _op_args(sim: Simulator, steps: int = 3):
+    """The open_loop_rollout op's arguments for the block's rollout of ``steps`` steps."""
+    base = sim.initial_state(1)
+    step = sim._step_function(base, sim.step_kwargs())
+    params, scalars = step.open_loop_args()
+    table = torch.randn(steps, 1, sim.n_actuators, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    head = (table, sim.act_channel, sim.act_basis, float(sim.strength))
+    return head, (base.x, base.v, base.C, base.F), tuple(params), tuple(scalars)
+
+
+def test_rollout_op_equals_the_ops_it_loops_over():
+    """The C++ loop against the same ops called step by step from Python: bitwise."""
+    sim = block(2, torch.float64, n=4)
+    (table, channel, basis, strength), state, params, scalars = _op_args(sim)
+    ops = torch.ops.torchmpm
+    out = ops.open_loop_rollout(table, channel, basis, strength, *state, *params, *scalars, True)
+    assert len(out) == 4 + 4 * (table.shape[0] - 1)
+    s = state
+    for t in range(table.shape[0]):
+        if t > 0:
+            for kept, mine in zip(out[4 * t:4 * t + 4], s):
+                assert torch.equal(kept, mine)
+        S = ops.actuation_stress(table[t], channel, basis, strength)
+        s = ops.mpm_step_forward(*s, *params, S, *scalars)[:4]
+    for a, b in zip(out[:4], s):
+        assert torch.equal(a, b)
+    assert len(ops.open_loop_rollout(table, channel, basis, strength, *state, *params, *scalars, False)) == 4
+
+
+def test_rollout_ops_reject_bad_arguments():
+    sim = block(2, torch.float64, n=4)
+    (table, channel, basis, strength), state, params, scalars = _op_args(sim)
+    ops = torch.ops.torchmpm
+    fwd = lambda tab: ops.open_loop_rollout(tab, channel, basis, strength, *state, *params, *scalars, True)  # noqa: E731
+    with pytest.raises(ValueError, match=r"table must have shape \[T, B, n_actuators\] with T >= 1 and B = 1"):
+        fwd(table[:, :, None])
+    with pytest.raises(ValueError, match="table must have shape"):
+        fwd(table[:0])
+    with pytest.raises(TypeError, match="table has dtype Float but x has Double"):
+        fwd(table.float())
+    with pytest.raises(ValueError, match="table must be contiguous"):
+        fwd(torch.randn(3, 1, 2 * sim.n_actuators, dtype=torch.float64)[:, :, ::2])
+    states = list(ops.open_loop_rollout(table, channel, basis, strength, *state, *params, *scalars, True)[4:])
+    states = list(state) + states
+    grads = [torch.ones_like(s) for s in state]
+    bwd = lambda st, needs: ops.open_loop_rollout_backward(  # noqa: E731
+        *grads, table, channel, basis, strength, st, *params, *scalars, needs)
+    assert len(bwd(states, [True] * 9)) == 9
+    with pytest.raises(ValueError, match=r"states must hold 4 tensors \(x, v, C, F\) for each of the table's 3 steps, got 11"):
+        bwd(states[:-1], [True] * 9)
+    with pytest.raises(ValueError, match="needs_grad must have 9 entries"):
+        bwd(states, [True] * 8)
+    with pytest.raises(ValueError, match="states must hold 4 tensors per step, got none"):
+        bwd([], [True] * 9)

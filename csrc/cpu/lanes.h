@@ -251,6 +251,66 @@ inline void load_rows_transposed(Mat<Lanes<double, 4>, 2>& r, const double* src,
 }
 #endif
 
+// Records of W values at per-lane element offsets (grid nodes: W = 4 in the
+// forward, 8 in the backward), transposed into lanes: out[c][l] = base[off[l] + c].
+// On AVX2 each lane's record is one or two vector loads and the lanes come from
+// an in-register transpose, where a gather per value would take W scalar loads
+// and inserts per lane (the same bits either way).
+template <int W, typename T, int L>
+inline void load_records(const T* base, const LaneIndex<L>& off, Lanes<T, L> (&out)[W]) {
+  using V = Lanes<T, L>;
+#if defined(__AVX2__) && !defined(__AVX512F__)
+  [[maybe_unused]] auto of_ps = [](__m256 x) { return Lanes<float, 8>::of(reinterpret_cast<Lanes<float, 8>::vec_t>(x)); };
+  [[maybe_unused]] auto of_pd = [](__m256d x) { return Lanes<double, 4>::of(reinterpret_cast<Lanes<double, 4>::vec_t>(x)); };
+  if constexpr (sizeof(T) == 4 && L == 8 && W == 8) {
+    __m256 r[8];
+    for (int l = 0; l < 8; ++l) r[l] = _mm256_loadu_ps(reinterpret_cast<const float*>(base) + off.v[l]);
+    const __m256 t0 = _mm256_unpacklo_ps(r[0], r[1]), t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    const __m256 t2 = _mm256_unpacklo_ps(r[2], r[3]), t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    const __m256 t4 = _mm256_unpacklo_ps(r[4], r[5]), t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    const __m256 t6 = _mm256_unpacklo_ps(r[6], r[7]), t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    // s_c: value c (low halves) and c + 4 (high halves) of lanes 0-3, then of lanes 4-7.
+    const __m256 s0 = _mm256_shuffle_ps(t0, t2, 0x44), s1 = _mm256_shuffle_ps(t0, t2, 0xEE);
+    const __m256 s2 = _mm256_shuffle_ps(t1, t3, 0x44), s3 = _mm256_shuffle_ps(t1, t3, 0xEE);
+    const __m256 s4 = _mm256_shuffle_ps(t4, t6, 0x44), s5 = _mm256_shuffle_ps(t4, t6, 0xEE);
+    const __m256 s6 = _mm256_shuffle_ps(t5, t7, 0x44), s7 = _mm256_shuffle_ps(t5, t7, 0xEE);
+    out[0] = of_ps(_mm256_permute2f128_ps(s0, s4, 0x20));
+    out[1] = of_ps(_mm256_permute2f128_ps(s1, s5, 0x20));
+    out[2] = of_ps(_mm256_permute2f128_ps(s2, s6, 0x20));
+    out[3] = of_ps(_mm256_permute2f128_ps(s3, s7, 0x20));
+    out[4] = of_ps(_mm256_permute2f128_ps(s0, s4, 0x31));
+    out[5] = of_ps(_mm256_permute2f128_ps(s1, s5, 0x31));
+    out[6] = of_ps(_mm256_permute2f128_ps(s2, s6, 0x31));
+    out[7] = of_ps(_mm256_permute2f128_ps(s3, s7, 0x31));
+    return;
+  } else if constexpr (sizeof(T) == 4 && L == 8 && W == 4) {
+    auto row = [&](int l) { return _mm_loadu_ps(reinterpret_cast<const float*>(base) + off.v[l]); };
+    auto two = [&](int l0, int l1) { return _mm256_insertf128_ps(_mm256_castps128_ps256(row(l0)), row(l1), 1); };
+    const __m256 t0 = two(0, 4), t1 = two(1, 5), t2 = two(2, 6), t3 = two(3, 7);
+    const __m256 u0 = _mm256_unpacklo_ps(t0, t1), u1 = _mm256_unpackhi_ps(t0, t1);
+    const __m256 u2 = _mm256_unpacklo_ps(t2, t3), u3 = _mm256_unpackhi_ps(t2, t3);
+    out[0] = of_ps(_mm256_shuffle_ps(u0, u2, 0x44));
+    out[1] = of_ps(_mm256_shuffle_ps(u0, u2, 0xEE));
+    out[2] = of_ps(_mm256_shuffle_ps(u1, u3, 0x44));
+    out[3] = of_ps(_mm256_shuffle_ps(u1, u3, 0xEE));
+    return;
+  } else if constexpr (sizeof(T) == 8 && L == 4 && (W == 4 || W == 8)) {
+    for (int h = 0; h < W; h += 4) {  // each half of a record: a 4 x 4 transpose
+      auto row = [&](int l) { return _mm256_loadu_pd(reinterpret_cast<const double*>(base) + off.v[l] + h); };
+      const __m256d r0 = row(0), r1 = row(1), r2 = row(2), r3 = row(3);
+      const __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1);
+      const __m256d t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);
+      out[h + 0] = of_pd(_mm256_permute2f128_pd(t0, t2, 0x20));
+      out[h + 1] = of_pd(_mm256_permute2f128_pd(t1, t3, 0x20));
+      out[h + 2] = of_pd(_mm256_permute2f128_pd(t0, t2, 0x31));
+      out[h + 3] = of_pd(_mm256_permute2f128_pd(t1, t3, 0x31));
+    }
+    return;
+  }
+#endif
+  for (int c = 0; c < W; ++c) out[c] = gather(base + c, off);
+}
+
 // Lane l reads particle idx[l] of an array of D (or D*D) values per particle.
 template <typename T, int L, int D>
 inline void gather_lanes(Vec<Lanes<T, L>, D>& r, const T* src, const LaneIndex<L>& idx) {

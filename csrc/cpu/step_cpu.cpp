@@ -159,7 +159,12 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
     gather_lanes(x, in.x, lb.i);
     gather_lanes(F, in.F, lb.i);
     g2p_gather<T, V, D>(
-        p, lb.s, [&](int64_t off, int c) { return gather(grid_b + 1 + c, base + static_cast<int32_t>(off * W)); },
+        p, lb.s,
+        [&](int64_t off, V (&v)[D]) {
+          V rec[W];  // (m, v*) of each lane's node
+          load_records<W>(grid_b, base + static_cast<int32_t>(off * W), rec);
+          for (int c = 0; c < D; ++c) v[c] = rec[1 + c];
+        },
         x, F, xn, vn, Cn, Fn);
     if (uses_material_path(p)) lane_return_map<T, D>(p, in, lb, Fn, F_trial, Jp_out);
     scatter_lanes(xo, lb.i, xn);
@@ -242,9 +247,17 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     ParticleGrads<V, D> g;
     Mat<V, D> gP;
     particle_backward_stencil<T, V, D>(
-        p, need, lb.s, [&](int64_t off, int c) { return gather(grid_b + 1 + c, at(off)); },
-        [&](int64_t off, int c) { return gather(grid_b + 5 + c, at(off)); },
-        [&](int64_t off) { return gather(grid_b + 4, at(off)); }, t, g, gP);
+        p, need, lb.s,
+        [&](int64_t off, V (&v)[D], V (&gp)[D], V& gm) {
+          V rec[W];  // (m, v*, pad | dL/dm, dL/dp, pad) of each lane's node
+          load_records<W>(grid_b, at(off), rec);
+          for (int c = 0; c < D; ++c) {
+            v[c] = rec[1 + c];
+            gp[c] = rec[5 + c];
+          }
+          gm = rec[4];
+        },
+        t, g, gP);
     if (uses_material_path(p)) {
       if (need.F || need.mu || need.lam || need.plastic || need.Jp)
         lane_material_pk1_vjp<T, D>(p, need, in, lb, t.F, gP, g, ga);

@@ -4,14 +4,16 @@ A rollout driven by an activation table (an open-loop controller: ``uses_observa
 = False`` and ``activation_table``, :func:`torchmpm.simulator.rollout.open_loop_rows`)
 needs no Python between its steps: each step is the actuation-stress op on the
 step's row of the table, then the step op. :class:`_OpenLoopRollout` runs the
-whole loop inside one ``autograd.Function``: the forward calls the two compiled
-ops per step below the autograd key and keeps each step's input state; the
-backward walks the steps in reverse, calling ``mpm_step_backward`` and
-``actuation_stress_backward`` per step, and sums the per-particle parameters'
-gradients in the order autograd sums them over a step-by-step rollout (last
-step first). No autograd node, saved context or Python wrapper per step: the
-same kernels on the same inputs, so the final state and every gradient are
-bitwise those of the step-by-step loop (``tests/test_open_loop.py``).
+whole loop inside one ``autograd.Function`` whose forward and backward are one
+op call each, ``torchmpm::open_loop_rollout`` and ``_backward``
+(``csrc/cpu/open_loop_cpu.cpp``): the forward calls the two compiled ops per step
+below the autograd key and keeps each step's input state; the backward walks the
+steps in reverse, calling ``mpm_step_backward`` and ``actuation_stress_backward``
+per step, and sums the per-particle parameters' gradients in the order autograd
+sums them over a step-by-step rollout (last step first). No autograd node, saved
+context or Python per step: the same kernels on the same inputs, so the final
+state and every gradient are bitwise those of the step-by-step loop
+(``tests/test_open_loop.py``).
 
 :func:`fused_rollout` says when it applies (see its docstring); everywhere else
 :meth:`torchmpm.Simulator.rollout` takes the general loop.
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
-from typing import Callable, Iterator, List, Optional, Tuple
+from typing import Callable, Iterator, Optional
 
 import torch
 
@@ -67,17 +69,12 @@ class _OpenLoopRollout(torch.autograd.Function):
         # The first state is an input (save_for_backward checks it is not modified in place
         # before the backward); the later ones exist only here.
         ctx.save_for_backward(table, x, v, C, F, *params)
-        states: List[Tuple[torch.Tensor, ...]] = []
-        stress, step = torch.ops.torchmpm.actuation_stress.default, torch.ops.torchmpm.mpm_step_forward.default
         with torch._C._AutoDispatchBelowAutograd(), _no_cyclic_gc():
-            for t in range(table.shape[0]):
-                S = stress(table[t], channel, basis, strength)
-                if keep and t > 0:
-                    states.append((x, v, C, F))
-                x, v, C, F = step(x, v, C, F, *params, S, *scalars)[:4]
-        ctx.states = states
+            out = torch.ops.torchmpm.open_loop_rollout.default(table, channel, basis, strength, x, v, C, F,
+                                                               *params, *scalars, keep)
+        ctx.states = out[4:]  # the inputs of steps 1 .. T-1, four tensors each
         ctx.plan = plan
-        return x, v, C, F
+        return tuple(out[:4])
 
     @staticmethod
     def backward(ctx, gx, gv, gC, gF):
@@ -103,35 +100,13 @@ class _OpenLoopRollout(torch.autograd.Function):
         table, x0, v0, C0, F0, *params = ctx.saved_tensors
         channel, basis, strength, scalars, _ = ctx.plan
         # Kept whole (a retained graph runs this again); freed with the graph.
-        states = [(x0, v0, C0, F0)] + ctx.states
-        needs = ctx.needs_input_grad
-        want_table, want_state, want_params = needs[1], needs[2:6], needs[6:10]
-        cot = [torch.zeros_like(s) if g is None else g.contiguous() for g, s in zip((gx, gv, gC, gF), states[0])]
-        param_grads: List[Optional[torch.Tensor]] = [None] * 4
-        rows: List[Optional[torch.Tensor]] = [None] * len(states)
-        no_extras = (None,) * 7  # colliders (2), material_id, plastic, Jp, F_trial, grad_Jp
-        ops = torch.ops.torchmpm
-        stress, step_vjp, stress_vjp = (ops.actuation_stress.default, ops.mpm_step_backward.default,
-                                        ops.actuation_stress_backward.default)
+        states = [x0, v0, C0, F0, *ctx.states]
+        needs = ctx.needs_input_grad[1:10]  # table, x, v, C, F, mass, volume, mu, lam
+        cot = [torch.zeros_like(s) if g is None else g.contiguous() for g, s in zip((gx, gv, gC, gF), states)]
         with torch._C._AutoDispatchBelowAutograd(), _no_cyclic_gc():
-            for t in range(len(states) - 1, -1, -1):
-                x, v, C, F = states[t]
-                S = stress(table[t], channel, basis, strength)
-                # A state after step 0 depends on everything that needs a gradient, so it needs
-                # its own whenever anything does; step 0 gets the rollout's inputs.
-                state_needs = list(want_state) if t == 0 else [True] * 4
-                step_needs = state_needs + list(want_params) + [want_table, False, False, False]
-                out = step_vjp(*cot, x, v, C, F, *params, S, *scalars, *no_extras, step_needs)
-                cot = out[:4]
-                for k in range(4):
-                    if want_params[k]:
-                        # Autograd's order: the last step's gradient first, each earlier one added to the sum.
-                        param_grads[k] = out[4 + k] if param_grads[k] is None else param_grads[k] + out[4 + k]
-                if want_table:
-                    rows[t] = stress_vjp(out[8], table[t], channel, basis, strength, [True, False])[0]
-        grad_table = torch.stack(rows) if want_table else None
-        grad_state = [g if want else None for g, want in zip(cot, want_state)]
-        return (None, grad_table, *grad_state, *param_grads)
+            out = torch.ops.torchmpm.open_loop_rollout_backward.default(
+                *cot, table, channel, basis, strength, states, *params, *scalars, list(needs))
+        return (None, *(g if want else None for g, want in zip(out, needs)))
 
 
 class _NoSecondDerivative(torch.autograd.Function):

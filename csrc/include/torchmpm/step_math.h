@@ -68,8 +68,8 @@ TMPM_HD void grid_update_vjp(T m, const Vec<T, D>& vhat, const Vec<T, D>& g_vpre
 
 // G2P (step 7), written over a value type V: the scalar T for one particle, or
 // SIMD lanes of T for a batch of particles (the CPU). s: the stencil's fx and
-// weights (values of V); load_v(off, c): component c of v* at the node `off`
-// past the stencil's base node.
+// weights (values of V); load_v(off, v): v* [D] at the node `off` past the
+// stencil's base node (one call per node).
 template <typename T, typename V, int D, typename S, typename LoadV>
 TMPM_HD void g2p_gather(const StepParams<T>& p, const S& s, LoadV&& load_v, const Vec<V, D>& x,
                         const Mat<V, D>& F, Vec<V, D>& x_new, Vec<V, D>& v_new, Mat<V, D>& C_new,
@@ -84,8 +84,10 @@ TMPM_HD void g2p_gather(const StepParams<T>& p, const S& s, LoadV&& load_v, cons
     TMPM_UNROLL
     for (int k = 0; k < 3; ++k) {
       const V n = wij * s.w[k][D - 1];
+      V vi[D];
+      load_v(off + k, vi);
       for (int a = 0; a < D; ++a) {
-        const V nv = n * load_v(off + k, a);
+        const V nv = n * vi[a];
         sr[a] += nv;
         srk[a] += V(T(k)) * nv;
       }
@@ -114,8 +116,12 @@ TMPM_HD void g2p(const StepParams<T>& p, const Stencil<T, D>& s, const T* grid_v
                  const Mat<T, D>& F, Vec<T, D>& x_new, Vec<T, D>& v_new, Mat<T, D>& C_new,
                  Mat<T, D>& F_new) {
   const T* base = grid_v + node_index<D>(s.base, p.res) * D;
-  g2p_gather<T, T, D>(p, s, [&](int64_t off, int c) { return base[off * D + c]; }, x, F, x_new, v_new, C_new,
-                      F_new);
+  g2p_gather<T, T, D>(
+      p, s,
+      [&](int64_t off, T (&v)[D]) {
+        for (int c = 0; c < D; ++c) v[c] = base[off * D + c];
+      },
+      x, F, x_new, v_new, C_new, F_new);
 }
 
 // Cotangents of G2P's outputs folded into what flows to the grid (supplement
@@ -166,10 +172,11 @@ struct ParticleTape {
 // VJP: it leaves gP = dL/dP in `gP` and the rest of dL/dF in g.F, and the
 // caller adds pk1_vjp (with need.F, need.mu or need.lam), because the material
 // code branches (polar decomposition) and so runs per particle.
-// load_v / load_gp (off, c) and load_gm (off) read node `off` past the base.
-template <typename T, typename V, int D, typename S, typename LoadV, typename LoadGp, typename LoadGm>
+// load_node(off, v, gp, gm) reads node `off` past the base: v* [D], g_p [D] and g_m
+// (one call per node, so a SIMD caller can load each lane's node record at once).
+template <typename T, typename V, int D, typename S, typename LoadNode>
 TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& need, const S& s,
-                                       LoadV&& load_v, LoadGp&& load_gp, LoadGm&& load_gm,
+                                       LoadNode&& load_node,
                                        const ParticleTape<V, D>& t, ParticleGrads<V, D>& g, Mat<V, D>& gP) {
   Vec<V, D> gv_tot;
   Mat<V, D> gC_tot;
@@ -239,12 +246,8 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
     TMPM_UNROLL
     for (int k = 0; k < 3; ++k) {
       const int64_t lin = off + k;
-      V vi[D], gpi[D];
-      for (int c = 0; c < D; ++c) {
-        vi[c] = load_v(lin, c);
-        gpi[c] = load_gp(lin, c);
-      }
-      const V gmi = load_gm(lin);
+      V vi[D], gpi[D], gmi;
+      load_node(lin, vi, gpi, gmi);
       const V wk = s.w[k][D - 1];
       const V n = wij * wk;
       for (int c = 0; c < D; ++c) {
@@ -357,8 +360,15 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
   const T* gm0 = grid_gm + base;
   Mat<T, D> gP;
   particle_backward_stencil<T, T, D>(
-      p, need, s, [&](int64_t off, int c) { return v0[off * D + c]; },
-      [&](int64_t off, int c) { return gp0[off * D + c]; }, [&](int64_t off) { return gm0[off]; }, t, g, gP);
+      p, need, s,
+      [&](int64_t off, T (&v)[D], T (&gp)[D], T& gm) {
+        for (int c = 0; c < D; ++c) {
+          v[c] = v0[off * D + c];
+          gp[c] = gp0[off * D + c];
+        }
+        gm = gm0[off];
+      },
+      t, g, gP);
   if (uses_material_path(p)) {
     if (need.F || need.mu || need.lam || need.plastic || need.Jp)
       particle_stress_vjp(p, need, in, i, F, gP, g.F, g.mu, g.lam, a);

@@ -1,0 +1,150 @@
+// The open-loop rollout (schemas.h: open_loop_rollout and its backward) on the
+// CPU: the loop of torchmpm/simulator/open_loop.py in C++, over the same
+// registered ops (actuation_stress, mpm_step_forward / _backward,
+// actuation_stress_backward) called through the dispatcher below the autograd
+// key. Why: from Python each of the five op calls of a step pair costs tens of
+// microseconds of argument boxing (a 21- or 28-argument schema), 15-20% of the
+// walker's training iteration; here a call costs about a microsecond. Same
+// kernels on the same inputs, and the parameters' gradients summed in the same
+// order, so every output is bitwise the step-by-step loop's
+// (tests/test_open_loop.py).
+#include <ATen/core/LegacyTypeDispatch.h>
+#include <ATen/core/dispatch/Dispatcher.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/stack.h>
+#include <torch/library.h>
+
+#include <array>
+#include <optional>
+#include <tuple>
+#include <vector>
+
+namespace torchmpm {
+namespace cpu {
+namespace {
+
+using OptTensor = std::optional<at::Tensor>;
+
+using StressSig = at::Tensor(const at::Tensor&, const at::Tensor&, const at::Tensor&, double);
+using StressBackwardSig = std::vector<at::Tensor>(const at::Tensor&, const at::Tensor&, const at::Tensor&,
+                                                  const at::Tensor&, double, c10::List<bool>);
+using StepForwardSig = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>(
+    const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
+    const at::Tensor&, const at::Tensor&, const OptTensor&, double, double, at::IntArrayRef, at::ArrayRef<double>,
+    int64_t, double, int64_t, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&,
+    const OptTensor&);
+using StepBackwardSig = std::vector<at::Tensor>(
+    const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
+    const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
+    const OptTensor&, double, double, at::IntArrayRef, at::ArrayRef<double>, int64_t, double, int64_t,
+    const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&,
+    const OptTensor&, const c10::List<bool>&);
+
+template <typename Sig>
+c10::TypedOperatorHandle<Sig> op(const char* name) {
+  return c10::Dispatcher::singleton().findSchemaOrThrow(name, "").typed<Sig>();
+}
+
+// table [T, B, n_actuators]: T >= 1 steps of the state's batch and dtype.
+int64_t check_table(const at::Tensor& table, const at::Tensor& x, const char* fn) {
+  TORCH_CHECK_VALUE(table.dim() == 3 && table.size(0) >= 1 && x.dim() == 3 && table.size(1) == x.size(0),
+                    "torchmpm.", fn, ": table must have shape [T, B, n_actuators] with T >= 1 and B = ",
+                    x.dim() == 3 ? x.size(0) : -1, " (x is ", x.sizes(), "), got ", table.sizes());
+  TORCH_CHECK_TYPE(table.scalar_type() == x.scalar_type(), "torchmpm.", fn, ": table has dtype ",
+                   table.scalar_type(), " but x has ", x.scalar_type());
+  TORCH_CHECK_VALUE(table.is_contiguous(), "torchmpm.", fn, ": table must be contiguous");
+  return table.size(0);
+}
+
+std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at::Tensor& channel,
+                                              const at::Tensor& basis, double strength, const at::Tensor& x,
+                                              const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
+                                              const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
+                                              const at::Tensor& lam, double dx, double dt, at::IntArrayRef grid_res,
+                                              at::ArrayRef<double> gravity, int64_t bound, double friction,
+                                              int64_t material, bool keep) {
+  const int64_t T = check_table(table, x, "open_loop_rollout");
+  static const auto stress = op<StressSig>("torchmpm::actuation_stress");
+  static const auto step = op<StepForwardSig>("torchmpm::mpm_step_forward");
+  const at::AutoDispatchBelowAutograd below_autograd;  // the kernels alone: no node per step
+  std::array<at::Tensor, 4> s{x, v, C, F};
+  std::vector<at::Tensor> kept;
+  if (keep) kept.reserve(static_cast<size_t>(4 * (T - 1)));
+  for (int64_t t = 0; t < T; ++t) {
+    const at::Tensor S = stress.call(table.select(0, t), channel, basis, strength);
+    if (keep && t > 0) kept.insert(kept.end(), s.begin(), s.end());
+    auto out = step.call(s[0], s[1], s[2], s[3], mass, volume, mu, lam, S, dx, dt, grid_res, gravity, bound, friction,
+                         material, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt);
+    s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
+  }
+  std::vector<at::Tensor> result(s.begin(), s.end());
+  result.insert(result.end(), kept.begin(), kept.end());
+  return result;
+}
+
+std::vector<at::Tensor> open_loop_rollout_backward_cpu(
+    const at::Tensor& grad_x, const at::Tensor& grad_v, const at::Tensor& grad_C, const at::Tensor& grad_F,
+    const at::Tensor& table, const at::Tensor& channel, const at::Tensor& basis, double strength,
+    at::TensorList states, const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
+    const at::Tensor& lam, double dx, double dt, at::IntArrayRef grid_res, at::ArrayRef<double> gravity,
+    int64_t bound, double friction, int64_t material, const c10::List<bool>& needs_grad) {
+  TORCH_CHECK_VALUE(!states.empty(), "torchmpm.open_loop_rollout_backward: states must hold 4 tensors per step, got none");
+  const int64_t T = check_table(table, states[0], "open_loop_rollout_backward");
+  TORCH_CHECK_VALUE(static_cast<int64_t>(states.size()) == 4 * T, "torchmpm.open_loop_rollout_backward: states must hold ",
+                    "4 tensors (x, v, C, F) for each of the table's ", T, " steps, got ", states.size());
+  TORCH_CHECK_VALUE(needs_grad.size() == 9, "torchmpm.open_loop_rollout_backward: needs_grad must have 9 entries ",
+                    "(table, x, v, C, F, mass, volume, mu, lam), got ", needs_grad.size());
+  const bool want_table = needs_grad[0];
+  const std::array<bool, 4> want_state{needs_grad[1], needs_grad[2], needs_grad[3], needs_grad[4]};
+  const std::array<bool, 4> want_params{needs_grad[5], needs_grad[6], needs_grad[7], needs_grad[8]};
+  static const auto stress = op<StressSig>("torchmpm::actuation_stress");
+  static const auto stress_vjp = op<StressBackwardSig>("torchmpm::actuation_stress_backward");
+  static const auto step_vjp = op<StepBackwardSig>("torchmpm::mpm_step_backward");
+  const at::AutoDispatchBelowAutograd below_autograd;
+  std::array<at::Tensor, 4> cot{grad_x, grad_v, grad_C, grad_F};
+  std::array<at::Tensor, 4> param_grads;
+  std::vector<at::Tensor> rows(static_cast<size_t>(want_table ? T : 0));
+  for (int64_t t = T - 1; t >= 0; --t) {
+    const at::Tensor row = table.select(0, t);
+    const at::Tensor S = stress.call(row, channel, basis, strength);
+    // A state after step 0 depends on everything that needs a gradient, so it needs its
+    // own whenever anything does; step 0's are the rollout's inputs.
+    c10::List<bool> step_needs;
+    step_needs.reserve(12);
+    for (int k = 0; k < 4; ++k) step_needs.push_back(t == 0 ? want_state[k] : true);
+    for (int k = 0; k < 4; ++k) step_needs.push_back(want_params[k]);
+    for (bool b : {want_table, false, false, false}) step_needs.push_back(b);
+    const at::Tensor* st = states.data() + 4 * t;
+    std::vector<at::Tensor> out = step_vjp.call(
+        cot[0], cot[1], cot[2], cot[3], st[0], st[1], st[2], st[3], mass, volume, mu, lam, S, dx, dt, grid_res,
+        gravity, bound, friction, material, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
+        std::nullopt, std::nullopt, step_needs);
+    for (int k = 0; k < 4; ++k) cot[k] = out[k];
+    for (int k = 0; k < 4; ++k) {
+      if (!want_params[k]) continue;
+      // Autograd's order: the last step's gradient first, each earlier one added to the sum
+      // (in place: the sum is this loop's own tensor, a fresh output of the last step's backward).
+      if (param_grads[k].defined()) {
+        param_grads[k].add_(out[4 + k]);
+      } else {
+        param_grads[k] = out[4 + k];
+      }
+    }
+    if (want_table) rows[t] = stress_vjp.call(out[8], row, channel, basis, strength, c10::List<bool>({true, false}))[0];
+  }
+  const at::Tensor none = at::empty({0}, states[0].options());
+  std::vector<at::Tensor> result{want_table ? at::stack(rows) : none};
+  for (int k = 0; k < 4; ++k) result.push_back(want_state[k] ? cot[k] : none);
+  for (int k = 0; k < 4; ++k) result.push_back(want_params[k] ? param_grads[k] : none);
+  return result;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(torchmpm, CPU, m) {
+  m.impl("open_loop_rollout", &open_loop_rollout_cpu);
+  m.impl("open_loop_rollout_backward", &open_loop_rollout_backward_cpu);
+}
+
+}  // namespace cpu
+}  // namespace torchmpm
