@@ -35,6 +35,9 @@ struct Bins {
 // counting over its occupied cell rows only. The first pass keeps each
 // particle's plane, row in the plane and cell in the plane, so the later
 // passes divide nothing (64-bit divisions were most of the binning's cost).
+// Counters are bumped once per run of particles with the same key: consecutive
+// particles mostly share a plane and often a cell, and an increment through
+// memory per particle would chain each on the last one's store.
 template <typename T, int D>
 Bins bin_particles(const StepParams<T>& p, const T* x) {
   const int64_t BN = p.batch * p.n_particles;
@@ -69,6 +72,8 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
     int64_t* h = hist.data() + c * n_planes;
     int64_t b = lo / p.n_particles, next_b = (b + 1) * p.n_particles;
     int base[D];
+    int32_t run_q = 0;
+    int64_t run_n = 0;
     for (int64_t i = lo; i < hi; ++i) {
       if (i == next_b) {
         ++b;
@@ -79,11 +84,17 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
         plane[i] = q;
         row[i] = D == 3 ? base[1] : 0;
         cell[i] = D == 3 ? base[1] * R_last + base[D - 1] : base[D - 1];
-        ++h[q];
+        if (q != run_q) {
+          h[run_q] += run_n;
+          run_q = q;
+          run_n = 0;
+        }
+        ++run_n;
       } else if (bad[c]++ == 0) {
         first_bad[c] = i;
       }
     }
+    h[run_q] += run_n;
   });
   for (int64_t c = 0; c < n_chunks; ++c) {
     bins.bad_count += bad[c];
@@ -105,8 +116,18 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   plane_start[n_planes] = BN;
   int64_t* by_plane = workspace<int64_t>(kFill, BN);
   for_chunks([&](int64_t c, int64_t lo, int64_t hi) {
+    if (lo >= hi) return;
     int64_t* h = hist.data() + c * n_planes;
-    for (int64_t i = lo; i < hi; ++i) by_plane[h[plane[i]]++] = i;
+    int32_t q = plane[lo];
+    int64_t at = h[q];
+    for (int64_t i = lo; i < hi; ++i) {
+      if (plane[i] != q) {
+        h[q] = at;
+        q = plane[i];
+        at = h[q];
+      }
+      by_plane[at++] = i;
+    }
   });
   // Second level: a counting sort of each plane's particles by cell, in cell
   // order over the occupied range of each occupied row.
@@ -122,15 +143,39 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
       std::fill(lo, lo + plane_rows, INT_MAX);
       std::fill(hi, hi + plane_rows, -1);
       const int64_t k0 = plane_start[q], k1 = plane_start[q + 1];
-      for (int64_t k = k0; k < k1; ++k) {
-        const int64_t i = by_plane[k];
-        const int r = row[i], kk = cell[i] - r * R_last;
-        lo[r] = std::min(lo[r], kk);
-        hi[r] = std::max(hi[r], kk);
+      if (k0 == k1) continue;
+      {
+        int r0 = row[by_plane[k0]], lo0 = INT_MAX, hi0 = -1;  // the open run's row and range
+        for (int64_t k = k0; k < k1; ++k) {
+          const int64_t i = by_plane[k];
+          const int r = row[i], kk = cell[i] - r * R_last;
+          if (r != r0) {
+            lo[r0] = std::min(lo[r0], lo0);
+            hi[r0] = std::max(hi[r0], hi0);
+            r0 = r, lo0 = INT_MAX, hi0 = -1;
+          }
+          lo0 = std::min(lo0, kk);
+          hi0 = std::max(hi0, kk);
+        }
+        lo[r0] = std::min(lo[r0], lo0);
+        hi[r0] = std::max(hi[r0], hi0);
       }
       for (int64_t r = 0; r < plane_rows; ++r)
         if (hi[r] >= 0) std::fill(fill.data() + r * R_last + lo[r], fill.data() + r * R_last + hi[r] + 1, 0);
-      for (int64_t k = k0; k < k1; ++k) ++fill[cell[by_plane[k]]];
+      {
+        int32_t c0 = cell[by_plane[k0]];
+        int64_t n = 0;
+        for (int64_t k = k0; k < k1; ++k) {
+          const int32_t cc = cell[by_plane[k]];
+          if (cc != c0) {
+            fill[c0] += n;
+            c0 = cc;
+            n = 0;
+          }
+          ++n;
+        }
+        fill[c0] += n;
+      }
       int64_t at = k0;
       for (int64_t r = 0; r < plane_rows; ++r) {
         for (int64_t lc = r * R_last + lo[r], e = r * R_last + hi[r]; lc <= e; ++lc) {
@@ -139,9 +184,16 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
           at += n;
         }
       }
+      int32_t c0 = cell[by_plane[k0]];
+      int64_t pos = fill[c0];
       for (int64_t k = k0; k < k1; ++k) {
         const int64_t i = by_plane[k];
-        order[fill[cell[i]]++] = i;
+        if (cell[i] != c0) {
+          fill[c0] = pos;
+          c0 = cell[i];
+          pos = fill[c0];
+        }
+        order[pos++] = i;
       }
     }
   });
