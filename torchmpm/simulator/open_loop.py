@@ -33,13 +33,14 @@ __all__ = ["fused_rollout"]
 
 @contextlib.contextmanager
 def _no_cyclic_gc() -> Iterator[None]:
-    """Python's cyclic garbage collector paused (and restored) around the loops.
+    """Python's cyclic garbage collector paused (and restored) around the rollout's op calls.
 
-    Each step leaves a few tensors that live until the backward; every few
-    hundred of them the collector runs, and the full collections walk every
-    object of the process (about 200,000 with torch imported): 5-8% of the
-    walker's iteration. The loops create no reference cycles, so pausing it
-    frees nothing later than it would have been.
+    The forward returns four Python tensors per step that live until the
+    backward; every few hundred new objects the collector runs, and its full
+    collections walk every object of the process (about 200,000 with torch
+    imported): 5-8% of the walker's iteration when the loop was in Python. The
+    calls create no reference cycles, so pausing it frees nothing later than it
+    would have been.
     """
     was_enabled = gc.isenabled()
     gc.disable()
