@@ -139,6 +139,9 @@ class StepThreading {
  public:
   StepThreading(int kind, int64_t batch, int64_t n_particles) : kind_(kind), particles_(batch * n_particles) {
     const int64_t particles = particles_;
+    // A caller that already keeps its steps on this thread (an element of a
+    // batch run element by element, csrc/cpu/open_loop_cpu.cpp) keeps this one there.
+    const bool kept_serial = step_runs_serially();
     AdaptiveThreads& a = adaptive_threads();
     ThreadPolicy policy;
     {
@@ -152,6 +155,7 @@ class StepThreading {
              at::get_num_threads() > 1 && !at::in_parallel_region();
     if (policy == ThreadPolicy::kSerial) serial_ = true;
     if (policy == ThreadPolicy::kParallel || (policy == ThreadPolicy::kAdaptive && !timed_)) serial_ = false;
+    if (kept_serial) serial_ = true, timed_ = false;
     // Element by element only where the passes would be parallel and every
     // thread gets an element; the same size floor as timing, so that the
     // adaptive choice can always fall back to the calling thread.

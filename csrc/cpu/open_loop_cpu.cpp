@@ -8,6 +8,13 @@
 // kernels on the same inputs, and the parameters' gradients summed in the same
 // order, so every output is bitwise the step-by-step loop's
 // (tests/test_open_loop.py).
+//
+// A batch of B >= 2 (at least one element per thread) runs element by element:
+// each element's whole rollout, every step on one thread, with its state
+// resident in that thread's cache from step to step, where the batch's state
+// passes through the cache once per step (B = 16 walkers: 2.3 MB of state per
+// step against 512 KB of L2), and no hand-out of work per step. Every element's
+// result is bitwise the batch step's (the steps are batch-invariant).
 #include <ATen/core/LegacyTypeDispatch.h>
 #include <ATen/core/dispatch/Dispatcher.h>
 #include <ATen/ops/empty.h>
@@ -15,9 +22,15 @@
 #include <torch/library.h>
 
 #include <array>
+#include <exception>
 #include <optional>
 #include <tuple>
 #include <vector>
+
+#include "adaptive_threads.h"
+#include "helper_threads.h"
+#include "output_pool.h"
+#include "parallel.h"
 
 namespace torchmpm {
 namespace cpu {
@@ -56,6 +69,72 @@ int64_t check_table(const at::Tensor& table, const at::Tensor& x, const char* fn
   return table.size(0);
 }
 
+// Element by element where every thread gets an element (as the step's own
+// by-element mode, batch_parallel.h); the helpers' count, or -1 for the batch's
+// steps. The serial thread policy keeps the elements on the calling thread.
+int element_helpers(int64_t batch) {
+  const int64_t threads = at::get_num_threads();
+  if (batch < 2 || batch < threads || at::in_parallel_region() || step_runs_serially()) return -1;
+  ThreadPolicy policy;
+  {
+    AdaptiveThreads& a = adaptive_threads();
+    std::lock_guard<std::mutex> lock(a.mu);
+    policy = a.policy;
+  }
+  return policy == ThreadPolicy::kSerial ? 0 : static_cast<int>(std::min(batch, threads)) - 1;
+}
+
+// run(b) for every element, on the calling thread and `helpers` helpers, each
+// element's steps serial; rethrows the lowest failing element's exception.
+template <typename Run>
+void each_element(int64_t batch, int helpers, const Run& run) {
+  std::vector<std::exception_ptr> errors(static_cast<size_t>(batch));
+  HelperThreads::instance().run(batch, helpers, [&](int64_t b) {
+    const at::AutoDispatchBelowAutograd below_autograd;  // thread-local: set on every thread
+    const bool saved = step_runs_serially();
+    step_runs_serially() = true;
+    try {
+      run(b);
+    } catch (...) {
+      errors[b] = std::current_exception();
+    }
+    step_runs_serially() = saved;
+  });
+  for (const std::exception_ptr& e : errors)
+    if (e) std::rethrow_exception(e);
+}
+
+at::Tensor element(const at::Tensor& t, int64_t b) { return t.narrow(0, b, 1); }
+
+// The step backward's needs_grad at step t. A state after step 0 depends on
+// everything that needs a gradient, so it needs its own whenever anything does;
+// step 0's are the rollout's inputs.
+c10::List<bool> step_needs_at(int64_t t, const std::array<bool, 4>& want_state, const std::array<bool, 4>& want_params,
+                              bool want_table) {
+  c10::List<bool> needs;
+  needs.reserve(12);
+  for (int k = 0; k < 4; ++k) needs.push_back(t == 0 ? want_state[k] : true);
+  for (int k = 0; k < 4; ++k) needs.push_back(want_params[k]);
+  for (bool b : {want_table, false, false, false}) needs.push_back(b);
+  return needs;
+}
+
+// Adds a step's parameter gradients (out[4 .. 8)) into the sums in autograd's
+// order: the last step's gradient first, each earlier one added to the sum (in
+// place: the sum is the loop's own tensor, a fresh output of the last step's
+// backward).
+void add_param_grads(const std::array<bool, 4>& want_params, const std::vector<at::Tensor>& out,
+                     std::array<at::Tensor, 4>& sums) {
+  for (int k = 0; k < 4; ++k) {
+    if (!want_params[k]) continue;
+    if (sums[k].defined()) {
+      sums[k].add_(out[4 + k]);
+    } else {
+      sums[k] = out[4 + k];
+    }
+  }
+}
+
 std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at::Tensor& channel,
                                               const at::Tensor& basis, double strength, const at::Tensor& x,
                                               const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
@@ -67,6 +146,35 @@ std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at:
   static const auto stress = op<StressSig>("torchmpm::actuation_stress");
   static const auto step = op<StepForwardSig>("torchmpm::mpm_step_forward");
   const at::AutoDispatchBelowAutograd below_autograd;  // the kernels alone: no node per step
+  const int helpers = element_helpers(x.size(0));
+  if (helpers >= 0) {
+    // Outputs and kept states as the batch's tensors; each element fills its rows.
+    const std::array<const at::Tensor*, 4> in{&x, &v, &C, &F};
+    auto like = [&](int k) { return empty_output(in[k]->sizes(), in[k]->scalar_type()); };
+    std::vector<at::Tensor> result;
+    for (int64_t t = 0; t < (keep ? T : 1); ++t)
+      for (int k = 0; k < 4; ++k) result.push_back(like(k));
+    try {
+      each_element(x.size(0), helpers, [&](int64_t b) {
+        std::array<at::Tensor, 4> s{element(x, b), element(v, b), element(C, b), element(F, b)};
+        const at::Tensor mb = element(mass, b), vb = element(volume, b), mub = element(mu, b), lb = element(lam, b);
+        for (int64_t t = 0; t < T; ++t) {
+          const at::Tensor S = stress.call(element(table.select(0, t), b), channel, basis, strength);
+          if (keep && t > 0)
+            for (int k = 0; k < 4; ++k) element(result[4 * t + k], b).copy_(s[k]);
+          auto out = step.call(s[0], s[1], s[2], s[3], mb, vb, mub, lb, S, dx, dt, grid_res, gravity, bound,
+                               friction, material, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
+                               std::nullopt);
+          s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
+        }
+        for (int k = 0; k < 4; ++k) element(result[k], b).copy_(s[k]);
+      });
+      return result;
+    } catch (const std::exception&) {
+      // The batch's steps below raise the same condition with the batch's own
+      // message (e.g. the particles leaving the grid counted over the batch).
+    }
+  }
   std::array<at::Tensor, 4> s{x, v, C, F};
   std::vector<at::Tensor> kept;
   if (keep) kept.reserve(static_cast<size_t>(4 * (T - 1)));
@@ -101,35 +209,58 @@ std::vector<at::Tensor> open_loop_rollout_backward_cpu(
   static const auto stress_vjp = op<StressBackwardSig>("torchmpm::actuation_stress_backward");
   static const auto step_vjp = op<StepBackwardSig>("torchmpm::mpm_step_backward");
   const at::AutoDispatchBelowAutograd below_autograd;
+  const int helpers = element_helpers(states[0].size(0));
+  if (helpers >= 0) {
+    const at::Tensor none = at::empty({0}, states[0].options());
+    auto like = [](const at::Tensor& t) { return empty_output(t.sizes(), t.scalar_type()); };
+    std::vector<at::Tensor> result{want_table ? like(table) : none};
+    for (int k = 0; k < 4; ++k) result.push_back(want_state[k] ? like(states[k]) : none);
+    const std::array<const at::Tensor*, 4> all_params{&mass, &volume, &mu, &lam};
+    for (int k = 0; k < 4; ++k) result.push_back(want_params[k] ? like(*all_params[k]) : none);
+    try {
+      each_element(states[0].size(0), helpers, [&](int64_t b) {
+        std::array<at::Tensor, 4> cot{element(grad_x, b), element(grad_v, b), element(grad_C, b),
+                                      element(grad_F, b)};
+        const std::array<at::Tensor, 4> pb{element(mass, b), element(volume, b), element(mu, b), element(lam, b)};
+        std::array<at::Tensor, 4> param_grads;
+        for (int64_t t = T - 1; t >= 0; --t) {
+          const at::Tensor row = element(table.select(0, t), b);
+          const at::Tensor S = stress.call(row, channel, basis, strength);
+          const at::Tensor* st = states.data() + 4 * t;
+          std::vector<at::Tensor> out = step_vjp.call(
+              cot[0], cot[1], cot[2], cot[3], element(st[0], b), element(st[1], b), element(st[2], b),
+              element(st[3], b), pb[0], pb[1], pb[2], pb[3], S, dx, dt, grid_res, gravity, bound, friction, material,
+              std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
+              step_needs_at(t, want_state, want_params, want_table));
+          for (int k = 0; k < 4; ++k) cot[k] = out[k];
+          add_param_grads(want_params, out, param_grads);
+          if (want_table)
+            element(result[0].select(0, t), b)
+                .copy_(stress_vjp.call(out[8], row, channel, basis, strength, c10::List<bool>({true, false}))[0]);
+        }
+        for (int k = 0; k < 4; ++k)
+          if (want_state[k]) element(result[1 + k], b).copy_(cot[k]);
+        for (int k = 0; k < 4; ++k)
+          if (want_params[k]) element(result[5 + k], b).copy_(param_grads[k]);
+      });
+      return result;
+    } catch (const std::exception&) {
+      // As in the forward: the batch's steps below raise it with the batch's message.
+    }
+  }
   std::array<at::Tensor, 4> cot{grad_x, grad_v, grad_C, grad_F};
   std::array<at::Tensor, 4> param_grads;
   std::vector<at::Tensor> rows(static_cast<size_t>(want_table ? T : 0));
   for (int64_t t = T - 1; t >= 0; --t) {
     const at::Tensor row = table.select(0, t);
     const at::Tensor S = stress.call(row, channel, basis, strength);
-    // A state after step 0 depends on everything that needs a gradient, so it needs its
-    // own whenever anything does; step 0's are the rollout's inputs.
-    c10::List<bool> step_needs;
-    step_needs.reserve(12);
-    for (int k = 0; k < 4; ++k) step_needs.push_back(t == 0 ? want_state[k] : true);
-    for (int k = 0; k < 4; ++k) step_needs.push_back(want_params[k]);
-    for (bool b : {want_table, false, false, false}) step_needs.push_back(b);
     const at::Tensor* st = states.data() + 4 * t;
     std::vector<at::Tensor> out = step_vjp.call(
         cot[0], cot[1], cot[2], cot[3], st[0], st[1], st[2], st[3], mass, volume, mu, lam, S, dx, dt, grid_res,
         gravity, bound, friction, material, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-        std::nullopt, std::nullopt, step_needs);
+        std::nullopt, std::nullopt, step_needs_at(t, want_state, want_params, want_table));
     for (int k = 0; k < 4; ++k) cot[k] = out[k];
-    for (int k = 0; k < 4; ++k) {
-      if (!want_params[k]) continue;
-      // Autograd's order: the last step's gradient first, each earlier one added to the sum
-      // (in place: the sum is this loop's own tensor, a fresh output of the last step's backward).
-      if (param_grads[k].defined()) {
-        param_grads[k].add_(out[4 + k]);
-      } else {
-        param_grads[k] = out[4 + k];
-      }
-    }
+    add_param_grads(want_params, out, param_grads);
     if (want_table) rows[t] = stress_vjp.call(out[8], row, channel, basis, strength, c10::List<bool>({true, false}))[0];
   }
   const at::Tensor none = at::empty({0}, states[0].options());
