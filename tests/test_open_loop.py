@@ -233,3 +233,24 @@ def test_rollout_ops_reject_bad_arguments():
         bwd(states, [True] * 8)
     with pytest.raises(ValueError, match="states must hold 4 tensors per step, got none"):
         bwd([], [True] * 9)
+
+
+def test_fused_batch_leaving_the_grid_raises_as_the_loop(monkeypatch):
+    """A batch run element by element reports a particle outside the grid as the batch's steps do."""
+    sim = block(2, torch.float64, n=4)
+    ctrl = sine(sim, torch.float64)
+    state = sim.initial_state(3)
+    x = state.x.clone()
+    x[1, 5] = torch.tensor([1.5, 0.5], dtype=torch.float64)  # element 1's sixth particle
+    x[2, 7] = torch.tensor([0.5, -0.2], dtype=torch.float64)
+    state = State(x, state.v, state.C, state.F)
+    messages = []
+    for fused in (True, False):
+        with monkeypatch.context() as m:
+            Counted(m, disable=not fused)
+            with pytest.raises(ValueError) as err:
+                sim.rollout(state, 4, ctrl)
+            messages.append(str(err.value))
+    assert "2 particle(s) have a stencil outside the grid" in messages[0], messages[0]
+    assert "first: particle 5 of batch 1" in messages[0], messages[0]
+    assert messages[0] == messages[1]
