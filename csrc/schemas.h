@@ -49,11 +49,13 @@ inline constexpr const char* kActuationStressBackward =
 // An open-loop rollout of T steps as one call (torchmpm/simulator/open_loop.py):
 // step t takes the actuation stress of table[t] ([T, B, n_actuators]) and the
 // elastic step of one material, no colliders. Returns the final (x, v, C, F),
-// then with keep the inputs of steps 1 .. T-1, four tensors each.
+// then with keep the inputs of steps 1 .. T-1, four tensors each. first_step:
+// the rollout's index of step 0, which a step's error message names.
 inline constexpr const char* kOpenLoopRollout =
     "open_loop_rollout(Tensor table, Tensor channel, Tensor basis, float strength, Tensor x, Tensor v, "
     "Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, Tensor lam, float dx, float dt, "
-    "int[] grid_res, float[] gravity, int bound, float friction, int material, bool keep) -> Tensor[]";
+    "int[] grid_res, float[] gravity, int bound, float friction, int material, bool keep, "
+    "int first_step=0) -> Tensor[]";
 
 // Its backward: states are the inputs of steps 0 .. T-1, four tensors each;
 // needs_grad and the result follow (table, x, v, C, F, mass, volume, mu, lam),

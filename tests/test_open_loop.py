@@ -108,7 +108,7 @@ def test_fused_gradcheck_float64():
     params, scalars = step.open_loop_args()
 
     def run(table, x, v, mass, mu):
-        plan = (channel, basis, float(sim.strength), tuple(scalars), True)
+        plan = (channel, basis, float(sim.strength), tuple(scalars), True, 0)
         out = open_loop._OpenLoopRollout.apply(plan, table, x, v, base.C, base.F, mass, params[1], mu, params[3])
         return tuple(o.sum(-1) if o.dim() == 3 else o.flatten(-2).sum(-1) for o in out)
 
@@ -244,13 +244,14 @@ def test_fused_batch_leaving_the_grid_raises_as_the_loop(monkeypatch):
     x[1, 5] = torch.tensor([1.5, 0.5], dtype=torch.float64)  # element 1's sixth particle
     x[2, 7] = torch.tensor([0.5, -0.2], dtype=torch.float64)
     state = State(x, state.v, state.C, state.F)
-    messages = []
-    for fused in (True, False):
-        with monkeypatch.context() as m:
-            Counted(m, disable=not fused)
-            with pytest.raises(ValueError) as err:
-                sim.rollout(state, 4, ctrl)
-            messages.append(str(err.value))
-    assert "2 particle(s) have a stencil outside the grid" in messages[0], messages[0]
-    assert "first: particle 5 of batch 1" in messages[0], messages[0]
-    assert messages[0] == messages[1]
+    for t0 in (0, 5):
+        messages = []
+        for fused in (True, False):
+            with monkeypatch.context() as m:
+                Counted(m, disable=not fused)
+                with pytest.raises(ValueError) as err:
+                    sim.rollout(state, 4, ctrl, t0=t0)
+                messages.append(str(err.value))
+        assert messages[0].startswith(f"step {t0}: 2 particle(s) have a stencil outside the grid"), messages[0]
+        assert "first: particle 5 of batch 1" in messages[0], messages[0]
+        assert messages[0] == messages[1]

@@ -141,7 +141,7 @@ std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at:
                                               const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
                                               const at::Tensor& lam, double dx, double dt, at::IntArrayRef grid_res,
                                               at::ArrayRef<double> gravity, int64_t bound, double friction,
-                                              int64_t material, bool keep) {
+                                              int64_t material, bool keep, int64_t first_step) {
   const int64_t T = check_table(table, x, "open_loop_rollout");
   static const auto stress = op<StressSig>("torchmpm::actuation_stress");
   static const auto step = op<StepForwardSig>("torchmpm::mpm_step_forward");
@@ -181,9 +181,13 @@ std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at:
   for (int64_t t = 0; t < T; ++t) {
     const at::Tensor S = stress.call(table.select(0, t), channel, basis, strength);
     if (keep && t > 0) kept.insert(kept.end(), s.begin(), s.end());
-    auto out = step.call(s[0], s[1], s[2], s[3], mass, volume, mu, lam, S, dx, dt, grid_res, gravity, bound, friction,
-                         material, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt);
-    s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
+    try {
+      auto out = step.call(s[0], s[1], s[2], s[3], mass, volume, mu, lam, S, dx, dt, grid_res, gravity, bound,
+                           friction, material, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt);
+      s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
+    } catch (const c10::ValueError& e) {  // as Simulator.rollout's loop names the step
+      TORCH_CHECK_VALUE(false, "step ", first_step + t, ": ", e.what_without_backtrace());
+    }
   }
   std::vector<at::Tensor> result(s.begin(), s.end());
   result.insert(result.end(), kept.begin(), kept.end());

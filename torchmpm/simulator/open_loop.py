@@ -55,9 +55,9 @@ class _OpenLoopRollout(torch.autograd.Function):
     """``steps`` steps from ``(x, v, C, F)`` with ``S_t = actuation_stress(table[t])``; returns the last state.
 
     Args of ``apply(plan, table, x, v, C, F, mass, volume, mu, lam)``:
-        plan: ``(channel [N, m] int64, basis [N, m, dim, dim], strength, scalars, keep)``;
+        plan: ``(channel [N, m] int64, basis [N, m, dim, dim], strength, scalars, keep, t0)``;
             ``scalars`` the step op's non-tensor arguments, ``keep`` whether to keep the
-            states for a backward.
+            states for a backward, ``t0`` the rollout's index of step 0 (for error messages).
         table: ``[T, B, n_actuators]`` activations, the state's dtype, contiguous.
         x, v, C, F: ``[B, N, dim]``, ``[B, N, dim, dim]`` contiguous.
         mass, volume, mu, lam: ``[B, N]`` contiguous, as the step op takes them.
@@ -65,14 +65,14 @@ class _OpenLoopRollout(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, plan, table, x, v, C, F, mass, volume, mu, lam):
-        channel, basis, strength, scalars, keep = plan
+        channel, basis, strength, scalars, keep, t0 = plan
         params = (mass, volume, mu, lam)
         # The first state is an input (save_for_backward checks it is not modified in place
         # before the backward); the later ones exist only here.
         ctx.save_for_backward(table, x, v, C, F, *params)
         with torch._C._AutoDispatchBelowAutograd(), _no_cyclic_gc():
             out = torch.ops.torchmpm.open_loop_rollout.default(table, channel, basis, strength, x, v, C, F,
-                                                               *params, *scalars, keep)
+                                                               *params, *scalars, keep, t0)
         ctx.states = out[4:]  # the inputs of steps 1 .. T-1, four tensors each
         ctx.plan = plan
         return tuple(out[:4])
@@ -99,7 +99,7 @@ class _OpenLoopRollout(torch.autograd.Function):
     @staticmethod
     def _vjp(ctx, gx, gv, gC, gF):
         table, x0, v0, C0, F0, *params = ctx.saved_tensors
-        channel, basis, strength, scalars, _ = ctx.plan
+        channel, basis, strength, scalars, _, _ = ctx.plan
         # Kept whole (a retained graph runs this again); freed with the graph.
         states = [x0, v0, C0, F0, *ctx.states]
         needs = ctx.needs_input_grad[1:10]  # table, x, v, C, F, mass, volume, mu, lam
@@ -127,7 +127,7 @@ class _NoSecondDerivative(torch.autograd.Function):
 
 
 def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torch.Tensor]], channel: torch.Tensor,
-                  basis: torch.Tensor, strength: float) -> Optional[State]:
+                  basis: torch.Tensor, strength: float, t0: int = 0) -> Optional[State]:
     """The state after the table's ``T`` steps as one autograd node, or None where that does not apply.
 
     It applies on the CPU with the compiled kernels, eager mode, an actuation basis
@@ -144,6 +144,7 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
             once the rest applies.
         channel: ``[N, m]`` int64 padded channels; basis: ``[N, m, dim, dim]``.
         strength: the actuation strength.
+        t0: the rollout's index of its first step (a step's error names ``t0 + i``).
     Returns:
         The final :class:`State`, or None.
     """
@@ -163,5 +164,5 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
     table = table.to(x.dtype).contiguous()
     inputs = (table, *(t.contiguous() for t in state.fields()[:4]), *params)
     keep = torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
-    plan = (channel.contiguous(), basis.to(x.dtype).contiguous(), float(strength), tuple(scalars), keep)
+    plan = (channel.contiguous(), basis.to(x.dtype).contiguous(), float(strength), tuple(scalars), keep, int(t0))
     return State(*_OpenLoopRollout.apply(plan, *inputs))

@@ -601,7 +601,7 @@ class Simulator(ParticleQuantities):
                     act.check_activation(table[0], B, self.n_actuators, controller)
                 return table
 
-            final = fused_rollout(step_fn, state, make_table, channel, basis, strength)
+            final = fused_rollout(step_fn, state, make_table, channel, basis, strength, t0)
             if final is not None:
                 return RolloutResult(final, steps=steps)
 
