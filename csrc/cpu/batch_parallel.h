@@ -64,17 +64,17 @@ StepInputs<T> element_inputs(const StepInputs<T>& in, int64_t b, int64_t n_parti
 }
 
 // Runs run_element(b) for b in [0, batch), each on one thread (the calling
-// one or one of torch.get_num_threads() - 1 helpers) with its step's passes
-// kept on that thread. If any element throws, on_error() runs on the calling
+// one or one of `helpers` helpers, by default torch.get_num_threads() - 1)
+// with its step's passes kept on that thread. If any element throws, on_error() runs on the calling
 // thread (it may throw the whole batch's error, e.g. binning's message with the
 // batch-wide count), then a failing element's exception is rethrown (the
 // lowest-numbered of those that ran: after the first failure no further
 // element starts).
 template <typename Run, typename OnError>
-void for_each_batch_element(int64_t batch, const Run& run_element, const OnError& on_error) {
+void for_each_batch_element(int64_t batch, const Run& run_element, const OnError& on_error, int helpers = -1) {
   std::atomic<bool> failed{false};
   std::vector<std::exception_ptr> errors(static_cast<size_t>(batch));
-  const int helpers = static_cast<int>(std::min<int64_t>(batch, at::get_num_threads())) - 1;
+  if (helpers < 0) helpers = static_cast<int>(std::min<int64_t>(batch, at::get_num_threads())) - 1;
   HelperThreads::instance().run(batch, helpers, [&](int64_t b) {
     if (failed) return;
     const bool saved = step_runs_serially();

@@ -28,7 +28,7 @@
 #include <vector>
 
 #include "adaptive_threads.h"
-#include "helper_threads.h"
+#include "batch_parallel.h"
 #include "output_pool.h"
 #include "parallel.h"
 
@@ -85,23 +85,17 @@ int element_helpers(int64_t batch) {
 }
 
 // run(b) for every element, on the calling thread and `helpers` helpers, each
-// element's steps serial; rethrows the lowest failing element's exception.
+// element's steps serial (batch_parallel.h); rethrows the lowest failing
+// element's exception.
 template <typename Run>
 void each_element(int64_t batch, int helpers, const Run& run) {
-  std::vector<std::exception_ptr> errors(static_cast<size_t>(batch));
-  HelperThreads::instance().run(batch, helpers, [&](int64_t b) {
-    const at::AutoDispatchBelowAutograd below_autograd;  // thread-local: set on every thread
-    const bool saved = step_runs_serially();
-    step_runs_serially() = true;
-    try {
-      run(b);
-    } catch (...) {
-      errors[b] = std::current_exception();
-    }
-    step_runs_serially() = saved;
-  });
-  for (const std::exception_ptr& e : errors)
-    if (e) std::rethrow_exception(e);
+  for_each_batch_element(
+      batch,
+      [&](int64_t b) {
+        const at::AutoDispatchBelowAutograd below_autograd;  // thread-local: set on every thread
+        run(b);
+      },
+      [] {}, helpers);
 }
 
 at::Tensor element(const at::Tensor& t, int64_t b) { return t.narrow(0, b, 1); }
