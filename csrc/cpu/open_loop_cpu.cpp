@@ -129,6 +129,79 @@ void add_param_grads(const std::array<bool, 4>& want_params, const std::vector<a
   }
 }
 
+// What every step of a rollout shares: the table, the actuation and the step's
+// per-particle parameters and scalars (the ops' arguments, batch-sized).
+struct RolloutArgs {
+  const at::Tensor& table;    // [T, B, n_actuators]
+  const at::Tensor& channel;  // [N, m]
+  const at::Tensor& basis;    // [N, m, dim, dim]
+  double strength;
+  const at::Tensor &mass, &volume, &mu, &lam;  // [B, N]
+  double dx, dt;
+  at::IntArrayRef grid_res;
+  at::ArrayRef<double> gravity;
+  int64_t bound;
+  double friction;
+  int64_t material;
+};
+
+// T steps from s, on part(t) of every batch-sized tensor t (the whole batch, or
+// one element's rows); keep_state(t, s) sees the input of each step t >= 1.
+// Returns the final state.
+template <typename Part, typename Keep>
+std::array<at::Tensor, 4> forward_steps(const RolloutArgs& a, std::array<at::Tensor, 4> s, int64_t first_step,
+                                        const Part& part, const Keep& keep_state) {
+  static const auto stress = op<StressSig>("torchmpm::actuation_stress");
+  static const auto step = op<StepForwardSig>("torchmpm::mpm_step_forward");
+  const at::Tensor mass = part(a.mass), volume = part(a.volume), mu = part(a.mu), lam = part(a.lam);
+  for (int64_t t = 0; t < a.table.size(0); ++t) {
+    const at::Tensor S = stress.call(part(a.table.select(0, t)), a.channel, a.basis, a.strength);
+    if (t > 0) keep_state(t, s);
+    try {
+      auto out = step.call(s[0], s[1], s[2], s[3], mass, volume, mu, lam, S, a.dx, a.dt, a.grid_res, a.gravity,
+                           a.bound, a.friction, a.material, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
+                           std::nullopt);
+      s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
+    } catch (const c10::ValueError& e) {  // as Simulator.rollout's loop names the step
+      TORCH_CHECK_VALUE(false, "step ", first_step + t, ": ", e.what_without_backtrace());
+    }
+  }
+  return s;
+}
+
+struct Wants {
+  bool table;
+  std::array<bool, 4> state, params;
+};
+
+// The steps in reverse from the cotangents `cot` of the final state, on part(t)
+// of every batch-sized tensor (states: the inputs of steps 0 .. T-1, four
+// each). Leaves the initial state's cotangents in cot, the parameters' summed
+// gradients in param_grads, and hands each step's activation gradient to
+// on_row(t, grad [B or 1, n_actuators]).
+template <typename Part, typename Row>
+void backward_steps(const RolloutArgs& a, at::TensorList states, const Wants& w, std::array<at::Tensor, 4>& cot,
+                    std::array<at::Tensor, 4>& param_grads, const Part& part, const Row& on_row) {
+  static const auto stress = op<StressSig>("torchmpm::actuation_stress");
+  static const auto stress_vjp = op<StressBackwardSig>("torchmpm::actuation_stress_backward");
+  static const auto step_vjp = op<StepBackwardSig>("torchmpm::mpm_step_backward");
+  const at::Tensor mass = part(a.mass), volume = part(a.volume), mu = part(a.mu), lam = part(a.lam);
+  for (int64_t t = a.table.size(0) - 1; t >= 0; --t) {
+    const at::Tensor row = part(a.table.select(0, t));
+    const at::Tensor S = stress.call(row, a.channel, a.basis, a.strength);
+    const at::Tensor* st = states.data() + 4 * t;
+    std::vector<at::Tensor> out = step_vjp.call(
+        cot[0], cot[1], cot[2], cot[3], part(st[0]), part(st[1]), part(st[2]), part(st[3]), mass, volume, mu, lam,
+        S, a.dx, a.dt, a.grid_res, a.gravity, a.bound, a.friction, a.material, std::nullopt, std::nullopt,
+        std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
+        step_needs_at(t, w.state, w.params, w.table));
+    for (int k = 0; k < 4; ++k) cot[k] = out[k];
+    add_param_grads(w.params, out, param_grads);
+    if (w.table)
+      on_row(t, stress_vjp.call(out[8], row, a.channel, a.basis, a.strength, c10::List<bool>({true, false}))[0]);
+  }
+}
+
 std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at::Tensor& channel,
                                               const at::Tensor& basis, double strength, const at::Tensor& x,
                                               const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
@@ -137,31 +210,26 @@ std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at:
                                               at::ArrayRef<double> gravity, int64_t bound, double friction,
                                               int64_t material, bool keep, int64_t first_step) {
   const int64_t T = check_table(table, x, "open_loop_rollout");
-  static const auto stress = op<StressSig>("torchmpm::actuation_stress");
-  static const auto step = op<StepForwardSig>("torchmpm::mpm_step_forward");
+  const RolloutArgs a{table, channel, basis, strength, mass, volume, mu, lam, dx, dt, grid_res, gravity, bound,
+                      friction, material};
   const at::AutoDispatchBelowAutograd below_autograd;  // the kernels alone: no node per step
   const int helpers = element_helpers(x.size(0));
   if (helpers >= 0) {
     // Outputs and kept states as the batch's tensors; each element fills its rows.
     const std::array<const at::Tensor*, 4> in{&x, &v, &C, &F};
-    auto like = [&](int k) { return empty_output(in[k]->sizes(), in[k]->scalar_type()); };
     std::vector<at::Tensor> result;
     for (int64_t t = 0; t < (keep ? T : 1); ++t)
-      for (int k = 0; k < 4; ++k) result.push_back(like(k));
+      for (int k = 0; k < 4; ++k) result.push_back(empty_output(in[k]->sizes(), in[k]->scalar_type()));
     try {
       each_element(x.size(0), helpers, [&](int64_t b) {
-        std::array<at::Tensor, 4> s{element(x, b), element(v, b), element(C, b), element(F, b)};
-        const at::Tensor mb = element(mass, b), vb = element(volume, b), mub = element(mu, b), lb = element(lam, b);
-        for (int64_t t = 0; t < T; ++t) {
-          const at::Tensor S = stress.call(element(table.select(0, t), b), channel, basis, strength);
-          if (keep && t > 0)
-            for (int k = 0; k < 4; ++k) element(result[4 * t + k], b).copy_(s[k]);
-          auto out = step.call(s[0], s[1], s[2], s[3], mb, vb, mub, lb, S, dx, dt, grid_res, gravity, bound,
-                               friction, material, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-                               std::nullopt);
-          s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
-        }
-        for (int k = 0; k < 4; ++k) element(result[k], b).copy_(s[k]);
+        auto part = [b](const at::Tensor& t) { return element(t, b); };
+        const std::array<at::Tensor, 4> s = forward_steps(
+            a, {part(x), part(v), part(C), part(F)}, first_step, part,
+            [&](int64_t t, const std::array<at::Tensor, 4>& st) {
+              if (keep)
+                for (int k = 0; k < 4; ++k) part(result[4 * t + k]).copy_(st[k]);
+            });
+        for (int k = 0; k < 4; ++k) part(result[k]).copy_(s[k]);
       });
       return result;
     } catch (const std::exception&) {
@@ -169,20 +237,13 @@ std::vector<at::Tensor> open_loop_rollout_cpu(const at::Tensor& table, const at:
       // message (e.g. the particles leaving the grid counted over the batch).
     }
   }
-  std::array<at::Tensor, 4> s{x, v, C, F};
   std::vector<at::Tensor> kept;
   if (keep) kept.reserve(static_cast<size_t>(4 * (T - 1)));
-  for (int64_t t = 0; t < T; ++t) {
-    const at::Tensor S = stress.call(table.select(0, t), channel, basis, strength);
-    if (keep && t > 0) kept.insert(kept.end(), s.begin(), s.end());
-    try {
-      auto out = step.call(s[0], s[1], s[2], s[3], mass, volume, mu, lam, S, dx, dt, grid_res, gravity, bound,
-                           friction, material, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt);
-      s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
-    } catch (const c10::ValueError& e) {  // as Simulator.rollout's loop names the step
-      TORCH_CHECK_VALUE(false, "step ", first_step + t, ": ", e.what_without_backtrace());
-    }
-  }
+  const std::array<at::Tensor, 4> s = forward_steps(
+      a, {x, v, C, F}, first_step, [](const at::Tensor& t) { return t; },
+      [&](int64_t, const std::array<at::Tensor, 4>& st) {
+        if (keep) kept.insert(kept.end(), st.begin(), st.end());
+      });
   std::vector<at::Tensor> result(s.begin(), s.end());
   result.insert(result.end(), kept.begin(), kept.end());
   return result;
@@ -200,46 +261,31 @@ std::vector<at::Tensor> open_loop_rollout_backward_cpu(
                     "4 tensors (x, v, C, F) for each of the table's ", T, " steps, got ", states.size());
   TORCH_CHECK_VALUE(needs_grad.size() == 9, "torchmpm.open_loop_rollout_backward: needs_grad must have 9 entries ",
                     "(table, x, v, C, F, mass, volume, mu, lam), got ", needs_grad.size());
-  const bool want_table = needs_grad[0];
-  const std::array<bool, 4> want_state{needs_grad[1], needs_grad[2], needs_grad[3], needs_grad[4]};
-  const std::array<bool, 4> want_params{needs_grad[5], needs_grad[6], needs_grad[7], needs_grad[8]};
-  static const auto stress = op<StressSig>("torchmpm::actuation_stress");
-  static const auto stress_vjp = op<StressBackwardSig>("torchmpm::actuation_stress_backward");
-  static const auto step_vjp = op<StepBackwardSig>("torchmpm::mpm_step_backward");
+  const Wants w{needs_grad[0],
+                {needs_grad[1], needs_grad[2], needs_grad[3], needs_grad[4]},
+                {needs_grad[5], needs_grad[6], needs_grad[7], needs_grad[8]}};
+  const RolloutArgs a{table, channel, basis, strength, mass, volume, mu, lam, dx, dt, grid_res, gravity, bound,
+                      friction, material};
   const at::AutoDispatchBelowAutograd below_autograd;
+  const at::Tensor none = at::empty({0}, states[0].options());
   const int helpers = element_helpers(states[0].size(0));
   if (helpers >= 0) {
-    const at::Tensor none = at::empty({0}, states[0].options());
     auto like = [](const at::Tensor& t) { return empty_output(t.sizes(), t.scalar_type()); };
-    std::vector<at::Tensor> result{want_table ? like(table) : none};
-    for (int k = 0; k < 4; ++k) result.push_back(want_state[k] ? like(states[k]) : none);
+    std::vector<at::Tensor> result{w.table ? like(table) : none};
+    for (int k = 0; k < 4; ++k) result.push_back(w.state[k] ? like(states[k]) : none);
     const std::array<const at::Tensor*, 4> all_params{&mass, &volume, &mu, &lam};
-    for (int k = 0; k < 4; ++k) result.push_back(want_params[k] ? like(*all_params[k]) : none);
+    for (int k = 0; k < 4; ++k) result.push_back(w.params[k] ? like(*all_params[k]) : none);
     try {
       each_element(states[0].size(0), helpers, [&](int64_t b) {
-        std::array<at::Tensor, 4> cot{element(grad_x, b), element(grad_v, b), element(grad_C, b),
-                                      element(grad_F, b)};
-        const std::array<at::Tensor, 4> pb{element(mass, b), element(volume, b), element(mu, b), element(lam, b)};
+        auto part = [b](const at::Tensor& t) { return element(t, b); };
+        std::array<at::Tensor, 4> cot{part(grad_x), part(grad_v), part(grad_C), part(grad_F)};
         std::array<at::Tensor, 4> param_grads;
-        for (int64_t t = T - 1; t >= 0; --t) {
-          const at::Tensor row = element(table.select(0, t), b);
-          const at::Tensor S = stress.call(row, channel, basis, strength);
-          const at::Tensor* st = states.data() + 4 * t;
-          std::vector<at::Tensor> out = step_vjp.call(
-              cot[0], cot[1], cot[2], cot[3], element(st[0], b), element(st[1], b), element(st[2], b),
-              element(st[3], b), pb[0], pb[1], pb[2], pb[3], S, dx, dt, grid_res, gravity, bound, friction, material,
-              std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-              step_needs_at(t, want_state, want_params, want_table));
-          for (int k = 0; k < 4; ++k) cot[k] = out[k];
-          add_param_grads(want_params, out, param_grads);
-          if (want_table)
-            element(result[0].select(0, t), b)
-                .copy_(stress_vjp.call(out[8], row, channel, basis, strength, c10::List<bool>({true, false}))[0]);
+        backward_steps(a, states, w, cot, param_grads, part,
+                       [&](int64_t t, const at::Tensor& g) { part(result[0].select(0, t)).copy_(g); });
+        for (int k = 0; k < 4; ++k) {
+          if (w.state[k]) part(result[1 + k]).copy_(cot[k]);
+          if (w.params[k]) part(result[5 + k]).copy_(param_grads[k]);
         }
-        for (int k = 0; k < 4; ++k)
-          if (want_state[k]) element(result[1 + k], b).copy_(cot[k]);
-        for (int k = 0; k < 4; ++k)
-          if (want_params[k]) element(result[5 + k], b).copy_(param_grads[k]);
       });
       return result;
     } catch (const std::exception&) {
@@ -248,23 +294,12 @@ std::vector<at::Tensor> open_loop_rollout_backward_cpu(
   }
   std::array<at::Tensor, 4> cot{grad_x, grad_v, grad_C, grad_F};
   std::array<at::Tensor, 4> param_grads;
-  std::vector<at::Tensor> rows(static_cast<size_t>(want_table ? T : 0));
-  for (int64_t t = T - 1; t >= 0; --t) {
-    const at::Tensor row = table.select(0, t);
-    const at::Tensor S = stress.call(row, channel, basis, strength);
-    const at::Tensor* st = states.data() + 4 * t;
-    std::vector<at::Tensor> out = step_vjp.call(
-        cot[0], cot[1], cot[2], cot[3], st[0], st[1], st[2], st[3], mass, volume, mu, lam, S, dx, dt, grid_res,
-        gravity, bound, friction, material, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-        std::nullopt, std::nullopt, step_needs_at(t, want_state, want_params, want_table));
-    for (int k = 0; k < 4; ++k) cot[k] = out[k];
-    add_param_grads(want_params, out, param_grads);
-    if (want_table) rows[t] = stress_vjp.call(out[8], row, channel, basis, strength, c10::List<bool>({true, false}))[0];
-  }
-  const at::Tensor none = at::empty({0}, states[0].options());
-  std::vector<at::Tensor> result{want_table ? at::stack(rows) : none};
-  for (int k = 0; k < 4; ++k) result.push_back(want_state[k] ? cot[k] : none);
-  for (int k = 0; k < 4; ++k) result.push_back(want_params[k] ? param_grads[k] : none);
+  std::vector<at::Tensor> rows(static_cast<size_t>(w.table ? T : 0));
+  backward_steps(a, states, w, cot, param_grads, [](const at::Tensor& t) { return t; },
+                 [&](int64_t t, const at::Tensor& g) { rows[t] = g; });
+  std::vector<at::Tensor> result{w.table ? at::stack(rows) : none};
+  for (int k = 0; k < 4; ++k) result.push_back(w.state[k] ? cot[k] : none);
+  for (int k = 0; k < 4; ++k) result.push_back(w.params[k] ? param_grads[k] : none);
   return result;
 }
 
