@@ -13,6 +13,11 @@ relative to B = 1 (the issue's target: at most 0.5 at B = 16 on the CPU).
 Repeats go round-robin over B, so a load spike on the shared machine hits
 every B alike.
 
+``--load K`` runs the table beside K background training processes (those of
+``bench_load.py``, part 1's: each trains a cube3d-8k rollout with torch's default
+threads), started before and stopped after it: what a user gets who runs a few
+training runs side by side.
+
 ``--breakdown`` also splits one step into where its time goes, at B = 1 and
 B = 16: the whole forward ``Simulator.rollout`` step, the public
 ``torchmpm.mpm_step`` (validation + op), the registered op
@@ -24,6 +29,7 @@ scales with the grid rather than with the particles, and one
 
     python benchmarks/bench_batch.py                       # the table, 1 thread and the default
     python benchmarks/bench_batch.py --breakdown --markdown
+    python benchmarks/bench_batch.py --batches 1,16 --load 2 --markdown   # beside two trainers
 """
 from __future__ import annotations
 
@@ -32,9 +38,11 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
-from typing import Callable, Dict, List, Sequence
+from contextlib import contextmanager
+from typing import Callable, Dict, Iterator, List, Sequence
 
 import torch
 
@@ -148,6 +156,23 @@ def run(args) -> dict:
     return result
 
 
+@contextmanager
+def background_trainers(k: int, seconds: float = 3600.0) -> Iterator[None]:
+    """``k`` of bench_load.py's background training processes running (each past its first iteration)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    procs = [subprocess.Popen([sys.executable, os.path.join(here, "bench_load.py"), "--_load", os.path.dirname(here),
+                               str(seconds)], stdout=subprocess.PIPE, text=True) for _ in range(k)]
+    try:
+        for proc in procs:
+            if proc.stdout.readline().strip() != "ready":
+                raise RuntimeError("a background training process failed to start")
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+
+
 def fixed_and_per_env(t: Dict[int, float]):
     """Least-squares ``t(B) = a + b B``: ``(a, b)``, the per-call fixed cost and the cost per environment.
 
@@ -166,6 +191,7 @@ def markdown(res: dict) -> str:
     lines = [f"{res['machine']}, torch {res['torch']}, walker {res['n_particles']} particles, grid "
              f"{'x'.join(map(str, res['grid_res']))}, float32, {steps} steps, median of {res['repeats']}, "
              f"actuation stress: {res.get('actuation', 'op')}, rollout: {res.get('rollout', 'loop')}; "
+             f"{res.get('background_trainers', 0)} background trainers; "
              f"load average {res['load_average_start']:.1f} -> {res['load_average_end']:.1f}", ""]
     for n, table in res["tables"].items():
         one = table[min(table)]
@@ -206,6 +232,8 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per B, median reported (default 5)")
     p.add_argument("--breakdown", action="store_true", help="also split one forward step (B = 1 and 16)")
     p.add_argument("--markdown", action="store_true", help="print markdown tables (default: JSON)")
+    p.add_argument("--load", type=int, default=0,
+                   help="background training processes beside the table (bench_load.py's; default 0)")
     p.add_argument("--json", default=None, help="also write the full result (every repeat) to this file")
     p.add_argument("--actuation", choices=("op", "aten"), default="op",
                    help="how the rollout forms the actuation stress: the compiled op (default, what users get) or "
@@ -225,7 +253,9 @@ def main(argv=None) -> None:
         simulator_module.fused_rollout = lambda *a, **k: None
     if 1 not in [int(b) for b in args.batches.split(",")]:
         sys.exit("--batches must include 1 (the reference for the per-environment ratio)")
-    res = run(args)
+    with background_trainers(args.load):
+        res = run(args)
+    res["background_trainers"] = args.load
     if args.json:
         with open(args.json, "w") as f:
             json.dump(res, f, indent=1)

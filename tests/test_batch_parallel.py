@@ -187,3 +187,24 @@ def test_element_by_element_with_materials_per_particle(dim, B, N, dtype):
     assert not torch.equal(by_element[4], Jp0)  # snow's Jp changed
     for a, b, c in zip(by_element, pass_parallel, serial):
         assert torch.equal(a, b) and torch.equal(a, c)
+
+
+def test_adaptive_choice_times_every_step_with_a_parallel_pass():
+    """A 2D step of 3,000 particles: its backward has a pass that splits over threads (from 2,048
+    particles), so the adaptive choice times it (and may keep it on the calling thread); its
+    forward has none (from 4,096), so there is nothing to choose."""
+    inp = random_inputs(2, B=1, N=3000, dtype=torch.float32, lo=0.25, hi=0.65, seed=7)
+    kw = step_kwargs(2, grid=32, dt=2e-4)
+    fn = lambda: [_step_and_grads(inp, kw, _colliders("none", 2, 1, torch.float32)) for _ in range(3)]  # noqa: E731
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        torchmpm.set_cpu_thread_policy("adaptive")
+        fn()
+        stats = {r["pass"]: r for r in torchmpm.cpu_thread_stats() if r["dim"] == 2}
+    finally:
+        torch.set_num_threads(before)
+        torchmpm.set_cpu_thread_policy("adaptive")
+    timed = lambda r: r["parallel_steps"] + r["serial_steps"]  # noqa: E731
+    assert "forward" not in stats or timed(stats["forward"]) == 0
+    assert timed(stats["backward"]) == 6 - 1  # 3 x 2 backward steps, the first one not counted

@@ -118,6 +118,17 @@ def test_stability_limit_is_wave_plus_particle_speed_in_cells_per_step():
     assert physics.max_stable_dt(dx=dx, **b, actuation=None, dt=1.0) == pytest.approx(0.1)
 
 
+def test_stability_with_a_given_wave_speed_is_the_same_rule():
+    a = _args(c=2.0, speed=1.0)
+    c = physics.wave_speed(**{k: v for k, v in a.items() if k != "velocity"})
+    physics.check_stability(dt=0.0999, dx=0.3, **a, particle_wave_speed=c)
+    with pytest.raises(ValueError, match=r"= 2 plus the initial particle speed 1 crosses 1.001 cells"):
+        physics.check_stability(dt=0.1001, dx=0.3, **a, particle_wave_speed=c)
+    # the given speed is what is checked (here 4x the particles' own)
+    with pytest.raises(ValueError, match=r"= 8 plus the initial particle speed 1"):
+        physics.check_stability(dt=0.0999, dx=0.3, **a, particle_wave_speed=4 * c)
+
+
 def test_stability_errors():
     a = _args()
     with pytest.raises(ValueError, match="cfl_limit must be a finite number > 0 or None"):

@@ -5,6 +5,7 @@ import pytest
 import torch
 from torch import nn
 
+import torchmpm.physics
 import torchmpm.reference
 from torchmpm.controllers import ActuationTable, ClosedLoopController, SinusoidController
 from torchmpm.simulator import RolloutResult, Simulator, State, uniaxial_actuation
@@ -254,6 +255,36 @@ def test_lame_and_mass_override_and_their_parameters():
     assert sim.raw_mu.shape == ()
     sim.rollout(None, 10, sine(sim)).state.x[..., 0].mean().backward()
     assert torch.isfinite(sim.raw_mu.grad) and sim.raw_mu.grad != 0
+
+
+def test_step_kwargs_kept_while_their_sources_are_unchanged():
+    """Derived once while nothing needs a gradient; derived again after any change, and always for a parameter."""
+    sim = make_sim()
+    first, again = sim.step_kwargs(), sim.step_kwargs()
+    assert all(again[k] is first[k] for k in first)
+    with torch.no_grad():
+        sim.raw_E.add_(math.log(2.0))  # in place: a new version of the stored quantity
+    changed = sim.step_kwargs()
+    assert changed["mu"] is not first["mu"]
+    assert_close(changed["mu"], 2 * first["mu"])
+    changed["mass"].mul_(3.0)  # a caller modified a result in place: not handed out again
+    fresh = sim.step_kwargs()
+    assert_close(fresh["mass"], changed["mass"] / 3.0)
+    sim.load_state_dict({k: v.clone() for k, v in make_sim(density=2.0).state_dict().items()})
+    assert_close(sim.step_kwargs()["mass"], 2 * fresh["mass"])
+    # the wave speed of the kept arguments is the rule's own
+    kept = sim.step_kwargs()
+    assert_close(sim._kept_wave_speed(kept), torchmpm.physics.wave_speed(**kept))
+    assert sim._kept_wave_speed({k: v.clone() for k, v in kept.items()}) is None
+
+    E = sim.make_parameter("E")
+    grads = []
+    for _ in range(2):  # each rollout its own graph: a kept one would fail the second backward
+        E.grad = None
+        loss_of(sim.rollout(sim.initial_state(), 3, sine(sim), record=("x",))).backward()
+        grads.append(E.grad.clone())
+    assert bool(grads[0].abs().sum() > 0)
+    assert torch.equal(grads[0], grads[1])
 
 
 def test_shared_parameters_and_derived_quantities():

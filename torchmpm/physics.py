@@ -115,10 +115,12 @@ def wave_speed(*, mass: torch.Tensor, volume: torch.Tensor, mu: torch.Tensor, la
     return torch.sqrt(torch.clamp(lam + 2.0 * mu, min=0.0) / (mass / volume))
 
 
-def _fastest_signal(mass, volume, mu, lam, velocity) -> Tuple[float, float, float]:
-    # (c_p + |v_p|, c_p, |v_p|) of the particle where the sum is largest (a NaN counts as largest).
+def _fastest_signal(mass, volume, mu, lam, velocity, c=None) -> Tuple[float, float, float]:
+    # (c_p + |v_p|, c_p, |v_p|) of the particle where the sum is largest (a NaN counts as largest);
+    # c: the particles' wave_speed, when the caller has it already.
     with torch.no_grad():
-        c = wave_speed(mass=mass.detach(), volume=volume.detach(), mu=mu.detach(), lam=lam.detach())
+        if c is None:
+            c = wave_speed(mass=mass.detach(), volume=volume.detach(), mu=mu.detach(), lam=lam.detach())
         speed = torch.zeros_like(c) if velocity is None else velocity.detach().to(c.dtype).norm(dim=-1)
         c, speed = torch.broadcast_tensors(c, speed)
         total = (c + speed).reshape(-1)
@@ -148,7 +150,8 @@ def max_stable_dt(*, dx: float, mass: torch.Tensor, volume: torch.Tensor, mu: to
 
 def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.Tensor, mu: torch.Tensor,
                     lam: torch.Tensor, velocity: Optional[torch.Tensor] = None,
-                    cfl_limit: Optional[float] = DEFAULT_CFL_LIMIT, **_ignored) -> None:
+                    cfl_limit: Optional[float] = DEFAULT_CFL_LIMIT, particle_wave_speed: Optional[torch.Tensor] = None,
+                    **_ignored) -> None:
     """Raise ``ValueError`` if ``dt`` is too large for the material and grid (the CFL condition).
 
     The criterion: for every particle ``p``,
@@ -174,6 +177,9 @@ def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.T
         velocity: optional ``[N, dim]`` or ``[B, N, dim]`` particle velocities (the
             initial state's); default: a body at rest.
         cfl_limit: cells per step, ``> 0``; ``None`` skips the check.
+        particle_wave_speed: optional :func:`wave_speed` of these arguments (``[N]`` or
+            ``[B, N]``), where the caller keeps it from an earlier check (a simulator
+            whose material did not change); default: computed here.
         **_ignored: other step arguments, so ``check_stability(dt=dt, dx=dx, **robot.step_kwargs())`` works.
     Raises:
         ValueError: naming the speeds, the cells per step, the largest stable
@@ -183,7 +189,7 @@ def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.T
         return
     if isinstance(cfl_limit, bool) or not (isinstance(cfl_limit, (int, float)) and 0 < cfl_limit < math.inf):
         raise ValueError(f"cfl_limit must be a finite number > 0 or None, got {cfl_limit!r}")
-    total, c, speed = _fastest_signal(mass, volume, mu, lam, velocity)
+    total, c, speed = _fastest_signal(mass, volume, mu, lam, velocity, particle_wave_speed)
     cells = total * dt / dx
     if not math.isfinite(total):
         raise ValueError(f"the elastic wave speed sqrt((lam + 2 mu) / rho) plus the initial particle speed is "

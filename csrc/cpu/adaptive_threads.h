@@ -150,8 +150,10 @@ class StepThreading {
       serial_ = a.kinds[kind].next_is_serial();
     }
     // Steps too small for any parallel pass, one thread, or a caller already
-    // inside a parallel region: nothing to choose.
-    timed_ = policy == ThreadPolicy::kAdaptive && particles >= 2 * particle_grain<3>() &&
+    // inside a parallel region: nothing to choose. (The walker's backward, 2,976
+    // particles, has one: it must be timed, or it runs in parallel even where
+    // busy cores make that slower.)
+    timed_ = policy == ThreadPolicy::kAdaptive && particles >= min_split_particles(kind >= 4) &&
              at::get_num_threads() > 1 && !at::in_parallel_region();
     if (policy == ThreadPolicy::kSerial) serial_ = true;
     if (policy == ThreadPolicy::kParallel || (policy == ThreadPolicy::kAdaptive && !timed_)) serial_ = false;

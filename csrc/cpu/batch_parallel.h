@@ -63,19 +63,34 @@ StepInputs<T> element_inputs(const StepInputs<T>& in, int64_t b, int64_t n_parti
                        particle_rows(in.Jp, o, 1)};
 }
 
+// Which threads take the elements besides the calling one.
+// kHelpers: torchmpm's sleeping helpers (helper_threads.h), for a hand-out per
+// step: one that the system deschedules never holds the step up.
+// kTorchTeam: torch's own intra-op (OpenMP) team, for a hand-out per rollout
+// (open_loop_cpu.cpp). Why: after any ATen operation that went parallel (the
+// per-rollout exp and sqrt of the scene's [N] parameters, a controller, the
+// loss) the team's idle threads spin for a while; helpers woken then share
+// the cores with spinning threads (a B = 2 walker rollout with 2 threads took
+// as long as with one), while the team's threads take
+// the elements at once. The team's join waits for each of its threads, which
+// costs at most one scheduling delay per rollout.
+enum class ElementThreads { kHelpers, kTorchTeam };
+
 // Runs run_element(b) for b in [0, batch), each on one thread (the calling
-// one or one of `helpers` helpers, by default torch.get_num_threads() - 1)
-// with its step's passes kept on that thread. If any element throws, on_error() runs on the calling
+// one or one of `helpers` others, by default torch.get_num_threads() - 1)
+// with its step's passes kept on that thread; elements go to whichever thread
+// asks next. If any element throws, on_error() runs on the calling
 // thread (it may throw the whole batch's error, e.g. binning's message with the
 // batch-wide count), then a failing element's exception is rethrown (the
 // lowest-numbered of those that ran: after the first failure no further
 // element starts).
 template <typename Run, typename OnError>
-void for_each_batch_element(int64_t batch, const Run& run_element, const OnError& on_error, int helpers = -1) {
+void for_each_batch_element(int64_t batch, const Run& run_element, const OnError& on_error, int helpers = -1,
+                            ElementThreads threads = ElementThreads::kHelpers) {
   std::atomic<bool> failed{false};
   std::vector<std::exception_ptr> errors(static_cast<size_t>(batch));
   if (helpers < 0) helpers = static_cast<int>(std::min<int64_t>(batch, at::get_num_threads())) - 1;
-  HelperThreads::instance().run(batch, helpers, [&](int64_t b) {
+  const auto one = [&](int64_t b) {
     if (failed) return;
     const bool saved = step_runs_serially();
     step_runs_serially() = true;
@@ -86,7 +101,16 @@ void for_each_batch_element(int64_t batch, const Run& run_element, const OnError
       failed = true;
     }
     step_runs_serially() = saved;
-  });
+  };
+  if (threads == ElementThreads::kTorchTeam && helpers > 0) {
+    std::atomic<int64_t> next{0};
+    // One range index per thread of the team; each claims elements until none is left.
+    at::parallel_for(0, helpers + 1, 1, [&](int64_t, int64_t) {
+      for (int64_t b = next++; b < batch; b = next++) one(b);
+    });
+  } else {
+    HelperThreads::instance().run(batch, helpers, one);
+  }
   if (!failed) return;
   on_error();
   for (const std::exception_ptr& e : errors)

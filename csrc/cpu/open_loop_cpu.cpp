@@ -84,9 +84,9 @@ int element_helpers(int64_t batch) {
   return policy == ThreadPolicy::kSerial ? 0 : static_cast<int>(std::min(batch, threads)) - 1;
 }
 
-// run(b) for every element, on the calling thread and `helpers` helpers, each
-// element's steps serial (batch_parallel.h); rethrows the lowest failing
-// element's exception.
+// run(b) for every element, on the calling thread and `helpers` threads of
+// torch's team (one hand-out per rollout: batch_parallel.h, ElementThreads),
+// each element's steps serial; rethrows the lowest failing element's exception.
 template <typename Run>
 void each_element(int64_t batch, int helpers, const Run& run) {
   for_each_batch_element(
@@ -95,7 +95,7 @@ void each_element(int64_t batch, int helpers, const Run& run) {
         const at::AutoDispatchBelowAutograd below_autograd;  // thread-local: set on every thread
         run(b);
       },
-      [] {}, helpers);
+      [] {}, helpers, ElementThreads::kTorchTeam);
 }
 
 at::Tensor element(const at::Tensor& t, int64_t b) { return t.narrow(0, b, 1); }

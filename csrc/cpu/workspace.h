@@ -25,6 +25,13 @@ constexpr int64_t particle_grain() {
   return 2048;
 }
 
+// The smallest step (batch * particles) with a pass that splits over threads:
+// the backward's lane pass takes half a grain per piece and splits from two
+// pieces (step_cpu.cpp, lane_batch.h); every forward pass splits from two grains.
+constexpr int64_t min_split_particles(bool backward) {
+  return backward ? particle_grain<3>() : 2 * particle_grain<3>();
+}
+
 template <typename T>
 T* workspace(WorkspaceSlot slot, size_t n) {
   struct Buffer {

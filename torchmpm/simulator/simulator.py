@@ -28,7 +28,7 @@ from .. import actuation as act
 from .. import particle_materials as pm
 from ..domain import check_inside_box
 from ..observations import group_observation, group_weights, observation_dim
-from ..physics import DEFAULT_CFL_LIMIT, check_stability, rest_state
+from ..physics import DEFAULT_CFL_LIMIT, check_stability, rest_state, wave_speed
 from ..progress import ProgressBar
 from .quantities import PLASTIC_QUANTITIES, Bounds, ParticleQuantities, TensorLike, check_positions
 from .open_loop import fused_rollout
@@ -223,6 +223,7 @@ class Simulator(ParticleQuantities):
         self._uniform_material = spec if isinstance(spec, str) else None
         self.strength = float(strength)
         self.cfl_limit = cfl_limit
+        self._kept_step_kwargs = None  # step_kwargs' last result and its sources, while they need no gradient
         self.step_fn = step_fn
         from ..collider_motion import as_schedule
         self.colliders = as_schedule(colliders)
@@ -322,11 +323,45 @@ class Simulator(ParticleQuantities):
 
         Pinned (``fixed``) particles enter the step with their mass multiplied by
         :attr:`FIXED_MASS_SCALE`, so the grid nodes they touch stay (nearly) at rest.
+        While none of the stored quantities they derive from needs a gradient and
+        none has changed (the same tensors, not modified in place), a call returns
+        the last call's tensors instead of deriving them again.
         """
+        # Why keep them: a rollout derives them once, with exp/sqrt-style ATen operations on
+        # [N] tensors that run on torch's OpenMP team from about 4,096 particles; under other
+        # processes' load each such operation can wait for a descheduled team thread,
+        # which made a 2-thread walker rollout 2-3x slower than a 1-thread one.
+        sources = self._step_kwargs_sources()
+        kept = self._kept_step_kwargs
+        if (kept is not None and len(kept[0]) == len(sources)
+                and all(a is b and a._version == v for (a, v), b in zip(kept[0], sources))
+                and all(t._version == v for t, v in zip(kept[1].values(), kept[3]))):  # nor the results
+            return dict(kept[1])
         kw = self.particle_kwargs()
         if self.n_fixed:
             kw["mass"] = torch.where(self.fixed, kw["mass"] * self.FIXED_MASS_SCALE, kw["mass"])
+        if any(t.requires_grad or t.is_inference() for t in sources):
+            self._kept_step_kwargs = None  # a gradient needs this call's graph; inference tensors have no version
+        else:
+            self._kept_step_kwargs = (tuple((t, t._version) for t in sources), dict(kw), {},
+                                      tuple(t._version for t in kw.values()))
         return kw
+
+    def _step_kwargs_sources(self) -> Tuple[torch.Tensor, ...]:
+        # The stored tensors step_kwargs reads.
+        names = ("E", "nu", "mu", "lam", "density", "mass", "volume")
+        raws = tuple(t for t in (getattr(self, "raw_" + n, None) for n in names) if t is not None)
+        return raws + (self.fixed,)
+
+    def _kept_wave_speed(self, params: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
+        # The wave speed of params where they are the kept step_kwargs (computed on first use), else None.
+        kept = self._kept_step_kwargs
+        if kept is None or kept[1].keys() != params.keys() or any(params[k] is not t for k, t in kept[1].items()):
+            return None
+        if "c" not in kept[2]:
+            with torch.no_grad():
+                kept[2]["c"] = wave_speed(**{k: t.detach() for k, t in params.items()})
+        return kept[2]["c"]
 
     @property
     def material(self) -> pm.MaterialSpec:
@@ -368,7 +403,7 @@ class Simulator(ParticleQuantities):
             return
         p = params if params is not None else self.step_kwargs()
         check_stability(dt=self.dt, dx=self.dx, **p, velocity=self.velocity if velocity is None else velocity,
-                        cfl_limit=self.cfl_limit)
+                        cfl_limit=self.cfl_limit, particle_wave_speed=self._kept_wave_speed(p))
 
     # ------------------------------------------------------------------ state and observation
 
