@@ -10,13 +10,20 @@ controller. For each B (default 1, 2, 4, ..., 64) and each thread setting
 
 as ms per step, ms per step per environment, and that per-environment cost
 relative to B = 1 (the issue's target: at most 0.5 at B = 16 on the CPU).
-Repeats go round-robin over B, so a load spike on the shared machine hits
-every B alike.
+Repeats go round-robin over B and the thread settings, so a load spike on the
+shared machine hits every configuration alike.
 
 ``--load K`` runs the table beside K background training processes (those of
 ``bench_load.py``, part 1's: each trains a cube3d-8k rollout with torch's default
 threads), started before and stopped after it: what a user gets who runs a few
 training runs side by side.
+
+Before and after the table it measures what the machine's cores give: the
+walker's B = 1 forward rollout on one thread in one process alone, then in two
+processes side by side; their summed throughput over the one alone is the most
+that two threads can give (2.0 on two free cores; a shared VM's second vCPU can
+give much less), so B = 16 at two threads cannot cost much less per environment
+than 1 / that of B = 1.
 
 ``--breakdown`` also splits one step into where its time goes, at B = 1 and
 B = 16: the whole forward ``Simulator.rollout`` step, the public
@@ -59,13 +66,20 @@ def batch_state(sim: Simulator, B: int):
     return sim.initial_state(B, velocity=v)
 
 
-def time_rollouts(sim: Simulator, ctrl, batches: Sequence[int], steps: int, repeats: int) -> Dict[int, dict]:
-    """Median seconds of a forward and a forward+backward rollout per B (round-robin repeats)."""
-    fwd: Dict[int, List[float]] = {B: [] for B in batches}
-    both: Dict[int, List[float]] = {B: [] for B in batches}
+def time_rollouts(sim: Simulator, ctrl, batches: Sequence[int], threads: Sequence[int], steps: int,
+                  repeats: int) -> Dict[int, Dict[int, dict]]:
+    """Median seconds of a forward and a forward+backward rollout per thread count and B.
+
+    Each repeat runs every (thread count, B) once, round-robin, so that the shared
+    machine's speed changes (2-3x over minutes here) hit every configuration alike.
+    """
+    keys = [(n, B) for n in threads for B in batches]
+    fwd: Dict[tuple, List[float]] = {k: [] for k in keys}
+    both: Dict[tuple, List[float]] = {k: [] for k in keys}
     states = {B: batch_state(sim, B) for B in batches}
-    for r in range(repeats + 1):  # round 0 warms up (workspaces, allocator)
-        for B in batches:
+    for r in range(repeats + 1):  # round 0 warms up (workspaces, allocator, the adaptive thread choice)
+        for n, B in keys:
+            torch.set_num_threads(n)
             t0 = time.perf_counter()
             with torch.no_grad():
                 sim.rollout(states[B], steps, ctrl)
@@ -75,10 +89,12 @@ def time_rollouts(sim: Simulator, ctrl, batches: Sequence[int], steps: int, repe
             loss.backward()
             t2 = time.perf_counter()
             if r:
-                fwd[B].append(t1 - t0)
-                both[B].append(t2 - t1)
-    return {B: {"forward_s": statistics.median(fwd[B]), "forward_backward_s": statistics.median(both[B]),
-                "forward_all": fwd[B], "forward_backward_all": both[B]} for B in batches}
+                fwd[(n, B)].append(t1 - t0)
+                both[(n, B)].append(t2 - t1)
+    return {n: {B: {"forward_s": statistics.median(fwd[(n, B)]),
+                    "forward_backward_s": statistics.median(both[(n, B)]),
+                    "forward_all": fwd[(n, B)], "forward_backward_all": both[(n, B)]} for B in batches}
+            for n in threads}
 
 
 def _median_call(fn: Callable[[], object], calls: int, repeats: int) -> float:
@@ -141,11 +157,14 @@ def run(args) -> dict:
               "n_particles": sim.n_particles, "grid_res": list(sim.grid_res),
               "load_average_start": os.getloadavg()[0], "tables": {}, "breakdown": {},
               "actuation": args.actuation, "rollout": args.rollout}
-    for th in threads:
-        n = th or default_threads
+    counts = [th or default_threads for th in threads]
+    result["cores_before"] = core_throughput()
+    torch.set_num_threads(default_threads)
+    result["tables"] = time_rollouts(sim, ctrl, batches, counts, args.steps, args.repeats)
+    result["cores_after"] = core_throughput()
+    print("tables done", file=sys.stderr, flush=True)
+    for n in counts:
         torch.set_num_threads(n)
-        result["tables"][n] = time_rollouts(sim, ctrl, batches, args.steps, args.repeats)
-        print(f"threads {n}: table done", file=sys.stderr, flush=True)
         if args.breakdown:
             result["breakdown"][n] = {B: breakdown(sim, ctrl, B, args.steps, args.repeats) for B in (1, 16, 64)
                                       if B in batches}
@@ -173,6 +192,38 @@ def background_trainers(k: int, seconds: float = 3600.0) -> Iterator[None]:
             proc.wait()
 
 
+def one_core_rate(seconds: float) -> float:
+    """Forward B = 1 walker rollouts (32 steps, one thread) per second, for ``seconds``."""
+    torch.set_num_threads(1)
+    sim = walker_simulator()
+    ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
+                              generator=torch.Generator().manual_seed(0))
+    state = batch_state(sim, 1)
+    with torch.no_grad():
+        sim.rollout(state, 32, ctrl)
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            sim.rollout(state, 32, ctrl)
+            n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def core_throughput(seconds: float = 4.0) -> dict:
+    """One single-thread process alone, then two side by side: their rates and the pair's sum over one."""
+    def start():
+        return subprocess.Popen([sys.executable, os.path.abspath(__file__), "--_one_core", str(seconds)],
+                                stdout=subprocess.PIPE, text=True)
+
+    def rate(proc) -> float:
+        out, _ = proc.communicate()
+        return float(out.strip().splitlines()[-1])
+
+    alone = rate(start())
+    pair = [start(), start()]
+    rates = [rate(p) for p in pair]
+    return {"alone_per_s": alone, "pair_per_s": rates, "pair_over_alone": sum(rates) / alone}
+
+
 def fixed_and_per_env(t: Dict[int, float]):
     """Least-squares ``t(B) = a + b B``: ``(a, b)``, the per-call fixed cost and the cost per environment.
 
@@ -193,6 +244,13 @@ def markdown(res: dict) -> str:
              f"actuation stress: {res.get('actuation', 'op')}, rollout: {res.get('rollout', 'loop')}; "
              f"{res.get('background_trainers', 0)} background trainers; "
              f"load average {res['load_average_start']:.1f} -> {res['load_average_end']:.1f}", ""]
+    cores = [res[k] for k in ("cores_before", "cores_after") if k in res]
+    if cores:
+        lines += ["- the cores: two single-thread processes side by side ran "
+                  + " and ".join(f"{c['pair_over_alone']:.2f}x" for c in cores)
+                  + " the rollouts of one alone (before and after the table; 2.00 = two free cores), so with "
+                  "two threads B = 16 per environment cannot go much below "
+                  + " / ".join(f"{1 / c['pair_over_alone']:.2f}" for c in cores) + " of B = 1", ""]
     for n, table in res["tables"].items():
         one = table[min(table)]
         f1, b1 = one["forward_s"], one["forward_backward_s"]
@@ -232,6 +290,7 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=5, help="timed repeats per B, median reported (default 5)")
     p.add_argument("--breakdown", action="store_true", help="also split one forward step (B = 1 and 16)")
     p.add_argument("--markdown", action="store_true", help="print markdown tables (default: JSON)")
+    p.add_argument("--_one_core", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--load", type=int, default=0,
                    help="background training processes beside the table (bench_load.py's; default 0)")
     p.add_argument("--json", default=None, help="also write the full result (every repeat) to this file")
@@ -244,6 +303,9 @@ def main(argv=None) -> None:
                         "autograd node (torchmpm/simulator/open_loop.py); loop: step by step, one autograd node "
                         "per step (the path before it, same kernels)")
     args = p.parse_args(argv)
+    if args._one_core is not None:  # a child of core_throughput
+        print(one_core_rate(args._one_core))
+        return
     if args.actuation == "aten":
         torchmpm.actuation.actuation_stress = torchmpm.actuation.actuation_stress_aten
         args.rollout = "loop"  # the fused rollout calls the op itself
