@@ -328,7 +328,7 @@ class Simulator(ParticleQuantities):
         the last call's tensors instead of deriving them again.
         """
         # Why keep them: a rollout derives them once, with exp/sqrt-style ATen operations on
-        # [N] tensors that run on torch's OpenMP team from about 4,096 particles; under other
+        # [N] tensors that run on torch's OpenMP team from about 2,048 particles; under other
         # processes' load each such operation can wait for a descheduled team thread,
         # which made a 2-thread walker rollout 2-3x slower than a 1-thread one.
         sources = self._step_kwargs_sources()
