@@ -277,6 +277,12 @@ def test_step_kwargs_kept_while_their_sources_are_unchanged():
     assert_close(sim._kept_wave_speed(kept), torchmpm.physics.wave_speed(**kept))
     assert sim._kept_wave_speed({k: v.clone() for k, v in kept.items()}) is None
 
+    with torch.no_grad():
+        sim.raw_E.add_(0.0)  # a new version: derived again next
+    with torch.inference_mode():  # results made there are not kept (they have no version counter)
+        inferred = sim.rollout(sim.initial_state(), 2, sine(sim)).state.x
+    assert_close(inferred, sim.rollout(sim.initial_state(), 2, sine(sim)).state.x)
+
     E = sim.make_parameter("E")
     grads = []
     for _ in range(2):  # each rollout its own graph: a kept one would fail the second backward

@@ -332,7 +332,7 @@ class Simulator(ParticleQuantities):
         # processes' load each such operation can wait for a descheduled team thread,
         # which made a 2-thread walker rollout 2-3x slower than a 1-thread one.
         sources = self._step_kwargs_sources()
-        kept = self._kept_step_kwargs
+        kept = getattr(self, "_kept_step_kwargs", None)  # absent in a Simulator pickled before it existed
         if (kept is not None and len(kept[0]) == len(sources)
                 and all(a is b and a._version == v for (a, v), b in zip(kept[0], sources))
                 and all(t._version == v for t, v in zip(kept[1].values(), kept[3]))):  # nor the results
@@ -340,7 +340,7 @@ class Simulator(ParticleQuantities):
         kw = self.particle_kwargs()
         if self.n_fixed:
             kw["mass"] = torch.where(self.fixed, kw["mass"] * self.FIXED_MASS_SCALE, kw["mass"])
-        if any(t.requires_grad or t.is_inference() for t in sources):
+        if any(t.requires_grad or t.is_inference() for t in (*sources, *kw.values())):
             self._kept_step_kwargs = None  # a gradient needs this call's graph; inference tensors have no version
         else:
             self._kept_step_kwargs = (tuple((t, t._version) for t in sources), dict(kw), {},
@@ -355,7 +355,7 @@ class Simulator(ParticleQuantities):
 
     def _kept_wave_speed(self, params: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
         # The wave speed of params where they are the kept step_kwargs (computed on first use), else None.
-        kept = self._kept_step_kwargs
+        kept = getattr(self, "_kept_step_kwargs", None)
         if kept is None or kept[1].keys() != params.keys() or any(params[k] is not t for k, t in kept[1].items()):
             return None
         if "c" not in kept[2]:
