@@ -48,8 +48,7 @@ import statistics
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
-from typing import Callable, Dict, Iterator, List, Sequence
+from typing import Callable, Dict, List, Sequence
 
 import torch
 
@@ -57,6 +56,14 @@ import torchmpm
 from torchmpm.controllers import SinusoidController
 from torchmpm.simulator import Simulator
 from torchmpm.tasks import walker_simulator
+
+
+def walker_and_controller():
+    """The benchmark's scene and its open-loop sinusoid controller (fixed seed)."""
+    sim = walker_simulator()
+    ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
+                              generator=torch.Generator().manual_seed(0))
+    return sim, ctrl
 
 
 def batch_state(sim: Simulator, B: int):
@@ -149,9 +156,7 @@ def run(args) -> dict:
     batches = [int(b) for b in args.batches.split(",")]
     threads = [int(t) for t in args.threads.split(",")]
     default_threads = torch.get_num_threads()
-    sim = walker_simulator()
-    ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
-                              generator=torch.Generator().manual_seed(0))
+    sim, ctrl = walker_and_controller()
     result = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
               "torch": torch.__version__, "steps": args.steps, "repeats": args.repeats,
               "n_particles": sim.n_particles, "grid_res": list(sim.grid_res),
@@ -175,29 +180,10 @@ def run(args) -> dict:
     return result
 
 
-@contextmanager
-def background_trainers(k: int, seconds: float = 3600.0) -> Iterator[None]:
-    """``k`` of bench_load.py's background training processes running (each past its first iteration)."""
-    here = os.path.dirname(os.path.abspath(__file__))
-    procs = [subprocess.Popen([sys.executable, os.path.join(here, "bench_load.py"), "--_load", os.path.dirname(here),
-                               str(seconds)], stdout=subprocess.PIPE, text=True) for _ in range(k)]
-    try:
-        for proc in procs:
-            if proc.stdout.readline().strip() != "ready":
-                raise RuntimeError("a background training process failed to start")
-        yield
-    finally:
-        for proc in procs:
-            proc.kill()
-            proc.wait()
-
-
 def one_core_rate(seconds: float) -> float:
     """Forward B = 1 walker rollouts (32 steps, one thread) per second, for ``seconds``."""
     torch.set_num_threads(1)
-    sim = walker_simulator()
-    ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
-                              generator=torch.Generator().manual_seed(0))
+    sim, ctrl = walker_and_controller()
     state = batch_state(sim, 1)
     with torch.no_grad():
         sim.rollout(state, 32, ctrl)
@@ -315,7 +301,9 @@ def main(argv=None) -> None:
         simulator_module.fused_rollout = lambda *a, **k: None
     if 1 not in [int(b) for b in args.batches.split(",")]:
         sys.exit("--batches must include 1 (the reference for the per-environment ratio)")
-    with background_trainers(args.load):
+    from bench_load import background_trainers  # noqa: PLC0415 (beside this script)
+
+    with background_trainers(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), args.load, 3600.0):
         res = run(args)
     res["background_trainers"] = args.load
     if args.json:

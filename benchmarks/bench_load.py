@@ -28,6 +28,8 @@ import statistics
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
+from typing import Iterator
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -119,15 +121,27 @@ def _loadavg() -> float:
         return float("nan")
 
 
-def run_config(checkout: str, n_load: int, threads_list, args) -> list:
-    """Starts n_load background trainers of `checkout`, measures each thread count, stops them."""
-    loaders = [subprocess.Popen([sys.executable, __file__, "--_load", checkout, str(args.load_seconds)],
+@contextmanager
+def background_trainers(checkout: str, n_load: int, seconds: float) -> Iterator[None]:
+    """``n_load`` training processes (load_process) of ``checkout`` running, each past its imports and
+    first iteration; stopped on exit. Also the load of ``bench_batch.py --load``."""
+    loaders = [subprocess.Popen([sys.executable, os.path.abspath(__file__), "--_load", checkout, str(seconds)],
                                 stdout=subprocess.PIPE, text=True) for _ in range(n_load)]
-    rows = []
     try:
-        for p in loaders:  # every loader is past its imports and first iteration
+        for p in loaders:
             if p.stdout.readline().strip() != "ready":
                 raise RuntimeError("a background training process failed to start")
+        yield
+    finally:
+        for p in loaders:
+            p.kill()
+            p.wait()
+
+
+def run_config(checkout: str, n_load: int, threads_list, args) -> list:
+    """Starts n_load background trainers of `checkout`, measures each thread count, stops them."""
+    rows = []
+    with background_trainers(checkout, n_load, args.load_seconds):
         for threads in threads_list:
             la = _loadavg()
             out = subprocess.run([sys.executable, __file__, "--_measure", checkout, threads, args.scene,
@@ -136,10 +150,6 @@ def run_config(checkout: str, n_load: int, threads_list, args) -> list:
             r = json.loads(out.strip().splitlines()[-1])
             r.update(load=n_load, loadavg=la, threads_arg=threads)
             rows.append(r)
-    finally:
-        for p in loaders:
-            p.kill()
-            p.wait()
     return rows
 
 

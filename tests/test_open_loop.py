@@ -85,6 +85,25 @@ def test_fused_equals_step_by_step_bitwise(dim, dtype, batch, monkeypatch):
         assert torch.equal(a, b)
 
 
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_fused_batch_on_torch_threads_equals_step_by_step_bitwise(threads, monkeypatch):
+    # B >= threads: each element's whole rollout on one thread of torch's team (3 threads:
+    # more than this machine's cores), or all on the calling thread with one.
+    sim = block(2, torch.float32)
+    ctrl = sine(sim, torch.float32)
+    base = sim.initial_state(4, velocity=torch.tensor([[0.1, 0.0]]) * torch.arange(4.0).view(4, 1, 1))
+    state = State(base.x.clone().requires_grad_(), base.v, base.C, base.F)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(threads)
+        fused_state, fused_grads = rollout_and_grads(sim, ctrl, state, 10, monkeypatch, fused=True)
+    finally:
+        torch.set_num_threads(before)
+    loop_state, loop_grads = rollout_and_grads(sim, ctrl, state, 10, monkeypatch, fused=False)
+    for a, b in zip(list(fused_state.fields()[:4]) + list(fused_grads), list(loop_state.fields()[:4]) + list(loop_grads)):
+        assert torch.equal(a, b)
+
+
 def test_fused_table_controller_and_no_grad(monkeypatch):
     sim = block(2, torch.float64)
     init = torch.randn(20, sim.n_actuators, generator=torch.Generator().manual_seed(1), dtype=torch.float64)

@@ -232,7 +232,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     }
   });
 
-  for_each_lane_batch<T, D>(p, bins, in.x, particle_grain<D>() / 2, [&](const LaneBatch<T, D>& lb) {
+  for_each_lane_batch<T, D>(p, bins, in.x, backward_lane_grain<D>(), [&](const LaneBatch<T, D>& lb) {
     const T* grid_b = grid + lb.b * p.n_nodes * W;
     const LaneIndex<L> base = lb.base * W;
     ParticleTape<V, D> t;

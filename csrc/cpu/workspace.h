@@ -25,11 +25,18 @@ constexpr int64_t particle_grain() {
   return 2048;
 }
 
+// Particles per piece of the backward's lane pass (step_cpu.cpp): half a
+// grain, its per-particle work being about twice the forward's.
+template <int D>
+constexpr int64_t backward_lane_grain() {
+  return particle_grain<D>() / 2;
+}
+
 // The smallest step (batch * particles) with a pass that splits over threads:
-// the backward's lane pass takes half a grain per piece and splits from two
-// pieces (step_cpu.cpp, lane_batch.h); every forward pass splits from two grains.
+// a lane pass splits from two pieces (lane_batch.h), so the backward from two
+// of its lane grains; every forward pass from two grains.
 constexpr int64_t min_split_particles(bool backward) {
-  return backward ? particle_grain<3>() : 2 * particle_grain<3>();
+  return 2 * (backward ? backward_lane_grain<3>() : particle_grain<3>());
 }
 
 template <typename T>

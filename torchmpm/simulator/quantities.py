@@ -57,6 +57,9 @@ QUANTITIES = {
 INTERVALS = {"friction_angle": (0.0, 90.0), "theta_c": (0.0, 1.0)}
 
 #: The plastic parameters a :class:`ParticleQuantities` may store (PHYSICS.md part 2).
+# What particle_kwargs derives its arguments from (volume last).
+_PARTICLE_KWARGS_READS = ("E", "nu", "mu", "lam", "density", "mass", "volume")
+
 PLASTIC_QUANTITIES = ("yield_stress", "friction_angle", "theta_c", "theta_s", "xi")
 
 
@@ -296,9 +299,13 @@ class ParticleQuantities(nn.Module):
 
         :func:`torchmpm.physics.particle_step_kwargs` of the stored quantities.
         """
-        stored = {name: self.quantity(name) for name in ("E", "nu", "mu", "lam", "density", "mass")
+        stored = {name: self.quantity(name) for name in _PARTICLE_KWARGS_READS[:-1]
                   if getattr(self, "raw_" + name, None) is not None}
         return particle_step_kwargs(volume=self.quantity("volume"), **stored)
+
+    def particle_kwargs_sources(self) -> Tuple[torch.Tensor, ...]:
+        """The stored tensors (``raw_*`` buffers or parameters, each ``[N]`` or shared) :meth:`particle_kwargs` reads."""
+        return tuple(t for t in (getattr(self, "raw_" + n, None) for n in _PARTICLE_KWARGS_READS) if t is not None)
 
     def plastic_kwargs(self) -> Dict[str, torch.Tensor]:
         """The stored plastic parameters, ``name -> [N]``, differentiable (empty for an elastic body)."""

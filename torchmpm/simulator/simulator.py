@@ -85,6 +85,30 @@ def _plastic_values(material_id: torch.Tensor, given: Dict[str, Optional[TensorL
     return values, readers
 
 
+class _KeptStepKwargs:
+    """Simulator.step_kwargs' last result, valid while its sources and it are unmodified."""
+
+    def __init__(self, sources: Tuple[torch.Tensor, ...], kwargs: Dict[str, torch.Tensor]) -> None:
+        self.sources = sources
+        self.kwargs = dict(kwargs)
+        self._versions = tuple(t._version for t in (*sources, *self.kwargs.values()))
+        self._wave_speed: Optional[torch.Tensor] = None
+
+    def still_valid(self, sources: Tuple[torch.Tensor, ...]) -> bool:
+        # The same tensors, none modified in place since (a caller may have modified a result, too).
+        return (len(sources) == len(self.sources) and all(a is b for a, b in zip(sources, self.sources))
+                and tuple(t._version for t in (*self.sources, *self.kwargs.values())) == self._versions)
+
+    def holds(self, params: Dict[str, torch.Tensor]) -> bool:
+        return params.keys() == self.kwargs.keys() and all(params[k] is t for k, t in self.kwargs.items())
+
+    def wave_speed(self) -> torch.Tensor:
+        if self._wave_speed is None:
+            with torch.no_grad():
+                self._wave_speed = wave_speed(**{k: t.detach() for k, t in self.kwargs.items()})
+        return self._wave_speed
+
+
 class Simulator(ParticleQuantities):
     """A scene and a robot's particles; rolls out MLS-MPM with a controller.
 
@@ -331,37 +355,22 @@ class Simulator(ParticleQuantities):
         # [N] tensors that run on torch's OpenMP team from about 2,048 particles; under other
         # processes' load each such operation can wait for a descheduled team thread,
         # which made a 2-thread walker rollout 2-3x slower than a 1-thread one.
-        sources = self._step_kwargs_sources()
+        sources = (*self.particle_kwargs_sources(), self.fixed)
         kept = getattr(self, "_kept_step_kwargs", None)  # absent in a Simulator pickled before it existed
-        if (kept is not None and len(kept[0]) == len(sources)
-                and all(a is b and a._version == v for (a, v), b in zip(kept[0], sources))
-                and all(t._version == v for t, v in zip(kept[1].values(), kept[3]))):  # nor the results
-            return dict(kept[1])
+        if kept is not None and kept.still_valid(sources):
+            return dict(kept.kwargs)
         kw = self.particle_kwargs()
         if self.n_fixed:
             kw["mass"] = torch.where(self.fixed, kw["mass"] * self.FIXED_MASS_SCALE, kw["mass"])
-        if any(t.requires_grad or t.is_inference() for t in (*sources, *kw.values())):
-            self._kept_step_kwargs = None  # a gradient needs this call's graph; inference tensors have no version
-        else:
-            self._kept_step_kwargs = (tuple((t, t._version) for t in sources), dict(kw), {},
-                                      tuple(t._version for t in kw.values()))
+        # Not kept where a gradient needs this call's graph, nor inference tensors (no version counter).
+        keep = not any(t.requires_grad or t.is_inference() for t in (*sources, *kw.values()))
+        self._kept_step_kwargs = _KeptStepKwargs(sources, kw) if keep else None
         return kw
-
-    def _step_kwargs_sources(self) -> Tuple[torch.Tensor, ...]:
-        # The stored tensors step_kwargs reads.
-        names = ("E", "nu", "mu", "lam", "density", "mass", "volume")
-        raws = tuple(t for t in (getattr(self, "raw_" + n, None) for n in names) if t is not None)
-        return raws + (self.fixed,)
 
     def _kept_wave_speed(self, params: Dict[str, torch.Tensor]) -> Optional[torch.Tensor]:
         # The wave speed of params where they are the kept step_kwargs (computed on first use), else None.
         kept = getattr(self, "_kept_step_kwargs", None)
-        if kept is None or kept[1].keys() != params.keys() or any(params[k] is not t for k, t in kept[1].items()):
-            return None
-        if "c" not in kept[2]:
-            with torch.no_grad():
-                kept[2]["c"] = wave_speed(**{k: t.detach() for k, t in params.items()})
-        return kept[2]["c"]
+        return kept.wave_speed() if kept is not None and kept.holds(params) else None
 
     @property
     def material(self) -> pm.MaterialSpec:
