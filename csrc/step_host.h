@@ -11,6 +11,7 @@
 #include <c10/util/Exception.h>
 
 #include <cmath>
+#include <cstring>
 #include <string>
 #include <tuple>
 #include <vector>
@@ -62,7 +63,7 @@ StepInputs<T> step_inputs(const at::Tensor& x, const at::Tensor& v, const at::Te
 }
 
 inline void check_tensor(const at::Tensor& t, const char* name, const at::Tensor& ref,
-                         std::vector<int64_t> shape) {
+                         std::vector<int64_t> shape, bool contiguous = true) {
   TORCH_CHECK(t.defined(), "torchmpm: ", name, " is undefined");
   TORCH_CHECK(t.sizes() == at::IntArrayRef(shape), "torchmpm: ", name, " must have shape ",
               at::IntArrayRef(shape), ", got ", t.sizes());
@@ -70,8 +71,42 @@ inline void check_tensor(const at::Tensor& t, const char* name, const at::Tensor
               " but x has ", ref.scalar_type());
   TORCH_CHECK(t.device() == ref.device(), "torchmpm: ", name, " is on ", t.device(), " but x is on ",
               ref.device());
-  TORCH_CHECK(t.is_contiguous(), "torchmpm: ", name, " must be contiguous");
+  TORCH_CHECK(!contiguous || t.is_contiguous(), "torchmpm: ", name, " must be contiguous");
 }
+
+// A per-particle parameter [B, N] of any strides (typically an [N] parameter
+// expanded over the batch: stride 0) as the kernels read it, dense and
+// row-major. On the CPU the copy runs here, on the calling thread: ATen's copy
+// of more than 32,768 elements runs on its OpenMP team, whose idle threads
+// then spin for milliseconds beside the step's own threads (a batch of 8
+// cube3d-8k scenes: two threads no faster than one quiet, 1.4x slower beside
+// two trainers; benchmarks/RESULTS.md, "Oversubscription").
+inline at::Tensor dense_per_particle(const at::Tensor& t) {
+  if (t.is_contiguous()) return t;
+  if (!t.device().is_cpu()) return t.contiguous();
+  at::Tensor out = at::empty(t.sizes(), t.options());
+  const int64_t B = t.size(0), N = t.size(1), s0 = t.stride(0), s1 = t.stride(1);
+  const size_t item = t.element_size();
+  const char* src = static_cast<const char*>(t.const_data_ptr());
+  char* dst = static_cast<char*>(out.data_ptr());
+  for (int64_t b = 0; b < B; ++b) {
+    if (s1 == 1) {
+      std::memcpy(dst + b * N * item, src + b * s0 * item, N * item);
+    } else {
+      for (int64_t p = 0; p < N; ++p) std::memcpy(dst + (b * N + p) * item, src + (b * s0 + p * s1) * item, item);
+    }
+  }
+  return out;
+}
+
+// The step's per-particle parameters (mass, volume, mu, lam), each dense
+// (dense_per_particle); what the drivers hand the kernels.
+struct DenseParameters {
+  at::Tensor mass, volume, mu, lam;
+  DenseParameters(const at::Tensor& m, const at::Tensor& V, const at::Tensor& u, const at::Tensor& l)
+      : mass(dense_per_particle(m)), volume(dense_per_particle(V)), mu(dense_per_particle(u)),
+        lam(dense_per_particle(l)) {}
+};
 
 // Checks the step's tensors; returns dim.
 inline int check_step_inputs(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C,
@@ -87,10 +122,11 @@ inline int check_step_inputs(const at::Tensor& x, const at::Tensor& v, const at:
   check_tensor(v, "v", x, {B, N, D});
   check_tensor(C, "C", x, {B, N, D, D});
   check_tensor(F, "F", x, {B, N, D, D});
-  check_tensor(mass, "mass", x, {B, N});
-  check_tensor(volume, "volume", x, {B, N});
-  check_tensor(mu, "mu", x, {B, N});
-  check_tensor(lam, "lam", x, {B, N});
+  // Any strides: the drivers make them dense (DenseParameters).
+  check_tensor(mass, "mass", x, {B, N}, false);
+  check_tensor(volume, "volume", x, {B, N}, false);
+  check_tensor(mu, "mu", x, {B, N}, false);
+  check_tensor(lam, "lam", x, {B, N}, false);
   if (actuation.has_value() && actuation->defined()) check_tensor(*actuation, "actuation", x, {B, N, D, D});
   return static_cast<int>(D);
 }

@@ -121,6 +121,63 @@ def test_batch_elements_are_independent_bitwise(dim, N, dtype):
         assert torch.equal(a[1:2], b)
 
 
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dim,dtype", [(2, torch.float64), (3, torch.float32)])
+def test_per_particle_parameters_of_any_strides_are_the_dense_ones(device, dim, dtype):
+    # The op takes mass, volume, mu and lam [B, N] as views of any strides (mpm_step passes an [N]
+    # parameter expanded over the batch, stride 0, a number as a [1, N] fill expanded) and makes them
+    # dense itself (csrc/step_host.h, dense_per_particle): outputs and gradients bitwise those of
+    # dense copies.
+    B, N = 3, 40
+    inp = random_inputs(dim, B=B, N=N, dtype=dtype, device=device, lo=0.3, hi=0.7, seed=8)
+    kw = step_kwargs(dim, grid=12, dt=1e-3, bound=2, friction=0.5)
+    dense = _op_args(inp, kw)
+    wide = {k: torch.rand(N, 2 * B, dtype=dtype, device=device) + 0.5 for k in ("mass", "volume", "mu", "lam")}
+    views = {
+        "broadcast": [inp[k].expand(B, N) for k in ("mass", "volume", "mu", "lam")],  # stride (0, 1)
+        "number": [torch.full((1, N), 0.7, dtype=dtype, device=device).expand(B, N)] * 4,  # stride (0, 1)
+        "transposed": [wide[k][:, ::2].t() for k in ("mass", "volume", "mu", "lam")],  # stride (2, 2B)
+    }
+    for name, per in views.items():
+        assert not any(t.is_contiguous() for t in per), name
+        strided = dense[:4] + per + dense[8:]
+        plain = dense[:4] + [t.contiguous() for t in per] + dense[8:]
+        out_s = torch.ops.torchmpm.mpm_step_forward(*strided)
+        out_p = torch.ops.torchmpm.mpm_step_forward(*plain)
+        for a, b in zip(out_s, out_p):
+            assert torch.equal(a, b), name
+        grads = [torch.randn_like(t) for t in strided[:4]]
+        g_s = torch.ops.torchmpm.mpm_step_backward(*_backward_args(strided, grads, [True] * 12))
+        g_p = torch.ops.torchmpm.mpm_step_backward(*_backward_args(plain, grads, [True] * 12))
+        for a, b in zip(g_s, g_p):
+            assert a.is_contiguous() and torch.equal(a, b), name
+
+
+def test_mpm_step_with_shared_parameters_equals_per_element_copies_bitwise():
+    # [N] parameters (and numbers) reach the op as broadcast views; the values and the gradients
+    # (summed over the batch by autograd) are those of [B, N] copies made by hand.
+    B, N = 4, 30
+    inp = random_inputs(2, B=B, N=N, lo=0.3, hi=0.7, seed=9)
+    kw = step_kwargs(2, grid=12, dt=1e-3, bound=2, friction=0.5)
+    shared = {k: inp[k].clone().requires_grad_() for k in ("mass", "volume", "mu", "lam")}
+    copies = {k: inp[k].clone().requires_grad_() for k in ("mass", "volume", "mu", "lam")}
+    state = [inp[k] for k in ("x", "v", "C", "F")]
+    out_a = torchmpm.mpm_step(*state, actuation=inp["actuation"], **shared, **kw)
+    out_b = torchmpm.mpm_step(*state, actuation=inp["actuation"],
+                              **{k: t.expand(B, N).contiguous() for k, t in copies.items()}, **kw)
+    for a, b in zip(out_a, out_b):
+        assert torch.equal(a, b)
+    sum((o * o).sum() for o in out_a).backward()
+    sum((o * o).sum() for o in out_b).backward()
+    for k in shared:
+        assert torch.equal(shared[k].grad, copies[k].grad), k
+    out_n = torchmpm.mpm_step(*state, actuation=inp["actuation"], mass=0.7, volume=0.7, mu=0.7, lam=0.7, **kw)
+    full = torch.full((B, N), 0.7, dtype=torch.float64)
+    out_f = torchmpm.mpm_step(*state, actuation=inp["actuation"], mass=full, volume=full, mu=full, lam=full, **kw)
+    for a, b in zip(out_n, out_f):
+        assert torch.equal(a, b)
+
+
 def test_stale_extension_is_refused(monkeypatch):
     monkeypatch.setattr(_build_config, "source_hash", lambda with_cuda, root=None: "0000000000000000")
     with pytest.raises(_ext.ExtensionError, match=r"(?s)torchmpm._C is stale.*pip install --no-build-isolation -e ."):

@@ -66,11 +66,11 @@ def check_state(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tens
 
 
 def per_particle(name: str, t: Union[torch.Tensor, float], x: torch.Tensor) -> torch.Tensor:
-    """Broadcast a per-particle parameter (``[N]``, ``[B, N]`` or a number) to ``[B, N]``."""
+    """Broadcast a per-particle parameter (``[N]``, ``[B, N]`` or a number) to ``[B, N]`` (a view where it can)."""
     B, N, _ = x.shape
     if not isinstance(t, torch.Tensor):
         if isinstance(t, (int, float)):
-            return torch.full((B, N), float(t), dtype=x.dtype, device=x.device)
+            return torch.full((1, N), float(t), dtype=x.dtype, device=x.device).expand(B, N)
         raise TypeError(f"{name} must be a tensor of shape [N] or [B, N] or a number, got {type(t).__name__}")
     if t.dtype != x.dtype:
         raise TypeError(f"{name} has dtype {t.dtype} but x has {x.dtype}; all tensors must share one dtype")

@@ -148,7 +148,9 @@ def mpm_step(
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
     c = lambda t: None if t is None else t.contiguous()  # noqa: E731
     collider_params, collider_data = _colliders.pack_colliders(colliders, x)
-    out = _results(_ops.step_forward(c(x), c(v), c(C), c(F), c(mass), c(volume), c(mu), c(lam), c(actuation),
+    # The parameters go as they are (often [N] expanded over the batch): the op makes them dense on its own
+    # thread (csrc/step_host.h, dense_per_particle) where torch's copy would wake its OpenMP team.
+    out = _results(_ops.step_forward(c(x), c(v), c(C), c(F), mass, volume, mu, lam, c(actuation),
                                      *_op_scalars(cfg), collider_params, collider_data,
                                      *_material_inputs(mats, x)), mats)
     if _check_finite:
@@ -231,7 +233,7 @@ class PreparedStep:
         if (Jp is None) == self.carries_Jp:
             raise ValueError("Jp is required: this step was prepared with a Jp (snow's state)" if self.carries_Jp
                              else "Jp given, but this step was prepared without one (prepare_step(..., Jp=...))")
-        params = [once if once is not None else _validate.per_particle(name, value, self._x).contiguous()
+        params = [once if once is not None else _validate.per_particle(name, value, self._x)
                   for name, value, once in self._per_particle]
         mats = self.materials
         plastic = self._plastic
