@@ -55,7 +55,8 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
     auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act);
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     ForwardIO<scalar_t> io;
-    io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, material_id, plastic, Jp);
+    io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
+                                          material_id, plastic, Jp);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     io.out = StateOut<scalar_t>{ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
                                 ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out))};
@@ -90,7 +91,8 @@ std::vector<at::Tensor> step_backward(
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   const bool need_colliders = collider_grad_needed(needs_grad, collider_params);
   std::vector<at::Tensor> out =
-      backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params, need_colliders, plastic, Jp);
+      backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
+                       need_colliders, plastic, Jp);
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11];
   if (N == 0) return out;
@@ -104,7 +106,8 @@ std::vector<at::Tensor> step_backward(
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     auto ptr = [](at::Tensor& t) { return t.defined() && t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     BackwardIO<scalar_t> io;
-    io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, material_id, plastic, Jp);
+    io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
+                                          material_id, plastic, Jp);
     io.gout = Cotangents<scalar_t>{grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                    grad_C.data_ptr<scalar_t>(), grad_F.data_ptr<scalar_t>(),
                                    with_grad_Jp ? grad_Jp->data_ptr<scalar_t>() : nullptr};
