@@ -74,38 +74,49 @@ inline void check_tensor(const at::Tensor& t, const char* name, const at::Tensor
   TORCH_CHECK(!contiguous || t.is_contiguous(), "torchmpm: ", name, " must be contiguous");
 }
 
-// A per-particle parameter [B, N] of any strides (typically an [N] parameter
-// expanded over the batch: stride 0) as the kernels read it, dense and
-// row-major. On the CPU the copy runs here, on the calling thread: ATen's copy
-// of more than 32,768 elements runs on its OpenMP team, whose idle threads
-// then spin for milliseconds beside the step's own threads (a batch of 8
-// cube3d-8k scenes: two threads no faster than one quiet, 1.4x slower beside
-// two trainers; benchmarks/RESULTS.md, "Oversubscription").
+// A per-particle tensor [B, N] or [B, N, K] of any strides (typically an [N]
+// parameter expanded over the batch: stride 0) as the kernels read it, dense
+// and row-major. On the CPU the copy runs here, on the calling thread: ATen's
+// copy of more than 32,768 elements runs on its OpenMP team, whose idle
+// threads then spin for milliseconds beside the step's own threads (a batch
+// of 8 cube3d-8k scenes: two threads no faster than one quiet, 1.4x slower
+// beside two trainers; benchmarks/RESULTS.md, "Oversubscription").
 inline at::Tensor dense_per_particle(const at::Tensor& t) {
   if (t.is_contiguous()) return t;
   if (!t.device().is_cpu()) return t.contiguous();
+  TORCH_CHECK(t.dim() == 2 || t.dim() == 3, "torchmpm: a per-particle tensor must be [B, N] or [B, N, K], got ",
+              t.sizes());
   at::Tensor out = at::empty(t.sizes(), t.options());
-  const int64_t B = t.size(0), N = t.size(1), s0 = t.stride(0), s1 = t.stride(1);
+  const int64_t B = t.size(0), N = t.size(1), K = t.dim() == 3 ? t.size(2) : 1;
+  const int64_t s0 = t.stride(0), s1 = t.stride(1), s2 = t.dim() == 3 ? t.stride(2) : 1;
+  const bool rows_dense = s2 == 1 && (s1 == K || N == 1);
   const size_t item = t.element_size();
   const char* src = static_cast<const char*>(t.const_data_ptr());
   char* dst = static_cast<char*>(out.data_ptr());
   for (int64_t b = 0; b < B; ++b) {
-    if (s1 == 1) {
-      std::memcpy(dst + b * N * item, src + b * s0 * item, N * item);
-    } else {
-      for (int64_t p = 0; p < N; ++p) std::memcpy(dst + (b * N + p) * item, src + (b * s0 + p * s1) * item, item);
+    if (rows_dense) {
+      std::memcpy(dst + b * N * K * item, src + b * s0 * item, N * K * item);
+      continue;
     }
+    for (int64_t p = 0; p < N; ++p)
+      for (int64_t k = 0; k < K; ++k)
+        std::memcpy(dst + ((b * N + p) * K + k) * item, src + (b * s0 + p * s1 + k * s2) * item, item);
   }
   return out;
 }
 
-// The step's per-particle parameters (mass, volume, mu, lam), each dense
-// (dense_per_particle); what the drivers hand the kernels.
+// The step's per-particle parameters (mass, volume, mu, lam, and the plastic
+// ones where given), each dense (dense_per_particle); what the drivers hand
+// the kernels.
 struct DenseParameters {
   at::Tensor mass, volume, mu, lam;
-  DenseParameters(const at::Tensor& m, const at::Tensor& V, const at::Tensor& u, const at::Tensor& l)
+  c10::optional<at::Tensor> plastic;
+  DenseParameters(const at::Tensor& m, const at::Tensor& V, const at::Tensor& u, const at::Tensor& l,
+                  const c10::optional<at::Tensor>& q)
       : mass(dense_per_particle(m)), volume(dense_per_particle(V)), mu(dense_per_particle(u)),
-        lam(dense_per_particle(l)) {}
+        lam(dense_per_particle(l)) {
+    if (q.has_value() && q->defined()) plastic = dense_per_particle(*q);
+  }
 };
 
 // Checks the step's tensors; returns dim.
@@ -149,7 +160,7 @@ inline void check_material_inputs(const at::Tensor& x, int64_t material, const c
                 "torchmpm: material_id must be a contiguous int32 tensor [", B, ", ", N, "] on ", x.device(),
                 ", got ", m.scalar_type(), " ", m.sizes(), " on ", m.device());
   }
-  if (given(plastic)) check_tensor(*plastic, "plastic", x, {B, N, PlasticParams<double>::kSize});
+  if (given(plastic)) check_tensor(*plastic, "plastic", x, {B, N, PlasticParams<double>::kSize}, false);
   TORCH_CHECK(given(plastic) || !(material < 0 || material == kSnow || material == kSand || material == kVonMises),
               "torchmpm: material ", material, " needs the plastic parameters [B, N, ", PlasticParams<double>::kSize,
               "]");

@@ -153,6 +153,57 @@ def test_per_particle_parameters_of_any_strides_are_the_dense_ones(device, dim, 
             assert a.is_contiguous() and torch.equal(a, b), name
 
 
+@pytest.mark.parametrize("device", devices())
+def test_plastic_parameters_of_any_strides_are_the_dense_ones(device):
+    # plastic [B, N, 5] as one row expanded over the batch (what mpm_step passes for numbers and
+    # [N] parameters, torchmpm/_material_args.py) or with a transposed inner layout: the dense
+    # copy's bits, forward and backward, on the material path (every model, Jp).
+    inp = random_inputs(3, B=3, N=14, device=device, lo=0.35, hi=0.6, seed=10)
+    kw = step_kwargs(3, grid=12)
+    dense = _mixed_op_args(inp, kw)
+    B, N = inp["x"].shape[:2]
+    row = torch.tensor([0.3, 30.0, 0.025, 0.0075, 10.0], dtype=inp["x"].dtype, device=device)
+    views = {"broadcast": row.expand(B, N, 5),
+             "transposed": row.expand(B, N, 5).clone().transpose(0, 2).contiguous().transpose(0, 2)}
+    at = 19  # plastic's place among the forward's arguments
+    for name, plastic in views.items():
+        assert not plastic.is_contiguous(), name
+        strided = dense[:at] + [plastic] + dense[at + 1:]
+        plain = dense[:at] + [plastic.contiguous()] + dense[at + 1:]
+        assert torch.equal(plain[at], dense[at])
+        for a, b in zip(torch.ops.torchmpm.mpm_step_forward(*strided), torch.ops.torchmpm.mpm_step_forward(*plain)):
+            assert torch.equal(a, b), name
+        grads = [torch.randn_like(t) for t in strided[:4]]
+        g_s = torch.ops.torchmpm.mpm_step_backward(*_backward_args(strided, grads, [True] * 12))
+        g_p = torch.ops.torchmpm.mpm_step_backward(*_backward_args(plain, grads, [True] * 12))
+        for a, b in zip(g_s, g_p):
+            assert torch.equal(a, b), name
+
+
+def test_mpm_step_with_shared_plastic_parameters_equals_per_element_copies_bitwise():
+    # Numbers and [N] plastic parameters go to the op as one stacked row expanded; [B, N] copies
+    # as the full stack: the same steps.
+    B, N = 3, 30
+    inp = random_inputs(2, B=B, N=N, lo=0.3, hi=0.7, seed=11)
+    kw = step_kwargs(2, grid=12, dt=1e-3, bound=2, friction=0.5)
+    del kw["material"]
+    state = [inp[k] for k in ("x", "v", "C", "F")]
+    params = {k: inp[k] for k in ("mass", "volume", "mu", "lam")}
+    angle = 25.0 + 10 * torch.rand(N, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    shared = torchmpm.mpm_step(*state, **params, material="sand", friction_angle=angle, **kw)
+    copies = torchmpm.mpm_step(*state, **params, material="sand", friction_angle=angle.expand(B, N).clone(), **kw)
+    for a, b in zip(shared, copies):
+        assert torch.equal(a, b)
+    ids = torch.arange(N) % len(MATERIALS)
+    Jp = torch.full((B, N), 0.98, dtype=torch.float64)
+    mixed = dict(material=ids, Jp=Jp, **params, **kw)
+    shared = torchmpm.mpm_step(*state, yield_stress=0.3, friction_angle=30.0, **mixed)
+    full = lambda v: torch.full((B, N), v, dtype=torch.float64)  # noqa: E731
+    copies = torchmpm.mpm_step(*state, yield_stress=full(0.3), friction_angle=full(30.0), **mixed)
+    for a, b in zip(shared, copies):
+        assert torch.equal(a, b)
+
+
 def test_mpm_step_with_shared_parameters_equals_per_element_copies_bitwise():
     # [N] parameters (and numbers) reach the op as broadcast views; the values and the gradients
     # (summed over the batch by autograd) are those of [B, N] copies made by hand.

@@ -64,7 +64,15 @@ class MaterialArgs:
         params = [getattr(self, k) for k in PLASTIC_PARAMS]
         if all(p is None for p in params) and self.ids is None:
             return None
-        zero = torch.zeros(like.shape[:2], dtype=like.dtype, device=like.device)
+        B, N = like.shape[:2]
+        if B > 1 and all(p is None or (p.stride(0) == 0 and not p.requires_grad) for p in params):
+            # Shared by the batch (numbers, [N] parameters): one row stacked, expanded; the op makes
+            # it dense itself. The [B, N, 5] stack would be PyTorch copies past their parallel
+            # grain, whose idle OpenMP threads then spin beside the step's (csrc/step_host.h).
+            zero = torch.zeros((1, N), dtype=like.dtype, device=like.device)
+            rows = [zero if p is None else p[:1] for p in params]
+            return torch.stack(rows, -1).expand(B, N, len(params))
+        zero = torch.zeros((B, N), dtype=like.dtype, device=like.device)
         return torch.stack([zero if p is None else p for p in params], -1)
 
 

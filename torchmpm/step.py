@@ -52,9 +52,8 @@ def _results(out: tuple, mats: MaterialArgs) -> tuple:
 
 
 def _material_inputs(mats: MaterialArgs, x: torch.Tensor) -> tuple:
-    # The op's (material_id, plastic, Jp).
-    c = lambda t: None if t is None else t.contiguous()  # noqa: E731
-    return mats.ids, c(mats.plastic(x)), c(mats.Jp)
+    # The op's (material_id, plastic, Jp); plastic of any strides (the op makes it dense).
+    return mats.ids, mats.plastic(x), None if mats.Jp is None else mats.Jp.contiguous()
 
 
 def mpm_step(
@@ -239,7 +238,7 @@ class PreparedStep:
         plastic = self._plastic
         if self._restack:
             mats = normalize_materials(self._material, self._x, _validate.per_particle, Jp=Jp, **self._material_args)
-            plastic = mats.plastic(x).contiguous()
+            plastic = mats.plastic(x)
         if Jp is not None:
             Jp = _validate.per_particle("Jp", Jp, x).contiguous()
         collider_params, collider_data = _colliders.pack_colliders(colliders, x)

@@ -41,9 +41,9 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
                             const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
                             const c10::optional<at::Tensor>& Jp) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
-  const DenseParameters dense(mass, volume, mu, lam);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
+  const DenseParameters dense(mass, volume, mu, lam, plastic);
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
@@ -56,7 +56,7 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     ForwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          material_id, plastic, Jp);
+                                          material_id, dense.plastic, Jp);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     io.out = StateOut<scalar_t>{ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
                                 ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out))};
@@ -80,7 +80,6 @@ std::vector<at::Tensor> step_backward(
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
     const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
-  const DenseParameters dense(mass, volume, mu, lam);
   check_colliders(collider_params, collider_data, x);
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
@@ -88,11 +87,12 @@ std::vector<at::Tensor> step_backward(
   const bool has_act = actuation.has_value() && actuation->defined();
   const GradMask need = backward_mask(grad_x, grad_v, grad_C, grad_F, x, actuation, material, material_id, plastic,
                                       Jp, F_trial, grad_Jp, needs_grad);
+  const DenseParameters dense(mass, volume, mu, lam, plastic);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   const bool need_colliders = collider_grad_needed(needs_grad, collider_params);
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
-                       need_colliders, plastic, Jp);
+                       need_colliders, dense.plastic, Jp);
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11];
   if (N == 0) return out;
@@ -107,7 +107,7 @@ std::vector<at::Tensor> step_backward(
     auto ptr = [](at::Tensor& t) { return t.defined() && t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     BackwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          material_id, plastic, Jp);
+                                          material_id, dense.plastic, Jp);
     io.gout = Cotangents<scalar_t>{grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                    grad_C.data_ptr<scalar_t>(), grad_F.data_ptr<scalar_t>(),
                                    with_grad_Jp ? grad_Jp->data_ptr<scalar_t>() : nullptr};
