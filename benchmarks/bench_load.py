@@ -18,6 +18,7 @@ load average is printed with each row (other users' work counts too).
     python benchmarks/bench_load.py --before /path/to/old/checkout    # before/after in one run
     python benchmarks/bench_load.py --loads 0 2 --repeats 3 --markdown
     python benchmarks/bench_load.py --scene cube3d-8k --batch 8          # a batch of 8 scenes
+    python benchmarks/bench_load.py --scene cube3d-8k --batch 8 --material sand
 """
 from __future__ import annotations
 
@@ -70,7 +71,7 @@ def load_process(checkout: str, seconds: float) -> None:
 
 
 def measure(checkout: str, threads: str, scene: str, fwd_steps: int, bwd_steps: int, warmup: int,
-            batch: int = 1) -> dict:
+            batch: int = 1, material: str = "neo_hookean") -> dict:
     """Runs in the child: times the forward and backward of one step of `batch` copies of `scene`."""
     import torch
 
@@ -80,6 +81,10 @@ def measure(checkout: str, threads: str, scene: str, fwd_steps: int, bwd_steps: 
     if threads != "default":
         torch.set_num_threads(int(threads))
     sc = falling_cube(scene)
+    if material != "neo_hookean":
+        from bench_materials import material_kwargs
+
+        sc.kwargs.update(material_kwargs(material, sc.state[0].shape[1]))
     sc.state = tuple(t.expand(batch, *t.shape[1:]).contiguous() for t in sc.state)
 
     def timed(fn, n):
@@ -145,7 +150,8 @@ def run_config(checkout: str, n_load: int, threads_list, args) -> list:
         for threads in threads_list:
             la = _loadavg()
             out = subprocess.run([sys.executable, __file__, "--_measure", checkout, threads, args.scene,
-                                  str(args.fwd_steps), str(args.bwd_steps), str(args.warmup), str(args.batch)],
+                                  str(args.fwd_steps), str(args.bwd_steps), str(args.warmup), str(args.batch),
+                                  args.material],
                                  check=True, capture_output=True, text=True).stdout
             r = json.loads(out.strip().splitlines()[-1])
             r.update(load=n_load, loadavg=la, threads_arg=threads)
@@ -159,6 +165,8 @@ def main() -> None:
     ap.add_argument("--after", default=ROOT, help="the checkout to measure (default: this one)")
     ap.add_argument("--scene", default="cube3d-64k")
     ap.add_argument("--batch", type=int, default=1, help="copies of the scene stepped in one call (default 1)")
+    ap.add_argument("--material", default="neo_hookean",
+                    help="the measured scene's model, with bench_materials.py's parameters (the load stays elastic)")
     ap.add_argument("--loads", type=int, nargs="+", default=[0, 2], help="background training processes")
     ap.add_argument("--threads", nargs="+", default=["1", "default"])
     ap.add_argument("--repeats", type=int, default=3)
@@ -168,14 +176,14 @@ def main() -> None:
     ap.add_argument("--load-seconds", type=float, default=300, help="upper bound on a background process's life")
     ap.add_argument("--json", help="also write all rows here")
     ap.add_argument("--_load", nargs=2, help=argparse.SUPPRESS)
-    ap.add_argument("--_measure", nargs=7, help=argparse.SUPPRESS)
+    ap.add_argument("--_measure", nargs=8, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._load:
         load_process(args._load[0], float(args._load[1]))
         return
     if args._measure:
-        c, th, sc, nf, nb, w, b = args._measure
-        print(json.dumps(measure(c, th, sc, int(nf), int(nb), int(w), int(b))))
+        c, th, sc, nf, nb, w, b, m = args._measure
+        print(json.dumps(measure(c, th, sc, int(nf), int(nb), int(w), int(b), m)))
         return
 
     builds = ([("before", args.before)] if args.before else []) + [("after", args.after)]
@@ -195,8 +203,9 @@ def main() -> None:
 
     import platform
 
-    print(f"{args.scene}, float32, B={args.batch}; {os.cpu_count()} cores ({platform.machine()}); medians over "
-          f"{args.repeats} repeats of per-step medians ({args.fwd_steps} forward, {args.bwd_steps} backward steps)")
+    print(f"{args.scene} ({args.material}), float32, B={args.batch}; {os.cpu_count()} cores "
+          f"({platform.machine()}); medians over {args.repeats} repeats of per-step medians "
+          f"({args.fwd_steps} forward, {args.bwd_steps} backward steps)")
     print()
     print("| background trainers | build | threads | forward ms | forward mean ms | forward CPU ms | backward ms "
           "| backward mean ms | backward CPU ms | mode (fwd/bwd) | load avg |")
