@@ -105,17 +105,20 @@ inline at::Tensor dense_per_particle(const at::Tensor& t) {
   return out;
 }
 
-// The step's per-particle parameters (mass, volume, mu, lam, and the plastic
-// ones where given), each dense (dense_per_particle); what the drivers hand
-// the kernels.
+// The step's per-particle inputs (mass, volume, mu, lam, and material_id,
+// plastic and Jp where given), each dense (dense_per_particle); what the
+// drivers hand the kernels.
 struct DenseParameters {
   at::Tensor mass, volume, mu, lam;
-  c10::optional<at::Tensor> plastic;
+  c10::optional<at::Tensor> material_id, plastic, Jp;
   DenseParameters(const at::Tensor& m, const at::Tensor& V, const at::Tensor& u, const at::Tensor& l,
-                  const c10::optional<at::Tensor>& q)
+                  const c10::optional<at::Tensor>& ids, const c10::optional<at::Tensor>& q,
+                  const c10::optional<at::Tensor>& J)
       : mass(dense_per_particle(m)), volume(dense_per_particle(V)), mu(dense_per_particle(u)),
         lam(dense_per_particle(l)) {
+    if (ids.has_value() && ids->defined()) material_id = dense_per_particle(*ids);
     if (q.has_value() && q->defined()) plastic = dense_per_particle(*q);
+    if (J.has_value() && J->defined()) Jp = dense_per_particle(*J);
   }
 };
 
@@ -155,16 +158,15 @@ inline void check_material_inputs(const at::Tensor& x, int64_t material, const c
   if (material < 0) {
     TORCH_CHECK(given(material_id), "torchmpm: material -1 (one per particle) needs material_id");
     const at::Tensor& m = *material_id;
-    TORCH_CHECK(m.scalar_type() == at::kInt && m.sizes() == at::IntArrayRef({B, N}) && m.is_contiguous() &&
-                    m.device() == x.device(),
-                "torchmpm: material_id must be a contiguous int32 tensor [", B, ", ", N, "] on ", x.device(),
+    TORCH_CHECK(m.scalar_type() == at::kInt && m.sizes() == at::IntArrayRef({B, N}) && m.device() == x.device(),
+                "torchmpm: material_id must be an int32 tensor [", B, ", ", N, "] on ", x.device(),
                 ", got ", m.scalar_type(), " ", m.sizes(), " on ", m.device());
   }
   if (given(plastic)) check_tensor(*plastic, "plastic", x, {B, N, PlasticParams<double>::kSize}, false);
   TORCH_CHECK(given(plastic) || !(material < 0 || material == kSnow || material == kSand || material == kVonMises),
               "torchmpm: material ", material, " needs the plastic parameters [B, N, ", PlasticParams<double>::kSize,
               "]");
-  if (given(Jp)) check_tensor(*Jp, "Jp", x, {B, N});
+  if (given(Jp)) check_tensor(*Jp, "Jp", x, {B, N}, false);
   TORCH_CHECK(given(Jp) || material != kSnow, "torchmpm: snow (material ", int(kSnow), ") needs Jp [B, N]");
 }
 
@@ -182,7 +184,11 @@ inline ForwardOutputs forward_outputs(const at::Tensor& x, const at::Tensor& v, 
   at::Tensor Jp_out = at::empty({0}, x.options());
   if (given(Jp)) {
     Jp_out = empty(*Jp);
-    Jp_out.copy_(*Jp);
+    if (Jp_out.device().is_cpu() && Jp->is_contiguous()) {  // on this thread (dense_per_particle says why)
+      std::memcpy(Jp_out.data_ptr(), Jp->const_data_ptr(), Jp->numel() * Jp->element_size());
+    } else {
+      Jp_out.copy_(*Jp);
+    }
   }
   return {empty(x), empty(v), empty(C), empty(F), Jp_out, with_trial ? empty(F) : at::empty({0}, x.options())};
 }

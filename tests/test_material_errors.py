@@ -130,5 +130,5 @@ def test_op_refuses_missing_material_inputs():
         op(*base, 4, plastic=torch.zeros(1, 2, 5, dtype=torch.float64))
     with pytest.raises(RuntimeError, match="unknown material id 7"):
         op(*base, 7)
-    with pytest.raises(RuntimeError, match="material_id must be a contiguous int32 tensor"):
+    with pytest.raises(RuntimeError, match="material_id must be an int32 tensor"):
         op(*base, -1, material_id=torch.zeros(1, 2, dtype=torch.int64), plastic=torch.zeros(1, 2, 5, dtype=torch.float64))

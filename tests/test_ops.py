@@ -154,10 +154,11 @@ def test_per_particle_parameters_of_any_strides_are_the_dense_ones(device, dim, 
 
 
 @pytest.mark.parametrize("device", devices())
-def test_plastic_parameters_of_any_strides_are_the_dense_ones(device):
+def test_material_inputs_of_any_strides_are_the_dense_ones(device):
     # plastic [B, N, 5] as one row expanded over the batch (what mpm_step passes for numbers and
-    # [N] parameters, torchmpm/_material_args.py) or with a transposed inner layout: the dense
-    # copy's bits, forward and backward, on the material path (every model, Jp).
+    # [N] parameters, torchmpm/_material_args.py) or with a transposed inner layout, material_id
+    # and Jp [N] expanded: the dense copies' bits, forward and backward, on the material path
+    # (every model).
     inp = random_inputs(3, B=3, N=14, device=device, lo=0.35, hi=0.6, seed=10)
     kw = step_kwargs(3, grid=12)
     dense = _mixed_op_args(inp, kw)
@@ -165,12 +166,13 @@ def test_plastic_parameters_of_any_strides_are_the_dense_ones(device):
     row = torch.tensor([0.3, 30.0, 0.025, 0.0075, 10.0], dtype=inp["x"].dtype, device=device)
     views = {"broadcast": row.expand(B, N, 5),
              "transposed": row.expand(B, N, 5).clone().transpose(0, 2).contiguous().transpose(0, 2)}
-    at = 19  # plastic's place among the forward's arguments
+    at = 19  # plastic's place among the forward's arguments (material_id before it, Jp after)
+    ids = (torch.arange(N, dtype=torch.int32) % len(MATERIALS)).to(device)
+    Jp = torch.linspace(0.95, 1.0, N, dtype=inp["x"].dtype, device=device)
     for name, plastic in views.items():
         assert not plastic.is_contiguous(), name
-        strided = dense[:at] + [plastic] + dense[at + 1:]
-        plain = dense[:at] + [plastic.contiguous()] + dense[at + 1:]
-        assert torch.equal(plain[at], dense[at])
+        strided = dense[:at - 1] + [ids.expand(B, N), plastic, Jp.expand(B, N)]
+        plain = dense[:at - 1] + [t.contiguous() for t in strided[at - 1:]]
         for a, b in zip(torch.ops.torchmpm.mpm_step_forward(*strided), torch.ops.torchmpm.mpm_step_forward(*plain)):
             assert torch.equal(a, b), name
         grads = [torch.randn_like(t) for t in strided[:4]]

@@ -130,8 +130,13 @@ def _material_ids(material, x: torch.Tensor):
     present = _present_ids(material)
     if len(present) <= 1:
         return (present[0] if present else 0), None, present or (0,)
-    ids = material.reshape(-1, N).expand(B, N).to(torch.int32).contiguous()
-    return None, ids, present
+    # int32 at [1, N] (or [B, N] where given so), once per ids tensor, expanded: no [B, N] PyTorch
+    # copy per step (its idle OpenMP threads spin beside the step's; the op makes ids dense itself),
+    # and one tensor for the value checks' cache to recognise.
+    key = ("ids32",) + _key(material)
+    if key not in _checked:
+        _remember(key, (material,), material.reshape(-1, N).to(torch.int32))
+    return None, _checked[key][1].expand(B, N), present
 
 
 def _check_values(name: str, t: torch.Tensor, model: str, ids: Optional[torch.Tensor]) -> None:

@@ -52,8 +52,8 @@ def _results(out: tuple, mats: MaterialArgs) -> tuple:
 
 
 def _material_inputs(mats: MaterialArgs, x: torch.Tensor) -> tuple:
-    # The op's (material_id, plastic, Jp); plastic of any strides (the op makes it dense).
-    return mats.ids, mats.plastic(x), None if mats.Jp is None else mats.Jp.contiguous()
+    # The op's (material_id, plastic, Jp), of any strides (the op makes them dense).
+    return mats.ids, mats.plastic(x), mats.Jp
 
 
 def mpm_step(
@@ -240,7 +240,7 @@ class PreparedStep:
             mats = normalize_materials(self._material, self._x, _validate.per_particle, Jp=Jp, **self._material_args)
             plastic = mats.plastic(x)
         if Jp is not None:
-            Jp = _validate.per_particle("Jp", Jp, x).contiguous()
+            Jp = _validate.per_particle("Jp", Jp, x)
         collider_params, collider_data = _colliders.pack_colliders(colliders, x)
         out = _results(_ops.step_forward(x, v, C, F, *params, actuation, *self._scalars, collider_params,
                                          collider_data, mats.ids, plastic, Jp), mats)

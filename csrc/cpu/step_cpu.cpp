@@ -339,9 +339,9 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
-  const DenseParameters dense(mass, volume, mu, lam, plastic);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
-  ForwardOutputs out = forward_outputs(x, v, C, F, Jp, material_path(material), empty_output);
+  ForwardOutputs out = forward_outputs(x, v, C, F, dense.Jp, material_path(material), empty_output);
   if (x.size(1) == 0) return out;
   const bool has_act = actuation.has_value() && actuation->defined();
   StepThreading threading(step_kind(false, D, x.scalar_type() == at::kDouble), x.size(0), x.size(1));
@@ -349,7 +349,7 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
     auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act);
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     const auto in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          material_id, dense.plastic, Jp);
+                                          dense.material_id, dense.plastic, dense.Jp);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     auto run = D == 2 ? forward_batch<scalar_t, 2> : forward_batch<scalar_t, 3>;
     run(p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)), ptr(std::get<3>(out)),
@@ -375,12 +375,12 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
   const bool has_act = actuation.has_value() && actuation->defined();
   const GradMask need = backward_mask(grad_x, grad_v, grad_C, grad_F, x, actuation, material, material_id, plastic,
                                       Jp, F_trial, grad_Jp, needs_grad);
-  const DenseParameters dense(mass, volume, mu, lam, plastic);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
   const bool need_colliders = collider_grad_needed(needs_grad, collider_params);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
-                       need_colliders, dense.plastic, Jp, empty_output);
+                       need_colliders, dense.plastic, dense.Jp, empty_output);
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11];
   if (N == 0) return out;
@@ -390,7 +390,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     auto p = make_params<scalar_t>(a, D, B, N, has_act);
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     const auto in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          material_id, dense.plastic, Jp);
+                                          dense.material_id, dense.plastic, dense.Jp);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     const scalar_t* gFo = grad_F.data_ptr<scalar_t>();
     at::Tensor gF_star;

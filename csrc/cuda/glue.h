@@ -43,11 +43,11 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
-  const DenseParameters dense(mass, volume, mu, lam, plastic);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
-  ForwardOutputs out = forward_outputs(x, v, C, F, Jp, material_path(material));
+  ForwardOutputs out = forward_outputs(x, v, C, F, dense.Jp, material_path(material));
   if (x.size(1) == 0) return out;
   check_sizes(x.size(0), x.size(1));
   const bool has_act = actuation.has_value() && actuation->defined();
@@ -56,7 +56,7 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     ForwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          material_id, dense.plastic, Jp);
+                                          dense.material_id, dense.plastic, dense.Jp);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     io.out = StateOut<scalar_t>{ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
                                 ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out))};
@@ -87,12 +87,12 @@ std::vector<at::Tensor> step_backward(
   const bool has_act = actuation.has_value() && actuation->defined();
   const GradMask need = backward_mask(grad_x, grad_v, grad_C, grad_F, x, actuation, material, material_id, plastic,
                                       Jp, F_trial, grad_Jp, needs_grad);
-  const DenseParameters dense(mass, volume, mu, lam, plastic);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   const bool need_colliders = collider_grad_needed(needs_grad, collider_params);
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
-                       need_colliders, dense.plastic, Jp);
+                       need_colliders, dense.plastic, dense.Jp);
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11];
   if (N == 0) return out;
@@ -107,7 +107,7 @@ std::vector<at::Tensor> step_backward(
     auto ptr = [](at::Tensor& t) { return t.defined() && t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     BackwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          material_id, dense.plastic, Jp);
+                                          dense.material_id, dense.plastic, dense.Jp);
     io.gout = Cotangents<scalar_t>{grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                    grad_C.data_ptr<scalar_t>(), grad_F.data_ptr<scalar_t>(),
                                    with_grad_Jp ? grad_Jp->data_ptr<scalar_t>() : nullptr};
