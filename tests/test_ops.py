@@ -206,6 +206,32 @@ def test_mpm_step_with_shared_plastic_parameters_equals_per_element_copies_bitwi
         assert torch.equal(a, b)
 
 
+def test_shared_inputs_reach_the_op_as_broadcast_views():
+    # What keeps a batched step free of PyTorch's [B, N] copies (benchmarks/RESULTS.md, "Per-particle
+    # parameters without PyTorch's copy"): numbers and [N] tensors stay stride-0 views over the batch,
+    # shared plastic parameters are one stacked row, and the int32 ids are made once per ids tensor.
+    from torchmpm import _material_args, _validate
+
+    B, N = 4, 6
+    x = torch.rand(B, N, 2, dtype=torch.float64)
+    for value in (0.5, torch.rand(N, dtype=torch.float64)):
+        assert _validate.per_particle("mass", value, x).stride(0) == 0
+    assert _validate.per_particle("mass", torch.rand(B, N, dtype=torch.float64), x).stride(0) == N
+    shared = _material_args.normalize_materials("sand", x, _validate.per_particle, friction_angle=30.0)
+    assert shared.plastic(x).shape == (B, N, 5) and shared.plastic(x).stride(0) == 0
+    own = _material_args.normalize_materials("sand", x, _validate.per_particle,
+                                             friction_angle=torch.full((B, N), 30.0, dtype=torch.float64))
+    assert own.plastic(x).is_contiguous()
+    ids = torch.arange(N) % len(MATERIALS)
+    first = _material_args.normalize_materials(ids, x, _validate.per_particle, yield_stress=0.3,
+                                               friction_angle=30.0, Jp=torch.ones(N, dtype=torch.float64))
+    again = _material_args.normalize_materials(ids, x, _validate.per_particle, yield_stress=0.3,
+                                               friction_angle=30.0, Jp=torch.ones(N, dtype=torch.float64))
+    assert first.ids.dtype == torch.int32 and first.ids.shape == (B, N) and first.ids.stride(0) == 0
+    assert first.ids.data_ptr() == again.ids.data_ptr()
+    assert torch.equal(first.ids[2], ids.to(torch.int32))
+
+
 def test_mpm_step_with_shared_parameters_equals_per_element_copies_bitwise():
     # [N] parameters (and numbers) reach the op as broadcast views; the values and the gradients
     # (summed over the batch by autograd) are those of [B, N] copies made by hand.
