@@ -81,3 +81,17 @@ def test_simulator_does_not_import_the_robot_package():
     for name, deps in GRAPH.items():
         if name.startswith("torchmpm.simulator"):
             assert not any(d.startswith("torchmpm.robot") for d in deps), (name, deps)
+
+
+def test_import_torchmpm_loads_neither_trimesh_nor_scipy_until_a_mesh_is_read():
+    # A fresh interpreter: this process has imported trimesh already.
+    import subprocess
+    import sys
+    code = ("import sys, torchmpm, torchmpm.robot as r\n"
+            "print(sorted(m for m in ('trimesh', 'scipy') if m in sys.modules))\n"
+            "assert 'from_mesh' in dir(r) and r.from_mesh is torchmpm.Robot.from_mesh\n"
+            "print(sorted(m for m in ('trimesh',) if m in sys.modules), r.OpenMeshWarning.__module__)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         cwd=os.path.dirname(ROOT))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["[]", "['trimesh'] torchmpm.robot.mesh"], out.stdout

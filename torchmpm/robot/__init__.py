@@ -12,10 +12,12 @@
   :class:`OpenMeshWarning`) and :func:`from_image` (PNG).
 - :mod:`.preview`: a quick PNG scatter of a robot; ``python -m torchmpm.robot`` is the CLI.
 """
+import importlib
+from typing import Any, List
+
 from .beds import column, fluid_block, material_block, sand_bed
 from .designs import DESIGNS, arm2d, arm3d, crawler3d, finger2d, walker2d
 from .image import from_image
-from .mesh import OpenMeshWarning, from_mesh
 from .preview import preview_image, save_preview
 from .robot import KINDS, ActuatorGroup, Robot, make_group
 from .shapes import box, cylinder, sphere
@@ -23,3 +25,20 @@ from .shapes import box, cylinder, sphere
 __all__ = ["Robot", "ActuatorGroup", "make_group", "KINDS", "box", "sphere", "cylinder", "walker2d", "finger2d",
            "crawler3d", "arm2d", "arm3d", "DESIGNS", "from_mesh", "from_image", "OpenMeshWarning", "preview_image", "save_preview",
            "sand_bed", "fluid_block", "column", "material_block"]
+
+
+# The mesh import needs trimesh, and importing trimesh (with SciPy) takes
+# about 0.8 s, a third of `import torchmpm`, and starts SciPy's BLAS threads in
+# every process, also in those that never load a mesh: the module loads on
+# first use of its names.
+_FROM_MESH_MODULE = ("from_mesh", "OpenMeshWarning")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _FROM_MESH_MODULE:
+        return getattr(importlib.import_module(".mesh", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> List[str]:
+    return sorted(set(globals()) | set(_FROM_MESH_MODULE))
