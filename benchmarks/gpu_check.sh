@@ -75,6 +75,11 @@ if [[ $FAILED -eq 0 ]]; then
 
   run bench 150 "$PY" benchmarks/bench_gpu.py --json "$OUT_DIR/bench.json"
 
+  # Issue 12 part 4 on a CPU with more than the 2 cores of the development
+  # machines: the walker batch's cost per environment at 4 threads and at
+  # torch's default (all cores), B = 16 against B = 1.
+  run cpu_batch 90 "$PY" benchmarks/bench_batch.py --batches 1,16 --threads 1,4,0 --repeats 5 --markdown
+
   if [[ "${SANITIZE:-1}" != "0" ]] && command -v compute-sanitizer >/dev/null; then
     cat >"$OUT_DIR/sanitize_step.py" <<'EOF'
 # A few forward + backward steps, dim 2 and 3, float32 and float64, walls hit.
@@ -116,6 +121,11 @@ for line in "${SUMMARY[@]}"; do echo "$line"; done
 if [[ -f "$OUT_DIR/bench.log" ]]; then
   echo
   grep -E "^(GPU:|\||- )" "$OUT_DIR/bench.log" || true
+fi
+if [[ -f "$OUT_DIR/cpu_batch.log" ]]; then
+  echo
+  echo "CPU batch (bench_batch.py, $(nproc) cores):"
+  grep -E "^(\||threads |- the cores)" "$OUT_DIR/cpu_batch.log" || true
 fi
 if [[ -f "$OUT_DIR/test_cuda.log" ]]; then
   echo
