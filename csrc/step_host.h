@@ -7,7 +7,6 @@
 #include <ATen/core/List.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/empty_like.h>
-#include <ATen/ops/zeros_like.h>
 #include <c10/util/Exception.h>
 
 #include <cmath>
@@ -105,6 +104,29 @@ inline at::Tensor dense_per_particle(const at::Tensor& t) {
   return out;
 }
 
+// dst = src, both of the same sizes and dtype; on the CPU, where both are
+// dense, a memcpy on the calling thread (dense_per_particle says why).
+inline void copy_on_calling_thread(at::Tensor& dst, const at::Tensor& src) {
+  if (dst.device().is_cpu() && src.device().is_cpu() && dst.is_contiguous() && src.is_contiguous() &&
+      dst.sizes() == src.sizes() && dst.scalar_type() == src.scalar_type()) {
+    std::memcpy(dst.data_ptr(), src.const_data_ptr(), src.nbytes());
+  } else {
+    dst.copy_(src);
+  }
+}
+
+// A tensor made by empty(like), zero; on the CPU the fill is a memset on the
+// calling thread (dense_per_particle says why).
+inline at::Tensor zeros_on_calling_thread(const at::Tensor& like, at::Tensor (*empty)(const at::Tensor&)) {
+  at::Tensor z = empty(like);
+  if (z.device().is_cpu() && z.is_contiguous()) {
+    std::memset(z.data_ptr(), 0, z.nbytes());
+  } else {
+    z.zero_();
+  }
+  return z;
+}
+
 // The step's per-particle inputs (mass, volume, mu, lam, and material_id,
 // plastic and Jp where given), each dense (dense_per_particle); what the
 // drivers hand the kernels.
@@ -184,11 +206,7 @@ inline ForwardOutputs forward_outputs(const at::Tensor& x, const at::Tensor& v, 
   at::Tensor Jp_out = at::empty({0}, x.options());
   if (given(Jp)) {
     Jp_out = empty(*Jp);
-    if (Jp_out.device().is_cpu() && Jp->is_contiguous()) {  // on this thread (dense_per_particle says why)
-      std::memcpy(Jp_out.data_ptr(), Jp->const_data_ptr(), Jp->numel() * Jp->element_size());
-    } else {
-      Jp_out.copy_(*Jp);
-    }
+    copy_on_calling_thread(Jp_out, *Jp);
   }
   return {empty(x), empty(v), empty(C), empty(F), Jp_out, with_trial ? empty(F) : at::empty({0}, x.options())};
 }
@@ -245,9 +263,9 @@ inline std::vector<at::Tensor> backward_outputs(const GradMask& need, const at::
           make(need.F, F),         make(need.mass, mass),     make(need.volume, volume),
           make(need.mu, mu),       make(need.lam, lam),
           need.actuation ? empty(*actuation) : at::empty({0}, x.options()),
-          need_colliders ? at::zeros_like(*collider_params) : at::empty({0}, x.options()),
-          need.plastic ? at::zeros_like(*plastic) : at::empty({0}, x.options()),
-          need.Jp ? at::zeros_like(*Jp) : at::empty({0}, x.options())};
+          need_colliders ? zeros_on_calling_thread(*collider_params, empty) : at::empty({0}, x.options()),
+          need.plastic ? zeros_on_calling_thread(*plastic, empty) : at::empty({0}, x.options()),
+          need.Jp ? zeros_on_calling_thread(*Jp, empty) : at::empty({0}, x.options())};
 }
 
 template <typename T>

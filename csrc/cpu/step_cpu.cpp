@@ -402,7 +402,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
           gF_star.data_ptr<scalar_t>(), MaterialGradArrays<scalar_t>{ptr(gmu), ptr(glam), ptr(gq), ptr(gJp)});
       gFo = gF_star.data_ptr<scalar_t>();
     } else if (need.Jp && with_grad_Jp) {
-      gJp.copy_(*grad_Jp);  // Jp' = Jp
+      copy_on_calling_thread(gJp, *grad_Jp);  // Jp' = Jp
     }
     auto run = D == 2 ? backward_batch<scalar_t, 2> : backward_batch<scalar_t, 3>;
     run(p, a, need, in, grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(), gFo,

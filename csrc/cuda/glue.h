@@ -99,7 +99,7 @@ std::vector<at::Tensor> step_backward(
   check_sizes(B, N);
   const bool with_grad_Jp = given(grad_Jp) && grad_Jp->numel() > 0;
   const bool on_material_path = material_path(material);
-  if (!on_material_path && need.Jp && with_grad_Jp) gJp.copy_(*grad_Jp);  // Jp' = Jp
+  if (!on_material_path && need.Jp && with_grad_Jp) copy_on_calling_thread(gJp, *grad_Jp);  // Jp' = Jp
   at::Tensor gF_star = on_material_path ? at::empty_like(grad_F) : at::Tensor();
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cuda", [&] {
     auto p = make_params<scalar_t>(a, D, B, N, has_act);
