@@ -89,7 +89,7 @@ def test_import_torchmpm_loads_neither_trimesh_nor_scipy_until_a_mesh_is_read():
     import sys
     code = ("import sys, torchmpm, torchmpm.robot as r\n"
             "print(sorted(m for m in ('trimesh', 'scipy') if m in sys.modules))\n"
-            "assert 'from_mesh' in dir(r) and r.from_mesh is torchmpm.Robot.from_mesh\n"
+            "assert 'from_mesh' in dir(r) and r.from_mesh is torchmpm.Robot.from_mesh is r.mesh.from_mesh\n"
             "print(sorted(m for m in ('trimesh',) if m in sys.modules), r.OpenMeshWarning.__module__)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                          cwd=os.path.dirname(ROOT))

@@ -35,10 +35,12 @@ _FROM_MESH_MODULE = ("from_mesh", "OpenMeshWarning")
 
 
 def __getattr__(name: str) -> Any:
+    if name == "mesh":  # torchmpm.robot.mesh.from_mesh, as when the package imported it
+        return importlib.import_module(".mesh", __name__)
     if name in _FROM_MESH_MODULE:
         return getattr(importlib.import_module(".mesh", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__() -> List[str]:
-    return sorted(set(globals()) | set(_FROM_MESH_MODULE))
+    return sorted(set(globals()) | set(_FROM_MESH_MODULE) | {"mesh"})
