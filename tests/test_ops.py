@@ -276,3 +276,18 @@ def test_missing_extension_says_how_to_build(monkeypatch):
     monkeypatch.setattr(importlib, "import_module", fake)
     with pytest.raises(_ext.ExtensionError, match=r"(?s)not built.*pip install --no-build-isolation -e ."):
         _ext.load()
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_elastic_step_carries_Jp_and_its_gradient_through_unchanged(device, dtype):
+    # Off the return-map path Jp' = Jp: the forward copies Jp and the backward copies its cotangent
+    # (csrc/step_host.h, copy_on_calling_thread), bitwise.
+    inp = random_inputs(2, B=3, N=40, dtype=dtype, device=device, lo=0.3, hi=0.7, seed=5)
+    Jp = torch.rand(3, 40, dtype=dtype, device=device).add(0.5).requires_grad_()
+    out = torchmpm.mpm_step(inp["x"], inp["v"], inp["C"], inp["F"], mass=inp["mass"], volume=inp["volume"],
+                            mu=inp["mu"], lam=inp["lam"], Jp=Jp,
+                            **step_kwargs(2, grid=12, dt=1e-3, bound=2, friction=0.5, material="neo_hookean"))
+    assert len(out) == 5 and torch.equal(out[4], Jp.detach())
+    g = torch.randn(3, 40, dtype=dtype, device=device)
+    assert torch.equal(torch.autograd.grad(out[4], Jp, g)[0], g)

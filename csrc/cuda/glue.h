@@ -56,7 +56,7 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     ForwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          dense.material_id, dense.plastic, dense.Jp);
+                                  dense.material_id, dense.plastic, dense.Jp);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     io.out = StateOut<scalar_t>{ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
                                 ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out))};
@@ -107,7 +107,7 @@ std::vector<at::Tensor> step_backward(
     auto ptr = [](at::Tensor& t) { return t.defined() && t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     BackwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          dense.material_id, dense.plastic, dense.Jp);
+                                  dense.material_id, dense.plastic, dense.Jp);
     io.gout = Cotangents<scalar_t>{grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                    grad_C.data_ptr<scalar_t>(), grad_F.data_ptr<scalar_t>(),
                                    with_grad_Jp ? grad_Jp->data_ptr<scalar_t>() : nullptr};
