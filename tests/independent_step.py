@@ -138,7 +138,8 @@ def return_map(Fs, material, mu, lam, Jp, theta_c, theta_s, xi, tau_y, phi_f):
         ed = e - tr / D
         nd = torch.linalg.norm(ed, dim=-1)
         sp = torch.sin(phi_f[sel])
-        alpha = math.sqrt(2.0 / 3.0) * 2 * sp / (3 - sp)
+        # 3D: the cone through the Mohr-Coulomb compression corners; 2D: plane-strain Mohr-Coulomb.
+        alpha = sp / math.sqrt(2.0) if D == 2 else math.sqrt(2.0 / 3.0) * 2 * sp / (3 - sp)
         m_, l_ = mu[sel], lam[sel]
         dg = nd + (D * l_ + 2 * m_) / (2 * m_) * tr[:, 0] * alpha
         e_new = torch.where((dg > 0)[:, None], e - dg[:, None] * ed / nd[:, None], e)

@@ -107,8 +107,28 @@ def test_von_mises_3d_keeps_volume():
 
 
 def test_sand_alpha():
-    # phi = 30 degrees: sin = 1/2, alpha = sqrt(2/3) * 1 / 2.5
-    assert sand_alpha(_t(30.0)).item() == pytest.approx(math.sqrt(2 / 3) / 2.5, rel=1e-15)
+    # phi = 30 degrees: sin = 1/2; 3D alpha = sqrt(2/3) * 1 / 2.5, 2D alpha = 1 / (2 sqrt(2))
+    assert sand_alpha(_t(30.0), 3).item() == pytest.approx(math.sqrt(2 / 3) / 2.5, rel=1e-15)
+    assert sand_alpha(_t(30.0), 2).item() == pytest.approx(0.5 / math.sqrt(2), rel=1e-15)
+    with pytest.raises(ValueError, match="dim"):
+        sand_alpha(_t(30.0), 4)
+
+
+@pytest.mark.parametrize("phi", [15.0, 30.0, 42.0])
+def test_sand_2d_yields_on_the_mohr_coulomb_line_of_the_requested_angle(phi):
+    # A compressed, sheared 2D state beyond the cone is returned onto it; its principal
+    # Kirchhoff stresses tau_i = 2 mu e_i + lam tr e then satisfy plane-strain
+    # Mohr-Coulomb with the requested angle: (tau_1 - tau_2) / 2 = -sin(phi) (tau_1 + tau_2) / 2.
+    mu, lam = 1.0, 1.5
+    Q = _rotation(2, 3)
+    F = (Q @ torch.diag(_t(1.08, 0.85)) @ _rotation(2, 4).T)[None]
+    Fn, _ = _map("sand", F, mu=mu, lam=lam, friction_angle=phi)
+    s = torch.linalg.svdvals(Fn[0])
+    e = torch.log(s)
+    tau = 2 * mu * e + lam * e.sum()
+    assert e.sum().item() < 0 and not torch.allclose(Fn, F)  # the compression branch, yielded
+    ratio = ((tau[0] - tau[1]).abs() / -(tau[0] + tau[1])).item()
+    assert ratio == pytest.approx(math.sin(math.radians(phi)), rel=1e-12)
 
 
 def test_sand_tension_maps_to_the_rotation():
@@ -124,16 +144,16 @@ def test_sand_tension_maps_to_the_rotation():
 
 def test_sand_compression_both_sides_of_the_cone():
     # e = (ln 1.05, ln 0.85), tr = -0.113729, |dev e| = 0.149418; mu = lam = 1,
-    # d = 2: (d lam + 2 mu) / (2 mu) = 2. phi = 30: alpha = 0.326599,
-    # dg = 0.149418 - 2 * 0.113729 * 0.326599 = 0.075131 > 0: yields onto the cone,
-    # z = exp(e - dg dev e / |dev e|) = (0.995674067874315, 0.8963776689548786).
+    # d = 2: (d lam + 2 mu) / (2 mu) = 2. phi = 30: alpha = sin(phi) / sqrt(2) = 0.353553,
+    # dg = 0.149418 - 2 * 0.113729 * 0.353553 = 0.069000 > 0: yields onto the cone,
+    # z = exp(e - dg dev e / |dev e|) = (1.0, 0.8925).
     Q1, Q2 = _rotation(2, 7), _rotation(2, 8)
     F = (Q1 @ torch.diag(_t(1.05, 0.85)) @ Q2.T)[None]
     Fn, _ = _map("sand", F, friction_angle=30.0)
-    want = Q1 @ torch.diag(_t(0.995674067874315, 0.8963776689548786)) @ Q2.T
+    want = Q1 @ torch.diag(_t(1.0, 0.8925)) @ Q2.T
     assert torch.allclose(Fn[0], want, rtol=0, atol=1e-14)
-    # phi = 60: alpha = 0.662712, dg = -0.00132 <= 0: inside the cone, unchanged
-    Fn, _ = _map("sand", F, friction_angle=60.0)
+    # phi = 70: alpha = 0.664463, dg = -0.00172 <= 0: inside the cone, unchanged
+    Fn, _ = _map("sand", F, friction_angle=70.0)
     assert torch.equal(Fn, F)
     # pure compression (dev e = 0) never yields
     F = _diag(0.9, 0.9, 0.9)

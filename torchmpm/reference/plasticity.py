@@ -45,10 +45,18 @@ def signed_singular_values(F: torch.Tensor) -> torch.Tensor:
     return s
 
 
-def sand_alpha(friction_angle: torch.Tensor) -> torch.Tensor:
-    """Drucker-Prager ``alpha = sqrt(2/3) 2 sin(phi) / (3 - sin(phi))``; the angle in degrees, ``[...]``."""
+def sand_alpha(friction_angle: torch.Tensor, dim: int) -> torch.Tensor:
+    """Drucker-Prager cone coefficient of the friction angle (degrees), ``[...]``.
+
+    3D: ``alpha = sqrt(2/3) 2 sin(phi) / (3 - sin(phi))``. 2D: ``alpha = sin(phi) / sqrt(2)``,
+    which with the Hencky stress is plane-strain Mohr-Coulomb: the requested angle is the angle.
+    """
     sp = torch.sin(friction_angle * (math.pi / 180.0))
-    return math.sqrt(2.0 / 3.0) * 2.0 * sp / (3.0 - sp)
+    if dim == 2:
+        return sp / math.sqrt(2.0)
+    if dim == 3:
+        return math.sqrt(2.0 / 3.0) * 2.0 * sp / (3.0 - sp)
+    raise ValueError(f"sand_alpha: dim must be 2 or 3, got {dim}")
 
 
 def _deviator(e: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -82,7 +90,7 @@ def sand_log_strain(e: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor,
     d = e.shape[-1]
     tr, dev, norm = _deviator(e)
     tension = tr >= 0
-    dg = norm + (d * lam + 2.0 * mu) / (2.0 * mu) * tr * sand_alpha(friction_angle)
+    dg = norm + (d * lam + 2.0 * mu) / (2.0 * mu) * tr * sand_alpha(friction_angle, d)
     yielded = ~tension & (dg > 0)
     safe = torch.where(yielded, norm, torch.ones_like(norm))
     e_new = e - (torch.where(yielded, dg, torch.zeros_like(dg)) / safe)[..., None] * dev

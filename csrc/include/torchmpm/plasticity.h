@@ -56,12 +56,19 @@ struct MaterialGrads {
 
 TMPM_HD bool has_return_map(int id) { return id >= kFluid; }
 
-// Drucker-Prager alpha = sqrt(2/3) 2 sin(phi) / (3 - sin(phi)), phi in degrees;
-// d alpha / d phi (per degree) into *dalpha.
-template <typename T>
+// Drucker-Prager cone coefficient alpha of friction angle phi (degrees), and
+// d alpha / d phi (per degree) into *dalpha. 3D: alpha = sqrt(2/3) 2 sin(phi) /
+// (3 - sin(phi)); 2D: alpha = sin(phi) / sqrt(2), which with the Hencky stress
+// is exactly plane-strain Mohr-Coulomb (docs/physics.md, "Sand").
+template <typename T, int D>
 TMPM_HD T sand_alpha(T phi_deg, T* dalpha) {
   const T rad = T(3.14159265358979323846 / 180.0);
   const T sp = sin(phi_deg * rad), cp = cos(phi_deg * rad);
+  if (D == 2) {
+    const T k = T(0.70710678118654752440);  // 1 / sqrt(2)
+    *dalpha = k * cp * rad;
+    return k * sp;
+  }
   const T k = T(0.81649658092772603273);  // sqrt(2/3)
   *dalpha = k * T(6) * cp / ((T(3) - sp) * (T(3) - sp)) * rad;
   return k * T(2) * sp / (T(3) - sp);
@@ -105,7 +112,7 @@ TMPM_HD LogReturn<T, D> log_return(const ParticleMaterial<T>& m, const Vec<T, D>
     for (int i = 0; i < D; ++i) r.z[i] = T(1);
     return r;
   } else {
-    r.alpha = sand_alpha(m.q.friction_angle, &r.dalpha);
+    r.alpha = sand_alpha<T, D>(m.q.friction_angle, &r.dalpha);
     r.c = (T(D) * m.lam + T(2) * m.mu) / (T(2) * m.mu);
     r.beta = r.c * r.alpha;
     dg = r.norm + r.c * r.tr * r.alpha;
