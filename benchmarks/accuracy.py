@@ -49,7 +49,7 @@ import torchmpm
 from torchmpm.controllers import ClosedLoopController
 from torchmpm.physics import lame_parameters
 from torchmpm.robot import box, finger2d, sphere
-from torchmpm.simulator import Simulator
+from torchmpm.simulator import Grid, Simulator, Walls
 
 PAPER = {  # Table III, by steps; None = empty in the paper
     "A1": {1: 9.80e-8, 10: 4.74e-8, 100: 1.15e-7, 1000: None},
@@ -162,8 +162,8 @@ def case_b(steps: int, dtype=torch.float64) -> dict:
 
 def case_c(steps: int, dtype=torch.float64, step_fn=None) -> dict:
     robot = finger2d()
-    sim = Simulator.from_robot(robot, dx=1 / 64, dt=2.5e-4, grid_res=64, gravity=-9.8, friction=float("inf"),
-                               strength=100.0, dtype=dtype, step_fn=step_fn)
+    sim = Simulator.from_robot(robot, grid=Grid(1 / 64, 64), walls=Walls(friction=float("inf")), dt=2.5e-4,
+                               gravity=-9.8, strength=100.0, dtype=dtype, step_fn=step_fn)
     head = (robot.group < 0) & ~robot.fixed
     goal = torch.tensor([0.42, 0.40], dtype=dtype)
     ctrl = ClosedLoopController(sim.observation_dim(True), sim.n_actuators, init_scale=0.5,

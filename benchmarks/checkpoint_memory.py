@@ -58,7 +58,7 @@ def user_script(args: argparse.Namespace) -> dict:
     """Runs in the child: the rollout as a user writes it; returns times and memory."""
     import torch
 
-    from torchmpm.simulator import Simulator
+    from torchmpm.simulator import Grid, Simulator
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -67,8 +67,9 @@ def user_script(args: argparse.Namespace) -> dict:
     else:
         from torchmpm import mpm_step as step_fn
     dx = 1 / 64
-    sim = Simulator(cube_positions(args.lattice, dx), dx=dx, dt=1e-4, grid_res=64, gravity=(0.0, -9.8, 0.0),
-                    bound=3, friction=0.0, material="neo_hookean", E=1000.0, nu=0.3, density=1.0,
+    sim = Simulator(cube_positions(args.lattice, dx), grid=Grid(dx, 64), walls=Walls(bound=3, friction=0.0), dt=1e-4,
+                    gravity=(0.0, -9.8, 0.0),
+                    material="neo_hookean", E=1000.0, nu=0.3, density=1.0,
                     velocity=[0.0, -1.0, 0.0], step_fn=step_fn, dtype=getattr(torch, args.dtype),
                     device=args.device)
     sim.make_parameter("velocity")  # something to differentiate with respect to

@@ -89,7 +89,7 @@ def _simulator_case(out: Dict[str, np.ndarray]) -> None:
 
     dx = 1 / 32
     robot = shapes.box([0.3, 0.2], [0.15, 0.1], dx=dx, actuator="body") + beds.sand_bed([0.1, 0.1], [0.9, 0.18], dx=dx)
-    sim = torchmpm.Simulator.from_robot(robot, dx=dx, dt=5e-4, grid_res=32, dtype=torch.float64)
+    sim = torchmpm.Simulator.from_robot(robot, grid=torchmpm.Grid(dx, 32), dt=5e-4, dtype=torch.float64)
     sim.make_parameter("E")
     res = sim.rollout(None, 20, lambda t, obs: torch.full((1, sim.n_actuators), 0.5, dtype=torch.float64))
     loss = res.state.x[..., 0].mean()

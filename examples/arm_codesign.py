@@ -40,7 +40,7 @@ from _common import Run, parser, pick_steps  # noqa: E402
 from torchmpm.controllers import ActuationTable  # noqa: E402
 from torchmpm.render import render_frame_2d  # noqa: E402
 from torchmpm.robot import arm2d  # noqa: E402
-from torchmpm.simulator import Simulator  # noqa: E402
+from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 
 E0 = 1000.0
 GOAL = (0.30, 0.40)
@@ -61,8 +61,8 @@ def main() -> None:
     dt = 2e-4
 
     def make(scale: float, codesign: bool):
-        sim = Simulator.from_robot(robot, dx=1 / 64, dt=dt, grid_res=64, gravity=-9.8, friction=float("inf"),
-                                   strength=args.strength, E=E0 * scale, E_bounds=(0.3 * E0, 4.0 * E0),
+        sim = Simulator.from_robot(robot, grid=Grid(1 / 64, 64), walls=Walls(friction=float("inf")), dt=dt,
+                                   gravity=-9.8, strength=args.strength, E=E0 * scale, E_bounds=(0.3 * E0, 4.0 * E0),
                                    dtype=torch.float32, device=run.device)
         if codesign:
             sim.make_parameter("E")

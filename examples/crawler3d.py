@@ -35,7 +35,7 @@ from _common import Run, final_rollout, frames_3d, parser, train_forward  # noqa
 from torchmpm.controllers import SinusoidController  # noqa: E402
 from torchmpm.render import Camera  # noqa: E402
 from torchmpm.robot import crawler3d  # noqa: E402
-from torchmpm.simulator import Simulator  # noqa: E402
+from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 
 
 def main(name: str = "crawler3d", doc: str = __doc__, ground=None) -> None:
@@ -57,7 +57,7 @@ def main(name: str = "crawler3d", doc: str = __doc__, ground=None) -> None:
     colliders, lift = ground(dx) if ground is not None else (None, 0.0)
     # DiffTaichi puts the robot at y = 0.05, just above its floor (3 cells of 1/64); keep that gap on any grid.
     robot = crawler3d(dx=dx, particles_per_cell=ppc, offset=(0.1, 3.2 * dx + lift, 0.3))
-    sim = Simulator.from_robot(robot, dx=dx, dt=2e-3, grid_res=n, gravity=-10.0, bound=3, friction=1.5,
+    sim = Simulator.from_robot(robot, grid=Grid(dx, n), walls=Walls(bound=3, friction=1.5), dt=2e-3, gravity=-10.0,
                                material="neo_hookean", mu=10.0, lam=10.0, mass=1.0, volume=1.0, strength=5.0,
                                colliders=colliders, dtype=torch.float32, device=run.device)
     run.print(f"{name}: {sim.n_particles} particles, grid {n}^3, {args.steps} steps")

@@ -25,7 +25,7 @@ from _common import Run, frames_2d, parser, pick_steps  # noqa: E402
 
 from torchmpm import colliders as C  # noqa: E402
 from torchmpm.collider_motion import ColliderGroup, LearnableTrajectory  # noqa: E402
-from torchmpm.simulator import Simulator  # noqa: E402
+from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 
 DX, DT = 1 / 64, 5e-4
 RADIUS, CENTER_X = 0.06, 0.5
@@ -58,7 +58,7 @@ def main() -> None:
     run = Run(args, "gripper2d")
     x0 = ball()
     fingers = ColliderGroup(finger_trajectory(-1, args.steps), finger_trajectory(+1, args.steps))
-    sim = Simulator(x0, dx=DX, dt=DT, grid_res=64, gravity=-9.8, bound=3, friction=0.5, E=300.0, nu=0.3,
+    sim = Simulator(x0, grid=Grid(DX, 64), walls=Walls(bound=3, friction=0.5), dt=DT, gravity=-9.8, E=300.0, nu=0.3,
                     density=1.0, colliders=fingers, dtype=torch.float64, device=run.device)
     run.print(f"gripper2d: {sim.n_particles} particles, {args.steps} steps, "
               f"{sum(q.numel() for q in fingers.parameters())} trajectory parameters")

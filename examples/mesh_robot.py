@@ -35,7 +35,7 @@ import make_quadruped  # noqa: E402
 from torchmpm.controllers import SinusoidController  # noqa: E402
 from torchmpm.render import Camera  # noqa: E402
 from torchmpm.robot import Robot  # noqa: E402
-from torchmpm.simulator import Simulator  # noqa: E402
+from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 
 
 def main() -> None:
@@ -49,8 +49,8 @@ def main() -> None:
     robot = Robot.from_mesh(mesh, dx, groups=re.compile(r"^leg_"), fiber=(0.0, 1.0, 0.0), E=100.0, nu=0.25,
                             density=1.0, lower=(0.1, 3.2 * dx, 0.5 - 0.08))
     run.print(f"{mesh}: {robot.n_particles} particles, groups {robot.group_counts()}")
-    sim = Simulator.from_robot(robot, dx=dx, dt=2e-3, grid_res=args.grid, gravity=-10.0, bound=3, friction=1.5,
-                               strength=20.0, dtype=torch.float32, device=run.device)
+    sim = Simulator.from_robot(robot, grid=Grid(dx, args.grid), walls=Walls(bound=3, friction=1.5), dt=2e-3,
+                               gravity=-10.0, strength=20.0, dtype=torch.float32, device=run.device)
     ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
                               generator=torch.Generator().manual_seed(args.seed)).to(run.device)
     opt = torch.optim.Adam(ctrl.parameters(), lr=args.lr)

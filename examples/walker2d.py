@@ -45,7 +45,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import Run, final_rollout, frames_2d, parser, train_forward  # noqa: E402
 
 from torchmpm.controllers import SinusoidController  # noqa: E402
-from torchmpm.simulator import Simulator  # noqa: E402
+from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 from torchmpm.tasks import walker_simulator  # noqa: E402
 
 DX = 1 / 128

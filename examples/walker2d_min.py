@@ -16,7 +16,7 @@ import torch
 from torchmpm.controllers import SinusoidController
 from torchmpm.render import plot_loss_curve
 from torchmpm.robot import walker2d
-from torchmpm.simulator import Simulator
+from torchmpm.simulator import Grid, Simulator, Walls
 
 p = argparse.ArgumentParser(description="DiffTaichi's diffmpm walker in ~30 lines (walker2d.py is the full demo).")
 p.add_argument("--iters", type=int, default=30, help="optimisation iterations (default 30)")
@@ -30,8 +30,8 @@ torch.manual_seed(0)
 step_fn = None
 if args.reference:
     from torchmpm.reference import mpm_step as step_fn
-sim = Simulator.from_robot(walker2d(dx=1 / 128), dx=1 / 128, dt=1e-3, grid_res=128, gravity=-3.8, bound=3,
-                           friction=float("inf"), material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
+sim = Simulator.from_robot(walker2d(dx=1 / 128), grid=Grid(1 / 128, 128), walls=Walls(bound=3, friction=float("inf")),
+                           dt=1e-3, gravity=-3.8, material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
                            volume=1.0, strength=4.0, step_fn=step_fn, dtype=torch.float32, device=args.device)
 ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01).to(args.device)
 opt = torch.optim.SGD(ctrl.parameters(), lr=0.1)

@@ -31,7 +31,7 @@ from _common import Run, final_rollout, frames_2d, parser, train_forward  # noqa
 from torchmpm.controllers import SinusoidController  # noqa: E402
 from torchmpm.materials import MATERIAL_IDS  # noqa: E402
 from torchmpm.robot import Robot, sand_bed, walker2d  # noqa: E402
-from torchmpm.simulator import Simulator  # noqa: E402
+from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 
 RES, BOUND = 64, 3
 DX = 1.0 / RES
@@ -44,8 +44,8 @@ def build(device, dtype=torch.float32) -> Simulator:
     bed = sand_bed((floor, floor), (1.0 - floor, floor + BED_DEPTH), friction_angle=FRICTION_ANGLE, dx=DX)
     walker = walker2d(dx=DX, offset=(0.1, floor + BED_DEPTH + 0.5 * DX))
     scene = Robot.combine(walker, bed)
-    return Simulator.from_robot(scene, dx=DX, dt=1e-3, grid_res=RES, gravity=-3.8, bound=BOUND,
-                                friction=float("inf"), mu=10.0, lam=10.0, mass=1.0, volume=1.0, strength=4.0,
+    return Simulator.from_robot(scene, grid=Grid(DX, RES), walls=Walls(bound=BOUND, friction=float("inf")), dt=1e-3,
+                                gravity=-3.8, mu=10.0, lam=10.0, mass=1.0, volume=1.0, strength=4.0,
                                 dtype=dtype, device=device)
 
 

@@ -8,6 +8,7 @@ import torchmpm
 from torchmpm import Simulator
 from torchmpm import colliders as C
 from torchmpm.collider_motion import ColliderGroup, LearnableTrajectory, ScriptedColliders, as_schedule
+from torchmpm.simulator import Grid
 
 D64 = torch.float64
 
@@ -18,7 +19,7 @@ def _block(dim=2, n=6):
 
 
 def _sim(colliders, dim=2, **kw):
-    return Simulator(_block(dim), dx=1 / 24, dt=5e-4, grid_res=24, E=200.0, nu=0.3, density=1.0,
+    return Simulator(_block(dim), grid=Grid(1 / 24, 24), dt=5e-4, E=200.0, nu=0.3, density=1.0,
                      colliders=colliders, dtype=D64, **kw)
 
 

@@ -9,6 +9,7 @@ import torchmpm.reference
 from torchmpm.domain import check_inside_box, outside_box, particle_box
 from torchmpm.robot import Robot
 from torchmpm.simulator import Simulator
+from torchmpm.simulator import Grid
 
 STEPS = [torchmpm.reference.mpm_step] + ([torchmpm.mpm_step] if torchmpm.available() else [])
 
@@ -83,10 +84,10 @@ def test_robot_and_simulator_state_the_same_rule():
     with pytest.raises(ValueError, match=r"12 of 16 particles .*" + box.replace("[", r"\[").replace(")", r"\)")):
         robot.check_inside(dx, 16, bound=None)
     with pytest.raises(ValueError, match=r"12 of 16 particles .*" + box.replace("[", r"\[").replace(")", r"\)")):
-        Simulator.from_robot(robot, dx=dx, dt=1e-3, grid_res=16, step_fn=torchmpm.reference.mpm_step)
+        Simulator.from_robot(robot, grid=Grid(dx, 16), dt=1e-3, step_fn=torchmpm.reference.mpm_step)
     # the walls shrink the box for a robot's starting position only
     with pytest.raises(ValueError, match=r"16 of 16 particles .*bound=3, x must lie in \[0.1875, 0.75\)"):
         robot.check_inside(dx, 16)
     inside = robot.translate((-0.4, -0.4))
     inside.check_inside(dx, 16)
-    Simulator.from_robot(inside, dx=dx, dt=1e-3, grid_res=16, step_fn=torchmpm.reference.mpm_step)
+    Simulator.from_robot(inside, grid=Grid(dx, 16), dt=1e-3, step_fn=torchmpm.reference.mpm_step)

@@ -71,8 +71,8 @@ def test_friction_angle_range(step, angle):
 
 @pytest.mark.parametrize("step", STEPS)
 def test_friction_angle_required(step):
-    with pytest.raises(ValueError, match=r"friction_angle is required where material is 'sand': the friction angle "
-                                         r"phi in degrees"):
+    with pytest.raises(ValueError, match=r"friction_angle is required where material is 'sand': sand's friction "
+                                         r"angle phi in degrees, in \(0, 90\) degrees.*Sand\(friction_angle=...\)"):
         _call(step, "sand")
 
 

@@ -12,6 +12,7 @@ import torchmpm.simulator.simulator as simulator_module
 from torchmpm import _ext
 from torchmpm.controllers import ActuationTable, SinusoidController
 from torchmpm.simulator import Simulator, State
+from torchmpm.simulator import Grid
 
 pytestmark = pytest.mark.skipif(not _ext.available(), reason="needs the compiled CPU ops")
 
@@ -26,7 +27,7 @@ def block(dim: int, dtype: torch.dtype, n: int = 6) -> Simulator:
     group = torch.where(g[:, 1] < 2, (g[:, 0] >= n // 2).long(), torch.full_like(g[:, 0], -1))
     fibers = torch.zeros(dim, dtype=torch.float64)
     fibers[1] = 1.0
-    return Simulator(pos, dx=DX, dt=1e-3, grid_res=16, E=200.0, nu=0.3, density=1.0, group=group, fibers=fibers,
+    return Simulator(pos, grid=Grid(DX, 16), dt=1e-3, E=200.0, nu=0.3, density=1.0, group=group, fibers=fibers,
                      strength=20.0, dtype=dtype, velocity=[0.2] + [-0.5] * (dim - 1))
 
 
@@ -162,7 +163,7 @@ def test_general_loop_where_the_fused_path_does_not_apply(case, monkeypatch):
         ctrl = lambda t, obs: torch.zeros(1, sim.n_actuators, dtype=torch.float64)  # noqa: E731
     elif case == "pinned":
         pos = sim.positions
-        sim = Simulator(pos, dx=DX, dt=1e-3, grid_res=16, E=200.0, nu=0.3, density=1.0, group=sim.group,
+        sim = Simulator(pos, grid=Grid(DX, 16), dt=1e-3, E=200.0, nu=0.3, density=1.0, group=sim.group,
                         fibers=torch.tensor([0.0, 1.0], dtype=torch.float64),
                         fixed=pos[:, 1] < pos[:, 1].min() + 1e-9, dtype=torch.float64)
         ctrl = sine(sim, torch.float64)

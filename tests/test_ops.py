@@ -156,7 +156,7 @@ def test_per_particle_parameters_of_any_strides_are_the_dense_ones(device, dim, 
 @pytest.mark.parametrize("device", devices())
 def test_material_inputs_of_any_strides_are_the_dense_ones(device):
     # plastic [B, N, 5] as one row expanded over the batch (what mpm_step passes for numbers and
-    # [N] parameters, torchmpm/_material_args.py) or with a transposed inner layout, material_id
+    # [N] parameters, torchmpm/materials/step_args.py) or with a transposed inner layout, material_id
     # and Jp [N] expanded: the dense copies' bits, forward and backward, on the material path
     # (every model).
     inp = random_inputs(3, B=3, N=14, device=device, lo=0.35, hi=0.6, seed=10)
@@ -210,7 +210,8 @@ def test_shared_inputs_reach_the_op_as_broadcast_views():
     # What keeps a batched step free of PyTorch's [B, N] copies (benchmarks/RESULTS.md, "Per-particle
     # parameters without PyTorch's copy"): numbers and [N] tensors stay stride-0 views over the batch,
     # shared plastic parameters are one stacked row, and the int32 ids are made once per ids tensor.
-    from torchmpm import _material_args, _validate
+    from torchmpm import _validate
+    from torchmpm.materials import step_args as _material_args
 
     B, N = 4, 6
     x = torch.rand(B, N, 2, dtype=torch.float64)

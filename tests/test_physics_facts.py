@@ -12,6 +12,7 @@ from torchmpm.actuation import (check_activation, fiber_basis, kind_basis, n_cha
                                 particle_activation, actuation_stress, probe_actuation, uniaxial_actuation)
 from torchmpm.robot import Robot, walker2d
 from torchmpm.simulator import ParticleQuantities, Simulator
+from torchmpm.simulator import Grid
 
 REF = torchmpm.reference.mpm_step
 D64 = torch.float64
@@ -71,7 +72,7 @@ def test_rest_state():
 
 def test_robot_and_simulator_share_the_facts():
     robot = walker2d(dx=1 / 64)
-    sim = Simulator.from_robot(robot, dx=1 / 64, dt=1e-3, grid_res=64, step_fn=REF, dtype=D64)
+    sim = Simulator.from_robot(robot, grid=Grid(1 / 64, 64), dt=1e-3, step_fn=REF, dtype=D64)
     want = robot.step_kwargs(dtype=D64)
     got = sim.step_kwargs()
     for key in ("mass", "volume", "mu", "lam"):  # E, density, volume stored as logs: exp(log(v)) ~ v
@@ -146,10 +147,10 @@ def test_one_criterion_for_simulator_and_bare_step_users():
     physics.check_stability(dt=0.999 * limit, dx=1 / 64, **kw)
     with pytest.raises(ValueError, match="too large"):
         physics.check_stability(dt=1.001 * limit, dx=1 / 64, **kw)
-    Simulator.from_robot(robot, dx=1 / 64, dt=0.999 * limit, grid_res=64, step_fn=REF, dtype=D64)
+    Simulator.from_robot(robot, grid=Grid(1 / 64, 64), dt=0.999 * limit, step_fn=REF, dtype=D64)
     with pytest.raises(ValueError, match="too large"):
-        Simulator.from_robot(robot, dx=1 / 64, dt=1.001 * limit, grid_res=64, step_fn=REF, dtype=D64)
-    sim = Simulator.from_robot(robot, dx=1 / 64, dt=0.999 * limit, grid_res=64, step_fn=REF, dtype=D64)
+        Simulator.from_robot(robot, grid=Grid(1 / 64, 64), dt=1.001 * limit, step_fn=REF, dtype=D64)
+    sim = Simulator.from_robot(robot, grid=Grid(1 / 64, 64), dt=0.999 * limit, step_fn=REF, dtype=D64)
     with pytest.raises(ValueError, match="mostly the particle speed"):  # checked again at the start of a rollout
         sim.rollout(sim.initial_state(1, velocity=torch.tensor([0.0, -30.0])), 1)
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import torchmpm
-from torchmpm._material_args import SNOW_DEFAULTS
+from torchmpm.materials import PARAM_DEFAULTS as SNOW_DEFAULTS
 from torchmpm.materials import MATERIALS
 from torchmpm.reference.plasticity import (sand_log_strain, signed_singular_values, snow_singular_values,
                                            von_mises_log_strain)

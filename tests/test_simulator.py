@@ -11,6 +11,7 @@ from torchmpm.controllers import ActuationTable, ClosedLoopController, SinusoidC
 from torchmpm.simulator import RolloutResult, Simulator, State, uniaxial_actuation
 
 from torchmpm import mpm_step as KERNEL
+from torchmpm.simulator import Grid, Walls
 
 REFERENCE = torchmpm.reference.mpm_step
 STEP = KERNEL
@@ -30,7 +31,7 @@ def block_2d(nx=8, ny=6, corner=(0.35, 0.22)):
 
 def make_sim(step_fn=STEP, **kw):
     pos, group = block_2d()
-    args = dict(dx=DX, dt=DT, grid_res=16, E=100.0, nu=0.3, density=1.0, velocity=[0.3, -1.0],
+    args = dict(grid=Grid(DX, 16), dt=DT, E=100.0, nu=0.3, density=1.0, velocity=[0.3, -1.0],
                 group=group, fibers=FIBER, strength=30.0, step_fn=step_fn, dtype=torch.float64)
     args.update(kw)
     return Simulator(pos, **args)
@@ -244,7 +245,7 @@ def test_parameters_receive_finite_nonzero_gradients(name):
 
 def test_lame_and_mass_override_and_their_parameters():
     sim = make_sim(E=None, nu=None, mu=10.0, lam=10.0, density=None, mass=1.0, volume=1.0,
-                   material="fixed_corotated", friction=float("inf"), strength=4.0, cfl_limit=None)
+                   material="fixed_corotated", walls=Walls(friction=float("inf")), strength=4.0, cfl_limit=None)
     kw = sim.step_kwargs()
     for key in ("mu", "lam", "mass", "volume"):
         assert_close(kw[key], torch.full((sim.n_particles,), 10.0 if key in ("mu", "lam") else 1.0,
@@ -384,7 +385,7 @@ def test_from_robot_matches_robot_model():
     robot = Robot(pos, particle_volume=(dx / 2) ** 3, E=200.0, nu=0.25, density=2.0, group=group,
                   groups=[("a", (0.0, 1.0, 0.0), "three_axis"), ("b", (1.0, 0.0, 0.0), "pneumatic")],
                   material="neo_hookean")
-    sim = Simulator.from_robot(robot, dx=dx, dt=1e-3, grid_res=16, strength=3.0, step_fn=STEP,
+    sim = Simulator.from_robot(robot, grid=Grid(dx, 16), dt=1e-3, strength=3.0, step_fn=STEP,
                                dtype=torch.float64)
     assert sim.n_actuators == robot.n_actuators == 4 and sim.n_groups == 2
     a = torch.randn(3, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
@@ -393,16 +394,16 @@ def test_from_robot_matches_robot_model():
     for key, val in sim.step_kwargs().items():
         assert_close(val, want[key])
     with pytest.raises(ValueError, match="3D but grid_res has 2 axes"):
-        Simulator.from_robot(robot, dx=dx, dt=1e-3, grid_res=(16, 16), step_fn=STEP)
+        Simulator.from_robot(robot, grid=Grid(dx, (16, 16)), dt=1e-3, step_fn=STEP)
     with pytest.raises(ValueError, match="3D but gravity has 2 components"):
-        Simulator.from_robot(robot, dx=dx, dt=1e-3, grid_res=16, gravity=(0.0, -9.8), step_fn=STEP)
+        Simulator.from_robot(robot, grid=Grid(dx, 16), dt=1e-3, gravity=(0.0, -9.8), step_fn=STEP)
 
 
 # ---------------------------------------------------------------- configuration errors
 
 def test_bad_configuration_errors(monkeypatch):
     pos, group = block_2d()
-    base = dict(dx=DX, dt=DT, grid_res=16, E=100.0, nu=0.3, density=1.0, step_fn=REFERENCE)
+    base = dict(grid=Grid(DX, 16), dt=DT, E=100.0, nu=0.3, density=1.0, step_fn=REFERENCE)
     with pytest.raises(ValueError, match=r"48 of 48 particles lie outside the simulation domain .*"
                                          r"x must lie in \[0.03125, 0.90625\) on every axis"):
         Simulator(pos + 0.7, **base)
@@ -504,7 +505,7 @@ def test_fixed_particles_stay_at_rest_and_anchor_the_body():
     """A fixed bottom layer holds the block: it never moves and the block above stays attached."""
     pos, group = block_2d(nx=8, ny=8)
     fixed = pos[:, 1] < pos[:, 1].min() + 0.75 * DX  # the two bottom rows (the actuated ones)
-    kw = dict(dx=DX, dt=DT, grid_res=16, E=100.0, nu=0.3, density=1.0, velocity=[0.3, -1.0], group=group,
+    kw = dict(grid=Grid(DX, 16), dt=DT, E=100.0, nu=0.3, density=1.0, velocity=[0.3, -1.0], group=group,
               fibers=FIBER, strength=30.0, step_fn=STEP, dtype=torch.float64)
     pinned = Simulator(pos, fixed=fixed, **kw)
     free = Simulator(pos, **kw)
@@ -528,7 +529,7 @@ def test_fixed_particles_stay_at_rest_and_anchor_the_body():
 def test_fixed_particles_gradients_match_reference_and_from_robot_uses_robot_fixed():
     from torchmpm.robot import finger2d
     robot = finger2d(dx=1 / 32, base_size=(0.2, 0.1), column_size=(0.06, 0.2), head_size=(0.12, 0.06))
-    kw = dict(dx=1 / 32, dt=5e-4, grid_res=32, gravity=-9.8, friction=float("inf"), strength=50.0,
+    kw = dict(grid=Grid(1 / 32, 32), walls=Walls(friction=float("inf")), dt=5e-4, gravity=-9.8, strength=50.0,
               dtype=torch.float64)
     sims = [Simulator.from_robot(robot, step_fn=fn, **kw) for fn in (STEP, REFERENCE)]
     assert sims[0].n_fixed == int(robot.fixed.sum()) > 0

@@ -6,6 +6,7 @@ import torchmpm
 from torchmpm import Simulator, State
 from torchmpm.materials import MATERIAL_IDS
 from torchmpm.robot import Robot, box, material_block, sand_bed
+from torchmpm.simulator import Grid
 
 D64 = torch.float64
 DX = 1 / 16
@@ -24,7 +25,7 @@ def _scene() -> Robot:
 
 
 def _sim(robot=None, **kw) -> Simulator:
-    return Simulator.from_robot(robot or _scene(), dx=DX, dt=5e-4, grid_res=16, strength=30.0, dtype=D64, **kw)
+    return Simulator.from_robot(robot or _scene(), grid=Grid(DX, 16), dt=5e-4, strength=30.0, dtype=D64, **kw)
 
 
 def test_rollout_equals_a_hand_loop_of_mpm_step():
@@ -144,7 +145,7 @@ def test_make_parameter_of_the_plastic_quantities():
 
 def test_bad_material_arguments():
     pts = box((0.3, 0.3), (0.1, 0.1), dx=DX).positions
-    kw = dict(dx=DX, dt=5e-4, grid_res=16, E=300.0, nu=0.3, density=1.0, dtype=D64)
+    kw = dict(grid=Grid(DX, 16), dt=5e-4, E=300.0, nu=0.3, density=1.0, dtype=D64)
     with pytest.raises(ValueError, match="material must be one of"):
         Simulator(pts, material="goo", **kw)
     with pytest.raises(ValueError, match="friction_angle is required"):

@@ -23,6 +23,7 @@ from torchmpm.materials import MATERIAL_IDS
 from torchmpm.simulator import Simulator, State
 from torchmpm.simulator.rollout import open_loop_rows, rollout
 from torchmpm.step import prepare_step
+from torchmpm.simulator import Grid
 from helpers import random_inputs, step_kwargs
 
 PARAMS = ("mass", "volume", "mu", "lam")
@@ -173,7 +174,7 @@ def _block(dtype):
     fibers = torch.tensor([[0.0, 1.0], [0.6, 0.8], [1.0, 0.0]])
     fixed = torch.zeros(pos.shape[0], dtype=torch.bool)
     fixed[-1] = True
-    return Simulator(pos, dx=1 / 16, dt=2e-3, grid_res=16, E=80.0, nu=0.3, density=1.0, velocity=[0.2, -0.5],
+    return Simulator(pos, grid=Grid(1 / 16, 16), dt=2e-3, E=80.0, nu=0.3, density=1.0, velocity=[0.2, -0.5],
                      group=group, fibers=fibers, strength=30.0, fixed=fixed, parameters=("E", "velocity"),
                      dtype=dtype)
 

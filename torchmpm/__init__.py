@@ -13,14 +13,15 @@
 - :func:`set_cpu_thread_policy` (``torchmpm.cpu_threads``): how CPU steps use threads
   (by default they measure whether torch's threads or the calling thread is faster).
 """
-from . import physics, reference, render
+from . import materials, physics, reference, render
 from ._ext import ExtensionError, available, built_with_cuda
 from .cpu_threads import cpu_thread_policy, cpu_thread_stats, set_cpu_thread_policy
 from .step import mpm_step, set_check_finite
 from .robot import ActuatorGroup, Robot
-from .simulator import RolloutResult, Simulator, State
+from .materials import MaterialField
+from .simulator import Grid, RolloutResult, Simulator, State, Walls
 
-__all__ = ["mpm_step", "set_check_finite", "physics", "reference", "render", "available", "built_with_cuda",
-           "ExtensionError", "Robot", "ActuatorGroup", "Simulator", "State", "RolloutResult", "set_cpu_thread_policy",
+__all__ = ["mpm_step", "set_check_finite", "materials", "MaterialField", "physics", "reference", "render", "available", "built_with_cuda",
+           "ExtensionError", "Robot", "ActuatorGroup", "Simulator", "Grid", "Walls", "State", "RolloutResult", "set_cpu_thread_policy",
            "cpu_thread_policy", "cpu_thread_stats"]
 __version__ = "0.1.0"

@@ -29,7 +29,7 @@ SCALAR_INPUTS = ("dx", "dt", "grid_res", "gravity", "bound", "friction", "materi
 #: The packed colliders (torchmpm/colliders.py), after the scalars; the backward returns the
 #: gradient of collider_params after those of GRAD_INPUTS.
 COLLIDER_INPUTS = ("collider_params", "collider_data")
-#: The material inputs (torchmpm/_material_args.py), after the colliders': ``material_id`` ``[B, N]``
+#: The material inputs (torchmpm/materials/step_args.py), after the colliders': ``material_id`` ``[B, N]``
 #: int32 (with ``material = -1``), ``plastic`` ``[B, N, 5]``, ``Jp`` ``[B, N]``. The backward returns
 #: the gradients of plastic and Jp after collider_params'.
 MATERIAL_INPUTS = ("material_id", "plastic", "Jp")

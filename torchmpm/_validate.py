@@ -11,7 +11,7 @@ from typing import Optional, Sequence, Union
 
 import torch
 
-from ._material_args import MaterialArgs, normalize_materials
+from .materials.step_args import MaterialArgs, normalize_materials
 from .materials import material_id
 
 
@@ -134,7 +134,7 @@ def normalize_step(x, v, C, F, mass, volume, mu, lam, actuation, *, dx, dt, grid
 
     Per-particle parameters come back ``[B, N]`` (possibly expanded views),
     actuation ``[B, N, dim, dim]`` or None, ``materials`` a
-    :class:`~torchmpm._material_args.MaterialArgs` (``plastic``: its keyword
+    :class:`~torchmpm.materials.step_args.MaterialArgs` (``plastic``: its keyword
     arguments yield_stress, friction_angle, theta_c, theta_s, xi, Jp).
     """
     B, N, dim = check_state(x, v, C, F)

@@ -7,8 +7,8 @@ import torch
 
 from . import _ext, _ops, _validate  # noqa: F401 (_ops registers the op's autograd and fake kernels)
 from . import colliders as _colliders
-from ._material_args import MaterialArgs, needs_positive_det, normalize_materials
-from .materials import MATERIALS
+from .materials.step_args import MaterialArgs, needs_positive_det, normalize_materials
+from .materials import MATERIALS, MaterialLike
 
 _check_finite = False
 
@@ -73,7 +73,7 @@ def mpm_step(
     gravity: Sequence[float],
     bound: int = 3,
     friction: float = 0.0,
-    material: Union[str, int, torch.Tensor] = "neo_hookean",
+    material: Union[MaterialLike, torch.Tensor] = "neo_hookean",
     colliders=None,
     yield_stress: Union[torch.Tensor, float, None] = None,
     friction_angle: Union[torch.Tensor, float, None] = None,
@@ -98,12 +98,15 @@ def mpm_step(
         gravity: dim floats.
         bound: wall thickness in cells.
         friction: wall friction coefficient >= 0; ``float("inf")`` for sticky walls.
-        material: the model of every particle: one name of
-            :data:`torchmpm.materials.MATERIALS` for all (``"neo_hookean"``,
+        material: the model of every particle: a material value of
+            :mod:`torchmpm.materials` for all (``Sand(friction_angle=30)``,
+            ``NeoHookean()``, ...; its own parameters count as given, and giving one
+            again as a keyword is an error), or a model's name (``"neo_hookean"``,
             ``"fixed_corotated"``, ``"linear"``, ``"fluid"``, ``"snow"``, ``"sand"``,
-            ``"von_mises"``), or its id (its position there), or an integer tensor of
-            ids ``[N]`` or ``[B, N]``, one per particle (PHYSICS.md part 2). The fluid
-            ignores ``mu`` (``lam`` is its bulk stiffness).
+            ``"von_mises"``, also ``"sand:friction_angle=30"``) or id, or an integer
+            tensor of ids ``[N]`` or ``[B, N]``, one per particle (docs/physics.md
+            "Material per particle"). The fluid ignores ``mu`` (``lam`` is its bulk
+            stiffness).
         colliders: a :class:`torchmpm.colliders.Collider` or a list of them, applied in
             order after the grid update and before the walls (their pose and velocity
             get gradients), or None.
@@ -114,7 +117,7 @@ def mpm_step(
             ``phi`` in degrees, in (0, 90). Required where sand is used.
         theta_c, theta_s, xi: ``[N]``, ``[B, N]`` or numbers: snow's critical
             compression and stretch and hardening coefficient (defaults
-            ``torchmpm._material_args.SNOW_DEFAULTS``).
+            ``torchmpm.materials.PARAM_DEFAULTS``).
         Jp: ``[N]`` or ``[B, N]``: snow's plastic volume ratio at the start of the
             step (1 at rest), the state snow carries. Required where snow is used;
             other models leave it unchanged.
@@ -180,7 +183,7 @@ class PreparedStep:
     """
 
     def __init__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, *, mass, volume, mu,
-                 lam, material="neo_hookean", yield_stress=None, friction_angle=None, theta_c=None, theta_s=None,
+                 lam, material: Union[MaterialLike, torch.Tensor] = "neo_hookean", yield_stress=None, friction_angle=None, theta_c=None, theta_s=None,
                  xi=None, Jp=None, **scene) -> None:
         if not _ext.available():
             _ext.require("torchmpm.mpm_step")
@@ -253,7 +256,7 @@ def prepare_step(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
                  mass: Union[torch.Tensor, float], volume: Union[torch.Tensor, float],
                  mu: Union[torch.Tensor, float], lam: Union[torch.Tensor, float], dx: float, dt: float,
                  grid_res: Union[int, Sequence[int]], gravity: Sequence[float], bound: int = 3,
-                 friction: float = 0.0, material: Union[str, int, torch.Tensor] = "neo_hookean",
+                 friction: float = 0.0, material: Union[MaterialLike, torch.Tensor] = "neo_hookean",
                  yield_stress: Union[torch.Tensor, float, None] = None,
                  friction_angle: Union[torch.Tensor, float, None] = None,
                  theta_c: Union[torch.Tensor, float, None] = None, theta_s: Union[torch.Tensor, float, None] = None,

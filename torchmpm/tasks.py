@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from .robot import finger2d, walker2d
-from .simulator import Simulator, State
+from .simulator import Grid, Simulator, State, Walls
 
 __all__ = ["WALKER_STEPS", "walker_simulator", "walker_progress", "FINGER_STEPS", "FINGER_GOAL_LO",
            "FINGER_GOAL_HI", "finger_simulator", "finger_head", "finger_goals", "finger_distance"]
@@ -58,8 +58,8 @@ def walker_simulator(grid_res: int = 128, *, device: Device = None, dtype: torch
     dx, bound = 1.0 / grid_res, 3
     lift = max(0.03, (bound + 0.5) * dx)  # 0.03 at 128, DiffTaichi's offset
     robot = walker2d(dx=dx, offset=(0.1, lift))
-    return Simulator.from_robot(robot, dx=dx, dt=1e-3, grid_res=grid_res, gravity=-3.8, bound=bound,
-                                friction=float("inf"), material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
+    return Simulator.from_robot(robot, grid=Grid(dx, grid_res), walls=Walls(bound=bound, friction=float("inf")),
+                                dt=1e-3, gravity=-3.8, material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
                                 volume=1.0, strength=4.0, dtype=dtype, device=device, **kwargs)
 
 
@@ -78,8 +78,9 @@ def finger_simulator(*, device: Device = None, dtype: torch.dtype = torch.float3
     Returns:
         A :class:`Simulator` with 2 actuators (the left and right columns).
     """
-    return Simulator.from_robot(finger2d(), dx=1 / 64, dt=2.5e-4, grid_res=64, gravity=-9.8,
-                                friction=float("inf"), strength=200.0, dtype=dtype, device=device, **kwargs)
+    return Simulator.from_robot(finger2d(), grid=Grid(1 / 64, 64), walls=Walls(friction=float("inf")), dt=2.5e-4,
+                                gravity=-9.8,
+                                strength=200.0, dtype=dtype, device=device, **kwargs)
 
 
 def finger_head(sim: Simulator) -> torch.Tensor:

@@ -10,7 +10,7 @@ from typing import Optional, Sequence, Union
 import torch
 
 from .. import _validate
-from .._material_args import MaterialArgs
+from ..materials.step_args import MaterialArgs
 from ..domain import outside_box
 from ..materials import MATERIALS, PLASTIC
 from .materials import pk1

@@ -20,6 +20,7 @@ from .designs import DESIGNS
 from .image import from_image
 from .mesh import IMAGE_SUFFIXES, OpenMeshWarning, from_mesh
 from .preview import save_preview
+from ..materials import parse_material
 from .robot import KINDS, MATERIALS, Robot
 
 
@@ -71,7 +72,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="refuse a mesh that is not watertight instead of filling it by winding number")
     v.add_argument("--pixel-size", type=float, help="image: world size of one pixel")
     v.add_argument("--width", type=float, help="image: world width of the whole image")
-    v.add_argument("--material", default="neo_hookean", choices=MATERIALS)
+    v.add_argument("--material", default=parse_material("neo_hookean"), type=_material_arg, metavar="NAME[:P=V,...]",
+                   help=f"the model of every particle, one of {', '.join(MATERIALS)}, with its parameters "
+                        f"after a colon, e.g. sand:friction_angle=30 or von_mises:yield_stress=50 "
+                        f"(default neo_hookean)")
     v.add_argument("--E", type=float, default=1000.0, help="Young's modulus")
     v.add_argument("--nu", type=float, default=0.3, help="Poisson's ratio")
     v.add_argument("--density", type=float, default=1.0)
@@ -88,6 +92,13 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("file")
     outputs(i)
     return p
+
+
+def _material_arg(text: str):
+    try:
+        return parse_material(text)
+    except (ValueError, TypeError) as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _fit_arg(values: Optional[List[float]], dim: int):

@@ -17,6 +17,7 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
+from ..materials import MaterialLike, Sand, as_material
 from ._sampling import vector
 from .robot import Robot
 from .shapes import box
@@ -26,7 +27,7 @@ __all__ = ["material_block", "sand_bed", "fluid_block", "column"]
 Number = Union[float, Sequence[float], np.ndarray]
 
 
-def material_block(lower: Sequence[float], upper: Sequence[float], material: str, *, dx: float = 1 / 64,
+def material_block(lower: Sequence[float], upper: Sequence[float], material: MaterialLike, *, dx: float = 1 / 64,
                    particles_per_cell: int = 2, jitter: float = 0.0, seed: int = 0, E: float = 1000.0,
                    nu: float = 0.3, density: float = 1.0, fixed: bool = False,
                    yield_stress: Optional[float] = None, friction_angle: Optional[float] = None,
@@ -36,7 +37,8 @@ def material_block(lower: Sequence[float], upper: Sequence[float], material: str
 
     Args:
         lower, upper: ``[dim]`` opposite corners, ``upper > lower`` on every axis (dim 2 or 3).
-        material: a name of :data:`torchmpm.materials.MATERIALS`.
+        material: a material value (``Sand(friction_angle=30)``), or a model name or id of
+            :data:`torchmpm.materials.MATERIALS` (its parameters then as keywords).
         dx, particles_per_cell, jitter, seed: the lattice, as :func:`.shapes.box`.
         E, nu, density: elasticity and density (a fluid's bulk stiffness is ``lam(E, nu)``).
         fixed: mark all particles as fixed.
@@ -93,7 +95,8 @@ def fluid_block(lower: Sequence[float], upper: Sequence[float], *, dx: float = 1
                           seed=seed, E=E, nu=nu, density=density)
 
 
-def column(base: Sequence[float], width: float, height: float, material: str = "sand", **kwargs) -> Robot:
+def column(base: Sequence[float], width: float, height: float, material: MaterialLike = "sand",
+           **kwargs) -> Robot:
     """A column standing on ``base``: the centre of its bottom face, ``width`` wide on each horizontal axis.
 
     Axis 1 is up: the column spans ``base[1] .. base[1] + height`` and
@@ -102,8 +105,9 @@ def column(base: Sequence[float], width: float, height: float, material: str = "
     Args:
         base: ``[dim]`` centre of the bottom face.
         width, height: > 0.
-        material: a model name; ``kwargs`` go to :func:`material_block` (``friction_angle``
-            for sand, ``yield_stress`` for von Mises, ``dx``, ``E``, ...).
+        material: a material value or a model name (sand without a friction angle gets 30
+            degrees); ``kwargs`` go to :func:`material_block` (``friction_angle`` for sand,
+            ``yield_stress`` for von Mises, ``dx``, ``E``, ...).
     Returns:
         A passive :class:`Robot`, positions ``[N, dim]``.
     """
@@ -115,6 +119,7 @@ def column(base: Sequence[float], width: float, height: float, material: str = "
     half[1] = 0.0
     lo, hi = b - half, b + half
     hi[1] = b[1] + float(height)
-    if material == "sand":
+    value = as_material(material)
+    if isinstance(value, Sand) and value.friction_angle is None:
         kwargs.setdefault("friction_angle", 30.0)
     return material_block(lo, hi, material, **kwargs)

@@ -9,6 +9,7 @@ import numpy as np
 
 from . import _groups
 from ._sampling import centred_axis, check_max_particles, fit_into, grid_points, jitter_points, vector
+from ..materials import MaterialLike
 from .robot import Robot
 
 ImageSource = Union[str, os.PathLike, np.ndarray]
@@ -94,7 +95,7 @@ def from_image(source: ImageSource, dx: float, *, pixel_size: Optional[float] = 
                fit: Optional[Tuple[Sequence[float], Sequence[float]]] = None, particles_per_cell: int = 2,
                jitter: float = 0.0, seed: int = 0, colors: Union[None, str, dict] = None,
                background: Union[str, Tuple[int, int, int], None] = "auto", color_tolerance: int = 0,
-               kind: str = "uniaxial", fiber: Optional[Sequence[float]] = None, material: str = "neo_hookean",
+               kind: str = "uniaxial", fiber: Optional[Sequence[float]] = None, material: MaterialLike = "neo_hookean",
                E: float = 1000.0, nu: float = 0.3, density: float = 1.0,
                max_particles: int = 5_000_000) -> Robot:
     """A 2D robot from a picture (PNG, ...): every non-background pixel is material.

@@ -19,6 +19,7 @@ import trimesh
 
 from . import _groups, _inside
 from ._sampling import centred_axis, check_max_particles, fit_into, jitter_points, vector
+from ..materials import MaterialLike
 from .robot import Robot
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".tif", ".tiff", ".webp")
@@ -258,7 +259,7 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
               kind: str = "uniaxial", fiber: Optional[Sequence[float]] = None, scale: float = 1.0,
               lower: Optional[Sequence[float]] = None,
               fit: Optional[Tuple[Sequence[float], Sequence[float]]] = None, strict: bool = False,
-              color_tolerance: int = 0, material: str = "neo_hookean", E: float = 1000.0, nu: float = 0.3,
+              color_tolerance: int = 0, material: MaterialLike = "neo_hookean", E: float = 1000.0, nu: float = 0.3,
               density: float = 1.0, max_particles: int = 5_000_000) -> Robot:
     """A 3D robot filling a mesh with lattice particles.
 
@@ -306,7 +307,9 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
             filling it by winding number.
         color_tolerance: a face colour within this max channel difference of a
             mapping key counts as that key.
-        material, E, nu, density: material of all particles.
+        material: one model for all particles: a material value (``Sand(friction_angle=30)``), a
+            model name (``"sand:friction_angle=30"``) or id (:mod:`torchmpm.materials`).
+        E, nu, density: elasticity and density of all particles.
         max_particles: refuse (before sampling) when the estimate exceeds it.
     Returns:
         A 3D :class:`Robot`.

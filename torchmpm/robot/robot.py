@@ -18,9 +18,9 @@ import torch
 
 from ..actuation import KINDS, kind_basis, n_channels
 from ..domain import check_inside_box
-from ..materials import MATERIALS
-from ..particle_materials import (PLASTIC_PARAMS, MaterialSpec, check_Jp, check_plastic, fill_unread, material_ids,
-                                  material_spec, plastic_defaults, present_models, read_by)
+from ..materials import MATERIALS, MaterialLike
+from ..materials.per_particle import (PLASTIC_PARAMS, MaterialSpec, MaterialField, check_Jp, check_plastic, fill_unread,
+                                      material_fields, material_spec, plastic_defaults, present_models, read_by)
 from ..physics import lame_parameters, particle_step_kwargs, rest_state
 
 # Version 2 stores a material id per particle, the plastic parameters and the initial Jp.
@@ -182,7 +182,7 @@ class Robot:
         density: ArrayLike = 1.0,
         group: Optional[ArrayLike] = None,
         groups: Iterable[Union[ActuatorGroup, dict, tuple]] = (),
-        material: Union[str, int, Sequence, np.ndarray, torch.Tensor] = "neo_hookean",
+        material: Union[MaterialLike, Sequence, np.ndarray, torch.Tensor] = "neo_hookean",
         fixed: Optional[ArrayLike] = None,
         yield_stress: Optional[ArrayLike] = None,
         friction_angle: Optional[ArrayLike] = None,
@@ -199,8 +199,10 @@ class Robot:
                 ``nu`` which must lie in ``(-1, 0.5)``.
             group: ``[N]`` ints in ``[-1, len(groups))``; default all passive.
             groups: the actuator groups, see :func:`make_group`.
-            material: one name of ``MATERIALS`` (or its id) for all particles, or
-                ``[N]`` names or ids, one per particle (:func:`torchmpm.particle_materials.material_ids`).
+            material: one model for all particles, as a material value
+                (``Sand(friction_angle=30)``; its parameters count as given), a name of
+                ``MATERIALS`` (also ``"sand:friction_angle=30"``) or an id; or ``[N]``
+                names or ids, one per particle (:func:`torchmpm.materials.per_particle.material_ids`).
             fixed: ``[N]`` bools; default all False.
             yield_stress: a number or ``[N]``; von Mises' ``tau_Y > 0``, required for
                 von Mises particles.
@@ -236,9 +238,8 @@ class Robot:
         _first_bad("nu", self.nu, (self.nu <= -1) | (self.nu >= 0.5), "in (-1, 0.5)")
         _first_bad("density", self.density, self.density <= 0, "> 0")
         _first_bad("particle_volume", self.particle_volume, self.particle_volume <= 0, "> 0")
-        self.material_id = material_ids(material, n)
-        given = dict(yield_stress=yield_stress, friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s,
-                     xi=xi)
+        self.material_id, given = material_fields(material, n, dict(
+            yield_stress=yield_stress, friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi))
         for name, default in plastic_defaults(n).items():
             values = default if given[name] is None else _unchecked_per_particle(name, given[name], n)
             check_plastic(name, values, self.material_id)
@@ -310,6 +311,11 @@ class Robot:
     def material(self) -> MaterialSpec:
         """The model of all particles by name when they share one, else the ``[N]`` ids :attr:`material_id`."""
         return material_spec(self.material_id)
+
+    @property
+    def material_field(self) -> MaterialField:
+        """The material of every particle (ids, plastic parameters, initial ``Jp``), as ``Simulator(material=...)`` takes it."""
+        return MaterialField(self.material_id, {name: getattr(self, name) for name in PLASTIC_PARAMS}, self.Jp)
 
     @property
     def materials(self) -> Tuple[str, ...]:
@@ -462,7 +468,7 @@ class Robot:
             ``yield_stress``, ``friction_angle``, ``theta_c``, ``theta_s``, ``xi`` that a
             particle's model reads, in ``dtype`` on ``device`` (``[batch_size, N]``
             expanded views when given); particles that do not read one hold the
-            readers' mean (:func:`torchmpm.particle_materials.fill_unread`). Snow's
+            readers' mean (:func:`torchmpm.materials.per_particle.fill_unread`). Snow's
             state is :meth:`initial_Jp`.
         """
         spec = self.material

@@ -15,13 +15,14 @@ import numpy as np
 
 from ._sampling import (ActuatorSpec, actuator_group, check_jitter, grid_points, jitter_points,
                         spacing, vector)
+from ..materials import MaterialLike
 from .robot import Robot
 
 COUNT_RULES = ("round", "floor", "floor_cells")
 
 
 def _robot(points: np.ndarray, volume: float, actuator: ActuatorSpec, fiber, kind: str, fixed: bool,
-           material: str, E: float, nu: float, density: float) -> Robot:
+           material: MaterialLike, E: float, nu: float, density: float) -> Robot:
     dim = points.shape[1]
     groups = actuator_group(actuator, fiber, kind, dim)
     group = np.full(points.shape[0], 0 if groups else -1, dtype=np.int64)
@@ -44,7 +45,7 @@ def _count(size: float, dx: float, ppc: int, rule: str) -> int:
 def box(lower: Sequence[float], size: Sequence[float], *, dx: float = 1 / 64, particles_per_cell: int = 2,
         count: str = "round", jitter: float = 0.0, seed: int = 0, actuator: ActuatorSpec = None,
         fiber: Optional[Sequence[float]] = None, kind: str = "uniaxial", fixed: bool = False,
-        material: str = "neo_hookean", E: float = 1000.0, nu: float = 0.3, density: float = 1.0) -> Robot:
+        material: MaterialLike = "neo_hookean", E: float = 1000.0, nu: float = 0.3, density: float = 1.0) -> Robot:
     """An axis-aligned box (rectangle in 2D) filled with particles.
 
     Args:
@@ -61,7 +62,9 @@ def box(lower: Sequence[float], size: Sequence[float], *, dx: float = 1 / 64, pa
         actuator: None (passive), a group name, or an :class:`ActuatorGroup`.
         fiber: fibre of a named actuator (default ``e_y``); kind: its kind.
         fixed: mark all particles as fixed (see :attr:`Robot.fixed`).
-        material, E, nu, density: material of all particles.
+        material: one model for all particles: a material value (``Sand(friction_angle=30)``), a
+            model name (``"sand:friction_angle=30"``) or id (:mod:`torchmpm.materials`).
+        E, nu, density: elasticity and density of all particles.
     Returns:
         A :class:`Robot` with ``prod(n)`` particles, positions ``[N, dim]``.
     """
@@ -91,7 +94,7 @@ def _ball_lattice(center: np.ndarray, radius: float, h: float, dims: Sequence[in
 def sphere(center: Sequence[float], radius: float, *, dx: float = 1 / 64, particles_per_cell: int = 2,
            jitter: float = 0.0, seed: int = 0, actuator: ActuatorSpec = None,
            fiber: Optional[Sequence[float]] = None, kind: str = "uniaxial", fixed: bool = False,
-           material: str = "neo_hookean", E: float = 1000.0, nu: float = 0.3, density: float = 1.0) -> Robot:
+           material: MaterialLike = "neo_hookean", E: float = 1000.0, nu: float = 0.3, density: float = 1.0) -> Robot:
     """A ball (a disk when ``center`` has 2 components) of lattice particles.
 
     Lattice points ``center + (k + 0.5) h`` within ``radius`` are kept; each has
@@ -116,7 +119,7 @@ def sphere(center: Sequence[float], radius: float, *, dx: float = 1 / 64, partic
 def cylinder(center: Sequence[float], radius: float, height: float, *, axis: int = 1, dx: float = 1 / 64,
              particles_per_cell: int = 2, jitter: float = 0.0, seed: int = 0, actuator: ActuatorSpec = None,
              fiber: Optional[Sequence[float]] = None, kind: str = "uniaxial", fixed: bool = False,
-             material: str = "neo_hookean", E: float = 1000.0, nu: float = 0.3,
+             material: MaterialLike = "neo_hookean", E: float = 1000.0, nu: float = 0.3,
              density: float = 1.0) -> Robot:
     """A 3D cylinder of lattice particles, centred at ``center``, along ``axis`` (0, 1 or 2).
 

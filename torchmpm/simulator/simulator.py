@@ -25,13 +25,15 @@ from typing import Callable, Dict, Iterable, Optional, Sequence, Tuple, Union
 import torch
 
 from .. import actuation as act
-from .. import particle_materials as pm
+from ..materials import MaterialLike
+from ..materials import per_particle as pm
 from ..domain import check_inside_box
 from ..observations import group_observation, group_weights, observation_dim
 from ..physics import DEFAULT_CFL_LIMIT, check_stability, rest_state, wave_speed
 from ..progress import ProgressBar
 from .quantities import PLASTIC_QUANTITIES, Bounds, ParticleQuantities, TensorLike, check_positions
 from .open_loop import fused_rollout
+from .scene import LEGACY_KEYWORDS, Grid, Walls, legacy_keywords
 from .rollout import Controller, check_rollout_args, needs_observation, open_loop_table, rollout
 from .state import RolloutResult, State, as_state
 
@@ -85,6 +87,20 @@ def _plastic_values(material_id: torch.Tensor, given: Dict[str, Optional[TensorL
     return values, readers
 
 
+def _robot_material(robot, material, plastic: Dict[str, TensorLike]) -> pm.MaterialField:
+    """The material field of a simulator built from ``robot``, with ``material`` (and the deprecated
+    plastic keywords) replacing the robot's where given."""
+    n = int(robot.positions.shape[0])
+    if material is None and not plastic:
+        return robot.material_field
+    own = dict(plastic)
+    if material is not None and pm.is_one_material(material):
+        own.update(pm.as_material(material).given())
+    keep = {k: getattr(robot, k) for k in PLASTIC_QUANTITIES if k not in own}
+    return pm.MaterialField.of(robot.material_id if material is None else material, n,
+                               Jp=plastic.get("Jp", robot.Jp), **keep, **{k: v for k, v in plastic.items() if k != "Jp"})
+
+
 class _KeptStepKwargs:
     """Simulator.step_kwargs' last result, valid while its sources and it are unmodified."""
 
@@ -114,25 +130,24 @@ class Simulator(ParticleQuantities):
 
     Args:
         positions: ``[N, dim]`` initial particle positions.
-        dx: grid spacing. dt: time step.
-        grid_res: nodes per axis, an int or ``dim`` ints.
+        dt: time step.
+        grid: the background grid, :class:`~torchmpm.simulator.scene.Grid` ``(dx, res)``.
+        material: the material of every particle: a material value for all
+            (``Sand(friction_angle=30)``, :mod:`torchmpm.materials`), a model name
+            (``"sand:friction_angle=30"``) or id, ``[N]`` names or ids (models whose
+            parameters have defaults only), or a
+            :class:`~torchmpm.materials.per_particle.MaterialField` with per-particle
+            parameters and snow's initial ``Jp`` (``Robot.material_field``: a robot on a
+            sand bed, in a water tank). The plastic parameters are stored (and passed to
+            the step) only when some particle reads them; particles that do not read one
+            get the readers' mean (:func:`torchmpm.materials.per_particle.fill_unread`).
+            With a snow particle, :class:`State` carries ``Jp [B, N]`` from step to step
+            (checkpointed rollouts included); without, ``State.Jp`` is None.
+        walls: :class:`~torchmpm.simulator.scene.Walls` ``(bound, friction)``: wall
+            thickness in cells and friction coefficient (``0`` frictionless,
+            ``float('inf')`` sticky); default ``Walls()`` (3 cells, frictionless).
         gravity: ``dim`` floats, or one float applied on axis 1 (vertical);
             default ``-9.8`` on axis 1.
-        bound: wall thickness in cells. friction: wall friction coefficient
-            (``0`` frictionless, ``float('inf')`` sticky).
-        material: the model of every particle (PHYSICS.md part 2): one name of
-            :data:`torchmpm.materials.MATERIALS` (or its id) for all, or ``[N]`` names
-            or ids, one per particle (a robot on a sand bed, in a water tank).
-        yield_stress, friction_angle, theta_c, theta_s, xi: the plastic parameters,
-            numbers or ``[N]`` (see :func:`torchmpm.mpm_step`); required where a
-            particle's model reads them (von Mises: ``yield_stress > 0``; sand:
-            ``friction_angle`` in ``(0, 90)`` degrees), snow's defaulted. Stored (and
-            passed to the step) only when some particle reads them; particles that do
-            not read one may hold NaN and get the readers' mean
-            (:func:`torchmpm.particle_materials.fill_unread`).
-        Jp: snow's initial plastic volume ratio, a number or ``[N]`` (default 1).
-            With a snow particle, :class:`State` carries ``Jp [B, N]`` from step to
-            step (checkpointed rollouts included); without, ``State.Jp`` is None.
         volume: per-particle initial volume ``[N]`` or a number; default
             ``(dx/2)^dim`` (2^dim particles per cell, as in BENCHMARKS.md).
         E, nu: Young's modulus and Poisson ratio (``[N]`` or numbers); Lamé
@@ -178,12 +193,9 @@ class Simulator(ParticleQuantities):
     #: Mass multiplier of pinned particles in the step (see ``fixed``).
     FIXED_MASS_SCALE = 1e4
 
-    def __init__(self, positions: torch.Tensor, *, dx: float, dt: float,
-                 grid_res: Union[int, Sequence[int]], gravity: Optional[Union[float, Sequence[float]]] = None,
-                 bound: int = 3, friction: float = 0.0, material: Union[str, int, Sequence, torch.Tensor] = "neo_hookean",
-                 yield_stress: Optional[TensorLike] = None, friction_angle: Optional[TensorLike] = None,
-                 theta_c: Optional[TensorLike] = None, theta_s: Optional[TensorLike] = None,
-                 xi: Optional[TensorLike] = None, Jp: Optional[TensorLike] = None,
+    def __init__(self, positions: torch.Tensor, *, dt: float, grid: Optional[Grid] = None,
+                 material: Union[MaterialLike, pm.MaterialField, Sequence, torch.Tensor] = "neo_hookean",
+                 walls: Optional[Walls] = None, gravity: Optional[Union[float, Sequence[float]]] = None,
                  volume: Optional[TensorLike] = None,
                  E: Optional[TensorLike] = None, nu: Optional[TensorLike] = None,
                  mu: Optional[TensorLike] = None, lam: Optional[TensorLike] = None,
@@ -198,17 +210,21 @@ class Simulator(ParticleQuantities):
                  E_bounds: Bounds = None, nu_bounds: Bounds = (-0.999, 0.499), density_bounds: Bounds = None,
                  cfl_limit: Optional[float] = DEFAULT_CFL_LIMIT, step_fn: Optional[StepFn] = None,
                  colliders=None,
-                 dtype: Optional[torch.dtype] = None, device: Optional[Union[str, torch.device]] = None) -> None:
+                 dtype: Optional[torch.dtype] = None, device: Optional[Union[str, torch.device]] = None,
+                 **deprecated) -> None:
+        # **deprecated: dx, grid_res, bound, friction and the plastic keywords (scene.LEGACY_KEYWORDS),
+        # accepted for one release with a DeprecationWarning.
         from .. import _validate  # the kernel and the reference share these checks
 
+        grid, walls, legacy = legacy_keywords("Simulator", deprecated, grid, walls)
         positions = check_positions(positions)
         N, dim = positions.shape
-        if isinstance(grid_res, int):
-            res = (grid_res,) * dim
+        if isinstance(grid.res, int):
+            res = (grid.res,) * dim
         else:
-            res = tuple(int(r) for r in grid_res)
+            res = tuple(int(r) for r in grid.res)
             if len(res) != dim:
-                raise ValueError(f"the robot is {dim}D but grid_res has {len(res)} axes ({tuple(grid_res)}); "
+                raise ValueError(f"the robot is {dim}D but the grid's res has {len(res)} axes ({tuple(grid.res)}); "
                                  f"give an int or {dim} ints")
         if gravity is None:
             gravity = -9.8
@@ -219,16 +235,21 @@ class Simulator(ParticleQuantities):
         gravity = [float(g) for g in gravity]
         if len(gravity) != dim:
             raise ValueError(f"the robot is {dim}D but gravity has {len(gravity)} components ({gravity})")
-        material_id = pm.material_ids(material, N)
+        if isinstance(material, pm.MaterialField):
+            if legacy:
+                raise TypeError(f"Simulator: material is a MaterialField, which holds the particles' parameters; "
+                                f"{', '.join(sorted(legacy))} cannot be given beside it")
+            if len(material) != N:
+                raise ValueError(f"material is a MaterialField of {len(material)} particles, but positions has {N}")
+            field = material
+        else:
+            field = pm.MaterialField.of(material, N, **legacy)
+        material_id = field.ids
         spec = pm.material_spec(material_id)
-        cfg = _validate.check_config(dim, 1, N, dx=dx, dt=dt, grid_res=res, gravity=gravity, bound=bound,
-                                     friction=friction, material=spec if isinstance(spec, str) else None)
-        plastic, readers = _plastic_values(material_id, dict(yield_stress=yield_stress, friction_angle=friction_angle,
-                                                             theta_c=theta_c, theta_s=theta_s, xi=xi))
-        jp0 = None
-        if "snow" in pm.present_models(material_id):
-            jp0 = _float64("Jp", 1.0 if Jp is None else Jp, N)
-            pm.check_Jp(jp0, material_id)
+        cfg = _validate.check_config(dim, 1, N, dx=grid.dx, dt=dt, grid_res=res, gravity=gravity, bound=walls.bound,
+                                     friction=walls.friction, material=spec if isinstance(spec, str) else None)
+        plastic, readers = _plastic_values(material_id, field.params)
+        jp0 = field.Jp if "snow" in pm.present_models(material_id) else None
         if not (isinstance(strength, (int, float)) and math.isfinite(strength) and strength >= 0):
             raise ValueError(f"strength must be a finite number >= 0, got {strength!r}")
         if cfl_limit is not None and not (isinstance(cfl_limit, (int, float)) and 0 < cfl_limit < math.inf):
@@ -290,9 +311,10 @@ class Simulator(ParticleQuantities):
     # ------------------------------------------------------------------ construction
 
     @classmethod
-    def from_robot(cls, robot, *, dx: float, dt: float, grid_res: Union[int, Sequence[int]],
-                   gravity: Optional[Union[float, Sequence[float]]] = None, bound: int = 3,
-                   friction: float = 0.0, material: Optional[str] = None, strength: float = 1.0,
+    def from_robot(cls, robot, *, dt: float, grid: Optional[Grid] = None, walls: Optional[Walls] = None,
+                   gravity: Optional[Union[float, Sequence[float]]] = None,
+                   material: Union[None, MaterialLike, pm.MaterialField, Sequence, torch.Tensor] = None,
+                   strength: float = 1.0,
                    E: Optional[TensorLike] = None, nu: Optional[TensorLike] = None,
                    mu: Optional[TensorLike] = None, lam: Optional[TensorLike] = None,
                    density: Optional[TensorLike] = None, mass: Optional[TensorLike] = None,
@@ -302,12 +324,14 @@ class Simulator(ParticleQuantities):
         """Build a simulator from a :class:`torchmpm.robot.Robot`.
 
         The robot's ``positions``, ``E``, ``nu``, ``density``, ``particle_volume``,
-        ``material_id`` with its plastic parameters and initial ``Jp``, ``group``,
-        ``fixed`` and actuation model are used unless
+        material (its ``material_field``: model ids, plastic parameters, initial
+        ``Jp``), ``group``, ``fixed`` and actuation model are used unless
         overridden: pass ``mu``/``lam`` to give Lamé parameters directly (then the
         robot's E/nu are ignored), ``mass`` to give masses directly (then its density
-        is ignored), ``volume``, ``material``, ``fixed``. Other keyword arguments go to
-        the constructor (``parameters``, ``E_bounds``, ``cfl_limit``, ``step_fn``, ...).
+        is ignored), ``volume``, ``material`` (a material value for all particles, whose
+        own parameters replace the robot's; the robot's fill the others), ``fixed``.
+        ``grid``, ``walls``: as the constructor. Other keyword arguments go to the
+        constructor (``parameters``, ``E_bounds``, ``cfl_limit``, ``step_fn``, ...).
 
         The actuation stress is taken from ``robot.actuation_stress`` by probing it
         with each unit activation (:func:`torchmpm.actuation.probe_actuation`), so the
@@ -328,13 +352,12 @@ class Simulator(ParticleQuantities):
         if mass is None:
             density = robot.density if density is None else density
         volume = robot.particle_volume if volume is None else volume
-        material = robot.material_id if material is None else material
+        legacy = {k: kwargs.pop(k) for k in list(kwargs) if k in LEGACY_KEYWORDS}
+        grid, walls, plastic = legacy_keywords("Simulator.from_robot", legacy, grid, walls)
+        material = _robot_material(robot, material, plastic)
         channel, basis, n_act = act.probe_actuation(robot, torch.float64)
         kwargs.setdefault("fixed", getattr(robot, "fixed", None))
-        for name in PLASTIC_QUANTITIES + ("Jp",):
-            if hasattr(robot, name):
-                kwargs.setdefault(name, getattr(robot, name))
-        return cls(positions, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity, bound=bound, friction=friction,
+        return cls(positions, grid=grid, walls=walls, dt=dt, gravity=gravity,
                    material=material, volume=volume, E=E, nu=nu, mu=mu, lam=lam, density=density, mass=mass,
                    velocity=velocity, group=robot.group, n_groups=int(robot.n_groups),
                    actuation_basis=basis, actuation_channel=channel, n_actuators=n_act,

@@ -1,8 +1,9 @@
 """The material arguments of a step: which model each particle follows, the
 plastic parameters and the snow state, checked once for both backends.
 
-PHYSICS.md part 2; a material id is a position in
-:data:`torchmpm.materials.MATERIALS`. Value checks on tensors are cached per
+docs/physics.md "Material per particle"; a material id is a position in
+:data:`torchmpm.materials.MATERIALS`, and every rule on a parameter is its
+record's (:mod:`torchmpm.materials.table`). Value checks on tensors are cached per
 tensor version, so a rollout over fixed parameters pays for them (and, on CUDA,
 their device synchronisation) once.
 """
@@ -13,20 +14,10 @@ from typing import Dict, Optional, Tuple, Union
 
 import torch
 
-from .materials import MATERIALS, PLASTIC
+from .table import MATERIALS, NEEDS_POSITIVE_DET, PARAM_DEFAULTS, PARAMS, PLASTIC, PLASTIC_PARAMS, Material
+from .values import as_material, is_one_material, merge_params
 
-# PHYSICS.md's defaults of the snow parameters.
-SNOW_DEFAULTS = {"theta_c": 2.5e-2, "theta_s": 7.5e-3, "xi": 10.0}
-# The per-particle plastic parameters, in the order of the op's [B, N, 5] `plastic` tensor.
-PLASTIC_PARAMS = ("yield_stress", "friction_angle", "theta_c", "theta_s", "xi")
-# Which model reads which plastic parameter, and what a valid value is.
-_PARAM_RULES = {
-    "yield_stress": ("von_mises", lambda t: (t > 0) & torch.isfinite(t), "finite and > 0"),
-    "friction_angle": ("sand", lambda t: (t > 0) & (t < 90), "in (0, 90) degrees"),
-    "theta_c": ("snow", lambda t: (t >= 0) & (t < 1), "in [0, 1)"),
-    "theta_s": ("snow", lambda t: (t >= 0) & torch.isfinite(t), "finite and >= 0"),
-    "xi": ("snow", lambda t: (t >= 0) & torch.isfinite(t), "finite and >= 0"),
-}
+
 # Value checks already passed, keyed by tensor identity and version. An entry
 # holds its tensors, so their memory (and data_ptr) cannot be reused by another
 # tensor while the entry exists.
@@ -140,7 +131,8 @@ def _material_ids(material, x: torch.Tensor):
 
 
 def _check_values(name: str, t: torch.Tensor, model: str, ids: Optional[torch.Tensor]) -> None:
-    rule, bound = _PARAM_RULES[name][1:]
+    _, param = PARAMS[name]
+    rule, bound = param.valid, param.expected
     key = (name,) + _key(t) + (() if ids is None else _key(ids))
     if key in _checked:
         return
@@ -160,34 +152,44 @@ def _check_values(name: str, t: torch.Tensor, model: str, ids: Optional[torch.Te
     _remember(key, (t, ids), None)
 
 
-def normalize_materials(material: Union[str, int, torch.Tensor], x: torch.Tensor, per_particle, *,
+def normalize_materials(material: Union[Material, type, str, int, torch.Tensor], x: torch.Tensor, per_particle, *,
                         yield_stress=None, friction_angle=None, theta_c=None, theta_s=None, xi=None,
                         Jp=None) -> MaterialArgs:
     """Validates the material arguments of a step; see :func:`torchmpm.mpm_step` for their meaning.
 
+    ``material`` may be a material value (``Sand(friction_angle=30)``), whose own
+    parameters count as given (a parameter given both ways is an error).
     ``per_particle(name, value, x)`` broadcasts a parameter to ``[B, N]``.
     """
     if isinstance(material, str) and material in _PLAIN and Jp is None:
         return _PLAIN[material]  # an elastic model by name: nothing else to check (the common, fast case)
-    uniform, ids, present_ids = _material_ids(material, x)
-    present = tuple(MATERIALS[i] for i in present_ids)
     given = {"yield_stress": yield_stress, "friction_angle": friction_angle, "theta_c": theta_c,
              "theta_s": theta_s, "xi": xi}
+    if isinstance(material, Material) and material.kind == "elastic" and Jp is None:
+        return _PLAIN[material.name]
+    if is_one_material(material):
+        value = as_material(material)
+        given = merge_params(value, given)
+        material = value.id
+    uniform, ids, present_ids = _material_ids(material, x)
+    present = tuple(MATERIALS[i] for i in present_ids)
     params = {}
-    for name, value in given.items():
-        model = _PARAM_RULES[name][0]
+    for name in PLASTIC_PARAMS:
+        value = given[name]
+        model_cls, param = PARAMS[name]
+        model = model_cls.name
         if model not in present:
             params[name] = None
             continue
         if value is None:
-            if name not in SNOW_DEFAULTS:
-                what = "yield stress tau_Y" if name == "yield_stress" else "friction angle phi in degrees"
-                raise ValueError(f"{name} is required where material is {model!r}: the {what}, a tensor [N] "
-                                 f"or [B, N] or a number")
-            value = SNOW_DEFAULTS[name]
+            if param.default is None:
+                raise ValueError(f"{name} is required where material is {model!r}: {param.meaning}, "
+                                 f"{param.expected}; a tensor [N] or [B, N] or a number (or give the material "
+                                 f"as a value, e.g. {model_cls.__name__}({name}=...))")
+            value = param.default
         if not isinstance(value, torch.Tensor) and isinstance(value, (int, float)):
-            if not bool(_PARAM_RULES[name][1](torch.tensor(float(value)))):
-                raise ValueError(f"{name} must be {_PARAM_RULES[name][2]} for {model} particles, got {value!r}")
+            if not bool(param.valid(torch.tensor(float(value)))):
+                raise ValueError(f"{name} must be {param.expected} for {model} particles, got {value!r}")
             params[name] = per_particle(name, value, x)
         else:
             params[name] = per_particle(name, value, x)
@@ -208,11 +210,9 @@ _PLAIN = {name: MaterialArgs(i, None, (name,), None, None, None, None, None, Non
 def needs_positive_det(args: MaterialArgs) -> Optional[torch.Tensor]:
     """``[B, N]`` bool (or a bool for all): where ``det F <= 0`` is an inverted particle, for the finite check.
 
-    Neo-Hookean's stress needs ``J > 0``; the fluid, sand and von Mises return
-    maps need ``s_i > 0`` (snow's inversion shows as ``Jp <= 0`` instead).
+    The models' ``needs_positive_det`` (:data:`torchmpm.materials.NEEDS_POSITIVE_DET`).
     """
-    names = ("neo_hookean", "fluid", "sand", "von_mises")
     if args.ids is None:
-        return args.name in names
-    table = torch.tensor([m in names for m in MATERIALS], device=args.ids.device)
+        return args.name in NEEDS_POSITIVE_DET
+    table = torch.tensor([m in NEEDS_POSITIVE_DET for m in MATERIALS], device=args.ids.device)
     return table[args.ids.long()]
