@@ -9,6 +9,7 @@
 
 #include "schemas.h"
 #include "torchmpm/materials.h"
+#include "torchmpm/plasticity.h"
 
 #ifndef TORCHMPM_SOURCE_HASH
 #define TORCHMPM_SOURCE_HASH "unknown"
@@ -16,11 +17,34 @@
 
 namespace {
 std::string build_hash() { return TORCHMPM_SOURCE_HASH; }
-// The kernels' material table in id order (checked against torchmpm/materials.py).
+// The kernels' material table in id order, column by column (checked against
+// torchmpm/materials/table.py at load), and the packed plastic parameters' layout.
 std::vector<std::string> material_names() {
-#define TORCHMPM_MATERIAL_NAME(e, name) name,
+#define TORCHMPM_MATERIAL_NAME(e, name, kind, n_params, lanes) name,
   return {TORCHMPM_MATERIALS(TORCHMPM_MATERIAL_NAME)};
 #undef TORCHMPM_MATERIAL_NAME
+}
+std::vector<std::string> material_kinds() {
+#define TORCHMPM_MATERIAL_KIND_NAME(e, name, kind, n_params, lanes) kind == torchmpm::kPlastic ? "plastic" : "elastic",
+  using torchmpm::kElastic;
+  using torchmpm::kPlastic;
+  return {TORCHMPM_MATERIALS(TORCHMPM_MATERIAL_KIND_NAME)};
+#undef TORCHMPM_MATERIAL_KIND_NAME
+}
+std::vector<int64_t> material_param_counts() {
+#define TORCHMPM_MATERIAL_NPARAMS(e, name, kind, n_params, lanes) n_params,
+  return {TORCHMPM_MATERIALS(TORCHMPM_MATERIAL_NPARAMS)};
+#undef TORCHMPM_MATERIAL_NPARAMS
+}
+std::vector<bool> material_lane_paths() {
+#define TORCHMPM_MATERIAL_LANE(e, name, kind, n_params, lanes) lanes,
+  return {TORCHMPM_MATERIALS(TORCHMPM_MATERIAL_LANE)};
+#undef TORCHMPM_MATERIAL_LANE
+}
+std::vector<std::string> plastic_param_names() {
+#define TORCHMPM_PLASTIC_NAME(f) #f,
+  return {TORCHMPM_PLASTIC_PARAMS(TORCHMPM_PLASTIC_NAME)};
+#undef TORCHMPM_PLASTIC_NAME
 }
 bool built_with_cuda() {
 #ifdef TORCHMPM_WITH_CUDA
@@ -41,6 +65,10 @@ TORCH_LIBRARY(torchmpm, m) {
   m.def("build_hash() -> str", &build_hash);
   m.def("built_with_cuda() -> bool", &built_with_cuda);
   m.def("material_names() -> str[]", &material_names);
+  m.def("material_kinds() -> str[]", &material_kinds);
+  m.def("material_param_counts() -> int[]", &material_param_counts);
+  m.def("material_lane_paths() -> bool[]", &material_lane_paths);
+  m.def("plastic_param_names() -> str[]", &plastic_param_names);
 }
 
 // Importing torchmpm._C runs the registrations above; the module itself is empty.

@@ -169,14 +169,14 @@ inline int check_step_inputs(const at::Tensor& x, const at::Tensor& v, const at:
 
 // Whether the step runs the material path (particle_material.h): a material per
 // particle, or one model with a return map; then the forward returns F_trial.
-inline bool material_path(int64_t material) { return material < 0 || has_return_map(static_cast<int>(material)); }
+inline bool material_path(int64_t material) { return material_path_of(static_cast<int>(material)); }
 
 // Checks the material inputs of a step (schemas.h: material, material_id, plastic, Jp).
 inline void check_material_inputs(const at::Tensor& x, int64_t material, const c10::optional<at::Tensor>& material_id,
                                   const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp) {
   const int64_t B = x.size(0), N = x.size(1);
   TORCH_CHECK(material >= -1 && material < kNumMaterials, "torchmpm: unknown material id ", material, " (0..",
-              kNumMaterials - 1, ", see torchmpm/materials.py, or -1 for a material per particle)");
+              kNumMaterials - 1, ", see torchmpm/materials/table.py, or -1 for a material per particle)");
   if (material < 0) {
     TORCH_CHECK(given(material_id), "torchmpm: material -1 (one per particle) needs material_id");
     const at::Tensor& m = *material_id;
@@ -185,7 +185,7 @@ inline void check_material_inputs(const at::Tensor& x, int64_t material, const c
                 ", got ", m.scalar_type(), " ", m.sizes(), " on ", m.device());
   }
   if (given(plastic)) check_tensor(*plastic, "plastic", x, {B, N, PlasticParams<double>::kSize}, false);
-  TORCH_CHECK(given(plastic) || !(material < 0 || material == kSnow || material == kSand || material == kVonMises),
+  TORCH_CHECK(given(plastic) || !(material < 0 || material_param_count(static_cast<int>(material)) > 0),
               "torchmpm: material ", material, " needs the plastic parameters [B, N, ", PlasticParams<double>::kSize,
               "]");
   if (given(Jp)) check_tensor(*Jp, "Jp", x, {B, N}, false);
@@ -279,7 +279,7 @@ StepParams<T> make_params(const StepArgs& a, int dim, int64_t B, int64_t N, bool
   TORCH_CHECK(a.bound >= 0, "torchmpm: bound must be >= 0, got ", a.bound);
   TORCH_CHECK(a.friction >= 0, "torchmpm: friction must be >= 0, got ", a.friction);
   TORCH_CHECK(a.material >= -1 && a.material < kNumMaterials, "torchmpm: unknown material id ", a.material,
-              " (valid ids: 0..", kNumMaterials - 1, ", see torchmpm/materials.py, or -1 for one per particle)");
+              " (valid ids: 0..", kNumMaterials - 1, ", see torchmpm/materials/table.py, or -1 for one per particle)");
   StepParams<T> p{};
   p.dx = T(a.dx);
   p.inv_dx = T(1.0 / a.dx);

@@ -11,12 +11,14 @@ import torch
 
 import torchmpm
 from torchmpm.materials import PARAM_DEFAULTS as SNOW_DEFAULTS
-from torchmpm.materials import MATERIALS
+from torchmpm.materials import MATERIALS, PLASTIC
 from torchmpm.reference.plasticity import (sand_log_strain, signed_singular_values, snow_singular_values,
                                            von_mises_log_strain)
 from helpers import devices
 
 f64 = torch.float64
+# Plastic models whose map has a kink at F = I (sand: tr ln s = 0, the tension boundary), so no gradcheck there.
+KINKED_AT_IDENTITY = ("sand",)
 PLASTIC_KW = ("yield_stress", "friction_angle", "theta_c", "theta_s", "xi", "Jp")
 STATE = ("x", "v", "C", "F")
 PARAMS = ("mass", "volume", "mu", "lam", "actuation")
@@ -116,6 +118,8 @@ def _two_sided_scene(material: str, dim: int) -> dict:
                        noisy(0.9, 0.005)[:k],  # compression, inside the cone
                        _with_singular_values([[1.05, 0.8, 0.95]] * (n - 2 * k), dim, g)])  # yields
         return _inputs(F, g, friction_angle=torch.tensor([30.0] * (2 * k) + [20.0] * (n - 2 * k), dtype=f64))
+    if material != "snow":
+        raise KeyError(f"no two-sided scene for the plastic model {material!r}: add one here")
     # snow: default theta clamps s = (1.1, 0.9, 1) on both sides; wide theta keeps I + noise inside
     F = torch.cat([_with_singular_values([[1.1, 0.9, 1.0]] * (n // 2), dim, g), noisy(1.0, 0.03)[: n - n // 2]])
     wide = torch.arange(n) >= n // 2
@@ -125,7 +129,7 @@ def _two_sided_scene(material: str, dim: int) -> dict:
 
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("material", ["fluid", "snow", "sand", "von_mises"])
+@pytest.mark.parametrize("material", PLASTIC)
 def test_gradcheck_both_sides_of_yield(device, material, dim):
     inp = _two_sided_scene(material, dim)
     kw = _kw(dim, material)
@@ -137,7 +141,7 @@ def test_gradcheck_both_sides_of_yield(device, material, dim):
 
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("material", ["fluid", "snow", "von_mises"])
+@pytest.mark.parametrize("material", [m for m in PLASTIC if m not in KINKED_AT_IDENTITY])
 def test_gradcheck_at_identity(device, material, dim):
     """F = I at rest, no gravity: the grid stays at rest, F* = I exactly (sand is at its tr = 0 kink there)."""
     g = torch.Generator().manual_seed(dim)
@@ -164,7 +168,7 @@ def _repeated_scene(material: str, dim: int) -> dict:
 
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("material", ["fluid", "snow", "sand", "von_mises"])
+@pytest.mark.parametrize("material", PLASTIC)
 def test_gradcheck_repeated_singular_values(device, material, dim):
     inp = _repeated_scene(material, dim)
     kw = _kw(dim, material, dt=1e-5)

@@ -12,7 +12,7 @@ from typing import Optional
 import torch
 
 from . import _build_config
-from .materials import MATERIALS
+from .materials.table import MATERIALS, MODELS, PLASTIC_PARAMS
 
 BUILD_HINT = (
     "build it from the repository root with:\n"
@@ -34,7 +34,7 @@ def load() -> None:
 
     Raises:
         ExtensionError: the extension is not built, does not load, was built from
-            other sources (stale), or disagrees with ``torchmpm/materials.py``.
+            other sources (stale), or disagrees with ``torchmpm/materials/table.py``.
     """
     try:
         importlib.import_module("torchmpm._C")
@@ -50,12 +50,28 @@ def load() -> None:
             raise ExtensionError(
                 f"torchmpm._C is stale: it was built from csrc/ sources with hash {built}, but csrc/ now "
                 f"hashes to {current}; rebuild it: {BUILD_HINT}")
-    if not hasattr(torch.ops.torchmpm, "material_names"):
+    check_material_table()
+
+
+def check_material_table() -> None:
+    """The kernels' material table (names, kinds, parameter counts, lane paths) and packed plastic
+    parameter layout against :mod:`torchmpm.materials.table`'s records.
+
+    Raises:
+        ExtensionError: naming the first column that differs, with both sides.
+    """
+    ops = torch.ops.torchmpm
+    if not hasattr(ops, "material_kinds"):
         raise ExtensionError(f"torchmpm._C is stale (it has no material table); rebuild it: {BUILD_HINT}")
-    kernel_materials = tuple(torch.ops.torchmpm.material_names())
-    if kernel_materials != MATERIALS:
-        raise ExtensionError(f"torchmpm._C's material table {kernel_materials} differs from torchmpm/materials.py's "
-                             f"{MATERIALS}; rebuild it: {BUILD_HINT}")
+    columns = (("names", tuple(ops.material_names()), MATERIALS),
+               ("kinds", tuple(ops.material_kinds()), tuple(m.kind for m in MODELS)),
+               ("parameter counts", tuple(ops.material_param_counts()), tuple(len(m.params()) for m in MODELS)),
+               ("lane paths", tuple(bool(b) for b in ops.material_lane_paths()), tuple(m.lanes for m in MODELS)),
+               ("plastic parameter layout", tuple(ops.plastic_param_names()), PLASTIC_PARAMS))
+    for what, kernels, python in columns:
+        if kernels != python:
+            raise ExtensionError(f"torchmpm._C's material {what} {kernels} differ from torchmpm/materials/table.py's "
+                                 f"{python}; the two tables must agree (rebuild after changing either: {BUILD_HINT})")
 
 
 def try_load() -> Optional[ExtensionError]:

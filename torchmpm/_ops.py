@@ -20,7 +20,8 @@ from typing import List, Optional, Sequence
 import torch
 
 from . import _ext
-from .materials import MATERIALS, PLASTIC
+from .materials import MATERIALS
+from .materials.table import MATERIAL_PATH
 
 #: The op's differentiable inputs, in schema order (what mpm_step_backward returns).
 GRAD_INPUTS = ("x", "v", "C", "F", "mass", "volume", "mu", "lam", "actuation")
@@ -38,8 +39,9 @@ GRAD_OUTPUTS = GRAD_INPUTS + ("collider_params", "plastic", "Jp")
 
 
 def has_trial(material: int) -> bool:
-    """Whether the forward returns G2P's F* (before the return map) for the backward: -1 or a plastic model."""
-    return material < 0 or MATERIALS[material] in PLASTIC
+    """Whether the forward returns G2P's F* (before the return map) for the backward: -1 or a model of the
+    kernels' material path (:data:`torchmpm.materials.MATERIAL_PATH`)."""
+    return material < 0 or MATERIALS[material] in MATERIAL_PATH
 
 
 def _check_step_shapes(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor,

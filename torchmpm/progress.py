@@ -31,24 +31,31 @@ class ProgressBar:
             count, rate and elapsed time are shown).
         desc: label printed before the bar.
         stream: where to write; defaults to ``sys.stderr``.
-        enabled: True/False forces the bar on/off; None (default) shows it only
-            when ``stream`` is a TTY, so logs and CI output stay clean.
+        enabled: True shows progress: a redrawn bar on a TTY, plain lines (one per
+            tenth of ``total``, or every ``plain_interval`` seconds without a total)
+            elsewhere, so a log or a notebook cell still shows it; False shows nothing;
+            None (default) shows the bar only on a TTY, so logs and CI stay clean.
         width: characters of the bar itself.
         min_interval: seconds between redraws, so a fast loop is not slowed by printing.
+        plain_interval: seconds between plain lines without a total.
 
     Use as a context manager or call :meth:`close`; :meth:`update` advances it and
     can show extra ``key=value`` fields (e.g. the current loss).
     """
 
     def __init__(self, total: Optional[int] = None, desc: str = "", *, stream: Optional[TextIO] = None,
-                 enabled: Optional[bool] = None, width: int = 30, min_interval: float = 0.1) -> None:
+                 enabled: Optional[bool] = None, width: int = 30, min_interval: float = 0.1,
+                 plain_interval: float = 10.0) -> None:
         self.total = total
         self.desc = desc
         self.stream = stream if stream is not None else sys.stderr
-        if enabled is None:
-            isatty = getattr(self.stream, "isatty", None)
-            enabled = bool(isatty and isatty())
-        self.enabled = enabled
+        isatty = getattr(self.stream, "isatty", None)
+        tty = bool(isatty and isatty())
+        self.enabled = tty if enabled is None else bool(enabled)
+        #: Plain lines instead of a redrawn bar (asked for, but not a terminal).
+        self.plain = self.enabled and not tty
+        self.plain_interval = plain_interval
+        self._next_tenth = 1
         self.width = width
         self.min_interval = min_interval
         self.n = 0
@@ -64,9 +71,24 @@ class ProgressBar:
         if postfix:
             self.postfix.update(postfix)
         now = time.perf_counter()
-        if self.enabled and (now - self._last_draw >= self.min_interval or
-                             (self.total is not None and self.n >= self.total)):
+        if self.plain:
+            self._plain_line(now)
+        elif self.enabled and (now - self._last_draw >= self.min_interval or
+                               (self.total is not None and self.n >= self.total)):
             self._draw(now)
+
+    def _plain_line(self, now: float, final: bool = False) -> None:
+        # A whole line per tenth of the total (or per plain_interval without one), never a carriage return.
+        if self.total:
+            tenth = int(10 * min(self.n, self.total) // self.total)
+            if tenth < self._next_tenth and not final:
+                return
+            self._next_tenth = tenth + 1
+        elif not final and now - self._last_draw < self.plain_interval:
+            return
+        self.stream.write(self.render(now) + "\n")
+        self.stream.flush()
+        self._last_draw = now
 
     def set_postfix(self, **postfix: object) -> None:
         """Set the ``key=value`` fields shown after the bar without advancing."""
@@ -105,7 +127,10 @@ class ProgressBar:
         if self._closed:
             return
         self._closed = True
-        if self.enabled:
+        if self.plain:
+            if self.total is None or self._next_tenth <= 10:
+                self._plain_line(time.perf_counter(), final=True)
+        elif self.enabled:
             self._draw(time.perf_counter())
             self.stream.write("\n")
             self.stream.flush()

@@ -5,6 +5,7 @@
 #include "parallel.h"
 
 #include <algorithm>
+#include <limits>
 
 #include "binning.h"
 #include "lanes.h"
@@ -74,6 +75,16 @@ void for_each_lane_batch(const StepParams<T>& p, const Bins& bins, const T* x, i
   });
 }
 
+// NaN on every lane: what a lane dispatch gives a model without a lane path
+// (unreachable: such models take the material path), never another model's value.
+template <typename T, int D, int L>
+Mat<Lanes<T, L>, D> lane_nan() {
+  Mat<Lanes<T, L>, D> M;
+  for (int i = 0; i < D; ++i)
+    for (int j = 0; j < D; ++j) M(i, j) = Lanes<T, L>(std::numeric_limits<T>::quiet_NaN());
+  return M;
+}
+
 // Stress of a batch (P_mat(F) + F S). Neo-Hookean, linear and 2D fixed
 // corotated (its polar rotation is closed-form) run on the lanes; 3D fixed
 // corotated runs lane by lane, as its polar decomposition iterates and branches.
@@ -82,21 +93,33 @@ Mat<Lanes<T, L>, D> lane_total_pk1(const StepParams<T>& p, const Mat<Lanes<T, L>
                                    const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>* S) {
   using V = Lanes<T, L>;
   Mat<V, D> P = Mat<V, D>::zero();
-  if (p.material == kFixedCorotated) {
-    if constexpr (D == 2) {
-      P = fixed_corotated_pk1<V, D>(F, mu, lam);
-    } else {
-      for (int l = 0; l < L; ++l) {
-        T Fl[D * D], Pl[D * D];
-        get_lane(F, l, Fl);
-        fixed_corotated_pk1<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l]).store(Pl);
-        set_lane(P, l, Pl);
+  switch (static_cast<Material>(p.material)) {
+    case kFixedCorotated:
+      if constexpr (D == 2) {
+        P = fixed_corotated_pk1<V, D>(F, mu, lam);
+      } else {
+        for (int l = 0; l < L; ++l) {
+          T Fl[D * D], Pl[D * D];
+          get_lane(F, l, Fl);
+          fixed_corotated_pk1<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l]).store(Pl);
+          set_lane(P, l, Pl);
+        }
       }
-    }
-  } else if (p.material == kLinear) {
-    P = linear_pk1<V, D>(F, mu, lam);
-  } else {
-    P = neo_hookean_pk1<V, D>(F, mu, lam);
+      break;
+    case kLinear:
+      P = linear_pk1<V, D>(F, mu, lam);
+      break;
+    case kNeoHookean:
+      P = neo_hookean_pk1<V, D>(F, mu, lam);
+      break;
+    case kFluid:
+    case kSnow:
+    case kSand:
+    case kVonMises:
+    case kNumMaterials:
+      // No lane path (has_lane_path): these run the material path, never this one.
+      P = lane_nan<T, D, L>();
+      break;
   }
   if (S != nullptr) P = P + matmul(F, *S);
   return P;
@@ -108,28 +131,39 @@ template <typename T, int D, int L>
 void lane_pk1_vjp(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const Lanes<T, L>& mu,
                   const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>& gP, Mat<Lanes<T, L>, D>& gF, Lanes<T, L>& gmu,
                   Lanes<T, L>& glam) {
-  if (p.material == kFixedCorotated) {
-    if constexpr (D == 2) {
-      fixed_corotated_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
-    } else {
-      for (int l = 0; l < L; ++l) {
-        T Fl[D * D], gPl[D * D], gFl[D * D];
-        get_lane(F, l, Fl);
-        get_lane(gP, l, gPl);
-        get_lane(gF, l, gFl);
-        Mat<T, D> gFm = Mat<T, D>::load(gFl);
-        T gm = gmu[l], gl = glam[l];
-        fixed_corotated_pk1_vjp<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l], Mat<T, D>::load(gPl), gFm, gm, gl);
-        gFm.store(gFl);
-        set_lane(gF, l, gFl);
-        gmu.set(l, gm);
-        glam.set(l, gl);
+  switch (static_cast<Material>(p.material)) {
+    case kFixedCorotated:
+      if constexpr (D == 2) {
+        fixed_corotated_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
+      } else {
+        for (int l = 0; l < L; ++l) {
+          T Fl[D * D], gPl[D * D], gFl[D * D];
+          get_lane(F, l, Fl);
+          get_lane(gP, l, gPl);
+          get_lane(gF, l, gFl);
+          Mat<T, D> gFm = Mat<T, D>::load(gFl);
+          T gm = gmu[l], gl = glam[l];
+          fixed_corotated_pk1_vjp<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l], Mat<T, D>::load(gPl), gFm, gm, gl);
+          gFm.store(gFl);
+          set_lane(gF, l, gFl);
+          gmu.set(l, gm);
+          glam.set(l, gl);
+        }
       }
-    }
-  } else if (p.material == kLinear) {
-    linear_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
-  } else {
-    neo_hookean_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
+      break;
+    case kLinear:
+      linear_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
+      break;
+    case kNeoHookean:
+      neo_hookean_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
+      break;
+    case kFluid:
+    case kSnow:
+    case kSand:
+    case kVonMises:
+    case kNumMaterials:
+      gF = lane_nan<T, D, L>();
+      break;
   }
 }
 

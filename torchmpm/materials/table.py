@@ -22,7 +22,7 @@ from typing import Callable, ClassVar, Dict, Optional, Tuple, Type, Union
 import torch
 
 __all__ = ["Param", "Material", "NeoHookean", "FixedCorotated", "Linear", "Fluid", "Snow", "Sand", "VonMises",
-           "MODELS", "MATERIALS", "MATERIAL_IDS", "PLASTIC", "ELASTIC", "HENCKY", "NEEDS_POSITIVE_DET",
+           "MODELS", "MATERIALS", "MATERIAL_IDS", "PLASTIC", "ELASTIC", "HENCKY", "MATERIAL_PATH", "NEEDS_POSITIVE_DET",
            "PLASTIC_PARAMS", "PARAMS", "PARAM_DEFAULTS", "material_id", "model_of"]
 
 #: A parameter's value: a number, or per particle (``[N]`` / ``[B, N]`` tensor or array).
@@ -43,11 +43,13 @@ class Param:
             learnable: ``"log"`` (> 0), ``"interval"`` (inside :attr:`interval`) or
             ``"identity"``.
         interval: ``(lo, hi)`` for ``"interval"``.
+        example: a typical valid value (for documentation and the table's tests).
     """
 
     meaning: str
     expected: str
     valid: Callable[[torch.Tensor], torch.Tensor]
+    example: float
     default: Optional[float] = None
     parametrization: str = "identity"
     interval: Optional[Tuple[float, float]] = None
@@ -69,6 +71,8 @@ class Material:
         color: RGB in [0, 1] of passive particles of this model in frames;
         needs_positive_det: whether ``det F <= 0`` is an inverted particle for it
             (the finite check's rule);
+        lanes: whether the CPU kernels have its stress on SIMD lanes (else it runs the
+            per-particle material path);
         stress: the stress family (``"neo_hookean"``, ``"fixed_corotated"``,
             ``"linear"``, ``"volumetric"``, ``"snow"``, ``"hencky"``).
     """
@@ -78,6 +82,7 @@ class Material:
     kind: ClassVar[str]
     color: ClassVar[Tuple[float, float, float]]
     needs_positive_det: ClassVar[bool]
+    lanes: ClassVar[bool]
     stress: ClassVar[str]
 
     @classmethod
@@ -118,6 +123,7 @@ class NeoHookean(Material):
     """Neo-Hookean elasticity (the default): ``P = mu (F - F^-T) + lam ln(J) F^-T``."""
 
     name: ClassVar[str] = "neo_hookean"
+    lanes: ClassVar[bool] = True
     id: ClassVar[int] = 0
     kind: ClassVar[str] = "elastic"
     color: ClassVar[Tuple[float, float, float]] = (0.35, 0.35, 0.38)
@@ -130,6 +136,7 @@ class FixedCorotated(Material):
     """Fixed corotated elasticity: ``P = 2 mu (F - R) + lam (J - 1) J F^-T``."""
 
     name: ClassVar[str] = "fixed_corotated"
+    lanes: ClassVar[bool] = True
     id: ClassVar[int] = 1
     kind: ClassVar[str] = "elastic"
     color: ClassVar[Tuple[float, float, float]] = (0.45, 0.40, 0.50)
@@ -142,6 +149,7 @@ class Linear(Material):
     """Linear (small-strain) elasticity: ``P = mu (F + F^T - 2 I) + lam tr(F - I) I``."""
 
     name: ClassVar[str] = "linear"
+    lanes: ClassVar[bool] = True
     id: ClassVar[int] = 2
     kind: ClassVar[str] = "elastic"
     color: ClassVar[Tuple[float, float, float]] = (0.40, 0.46, 0.40)
@@ -154,6 +162,7 @@ class Fluid(Material):
     """Weakly compressible fluid: ``F' = J*^(1/dim) I``; ``lam`` is the bulk stiffness, ``mu`` is ignored."""
 
     name: ClassVar[str] = "fluid"
+    lanes: ClassVar[bool] = False
     id: ClassVar[int] = 3
     kind: ClassVar[str] = "plastic"
     color: ClassVar[Tuple[float, float, float]] = (0.22, 0.52, 0.92)
@@ -169,6 +178,7 @@ class Snow(Material):
     """
 
     name: ClassVar[str] = "snow"
+    lanes: ClassVar[bool] = False
     id: ClassVar[int] = 4
     kind: ClassVar[str] = "plastic"
     color: ClassVar[Tuple[float, float, float]] = (0.68, 0.80, 0.93)
@@ -177,12 +187,12 @@ class Snow(Material):
     stress: ClassVar[str] = "snow"
 
     theta_c: Optional[ParamValue] = _param(meaning="snow's critical compression theta_c", expected="in [0, 1)",
-                                           valid=lambda t: (t >= 0) & (t < 1), default=2.5e-2,
+                                           valid=lambda t: (t >= 0) & (t < 1), example=2.5e-2, default=2.5e-2,
                                            parametrization="interval", interval=(0.0, 1.0))
     theta_s: Optional[ParamValue] = _param(meaning="snow's critical stretch theta_s", expected="finite and >= 0",
-                                           valid=_nonnegative_finite, default=7.5e-3)
+                                           valid=_nonnegative_finite, example=7.5e-3, default=7.5e-3)
     xi: Optional[ParamValue] = _param(meaning="snow's hardening coefficient xi", expected="finite and >= 0",
-                                      valid=_nonnegative_finite, default=10.0)
+                                      valid=_nonnegative_finite, example=10.0, default=10.0)
 
 
 @dataclass(frozen=True, repr=False)
@@ -190,6 +200,7 @@ class Sand(Material):
     """Drucker-Prager sand (Klar et al. 2016): friction angle in degrees; no cohesion, stress-free in tension."""
 
     name: ClassVar[str] = "sand"
+    lanes: ClassVar[bool] = False
     id: ClassVar[int] = 5
     kind: ClassVar[str] = "plastic"
     color: ClassVar[Tuple[float, float, float]] = (0.85, 0.70, 0.42)
@@ -197,7 +208,7 @@ class Sand(Material):
     stress: ClassVar[str] = "hencky"
 
     friction_angle: Optional[ParamValue] = _param(meaning="sand's friction angle phi in degrees",
-                                                  expected="in (0, 90) degrees", valid=lambda t: (t > 0) & (t < 90),
+                                                  expected="in (0, 90) degrees", valid=lambda t: (t > 0) & (t < 90), example=30.0,
                                                   parametrization="interval", interval=(0.0, 90.0))
 
 
@@ -206,6 +217,7 @@ class VonMises(Material):
     """Von Mises plasticity (plasticine, clay): yield stress ``tau_Y`` bounds ``2 mu |dev ln s|``."""
 
     name: ClassVar[str] = "von_mises"
+    lanes: ClassVar[bool] = False
     id: ClassVar[int] = 6
     kind: ClassVar[str] = "plastic"
     color: ClassVar[Tuple[float, float, float]] = (0.78, 0.42, 0.32)
@@ -213,7 +225,7 @@ class VonMises(Material):
     stress: ClassVar[str] = "hencky"
 
     yield_stress: Optional[ParamValue] = _param(meaning="von Mises' yield stress tau_Y", expected="finite and > 0",
-                                                valid=_positive_finite, parametrization="log")
+                                                valid=_positive_finite, example=50.0, parametrization="log")
 
 
 #: The records, in id order.
@@ -231,6 +243,9 @@ PLASTIC: Tuple[str, ...] = tuple(m.name for m in MODELS if m.kind == "plastic")
 ELASTIC: Tuple[str, ...] = tuple(m.name for m in MODELS if m.kind == "elastic")
 #: Models whose stress is St. Venant-Kirchhoff in Hencky strain.
 HENCKY: Tuple[str, ...] = tuple(m.name for m in MODELS if m.stress == "hencky")
+#: Models that run the per-particle material path of the kernels (a return map, or no SIMD lanes):
+#: their forward also returns G2P's trial F* for the backward.
+MATERIAL_PATH: Tuple[str, ...] = tuple(m.name for m in MODELS if m.kind == "plastic" or not m.lanes)
 #: Models for which ``det F <= 0`` is an inverted particle.
 NEEDS_POSITIVE_DET: Tuple[str, ...] = tuple(m.name for m in MODELS if m.needs_positive_det)
 

@@ -18,6 +18,7 @@ from typing import Optional, Tuple
 
 import torch
 
+from ..materials.table import MATERIALS, PLASTIC
 from .materials import determinant, polar_rotation
 
 
@@ -120,8 +121,10 @@ def _changed(material: str, s: torch.Tensor, mu, lam, yield_stress, friction_ang
             return (z != s).any(-1)
         if material == "von_mises":
             return von_mises_log_strain(e, mu, yield_stress)[1]
-        _, tension, yielded = sand_log_strain(e, mu, lam, friction_angle)
-        return tension | yielded
+        if material == "sand":
+            _, tension, yielded = sand_log_strain(e, mu, lam, friction_angle)
+            return tension | yielded
+    raise ValueError(f"no return map for material {material!r}")
 
 
 def return_map(material: str, F: torch.Tensor, *, mu: torch.Tensor, lam: torch.Tensor,
@@ -136,8 +139,10 @@ def return_map(material: str, F: torch.Tensor, *, mu: torch.Tensor, lam: torch.T
     """
     if material == "fluid":
         return fluid_return_map(F), Jp
-    if material not in ("snow", "sand", "von_mises"):
-        return F, Jp
+    if material not in PLASTIC:
+        if material not in MATERIALS:
+            raise ValueError(f"material must be one of {MATERIALS}, got {material!r}")
+        return F, Jp  # elastic: F' = F*
     changed = _changed(material, signed_singular_values(F), mu, lam, yield_stress, friction_angle, theta_c,
                        theta_s)
     if not bool(changed.any()):

@@ -25,6 +25,7 @@ from typing import Dict, Optional, Sequence, Tuple, Union
 import torch
 from torch import nn
 
+from ..materials.table import PARAMS, PLASTIC_PARAMS
 from ..physics import lame_parameters, particle_step_kwargs
 
 __all__ = ["ParticleQuantities", "QUANTITIES", "INTERVALS", "PLASTIC_QUANTITIES", "Bounds", "check_bounds",
@@ -45,22 +46,19 @@ QUANTITIES = {
     "lam": "identity",
     "mass": "log",
     "volume": "log",
-    "yield_stress": "log",
-    "friction_angle": "interval",
-    "theta_c": "interval",
-    "theta_s": "identity",
-    "xi": "identity",
+    # The material parameters as their records say (torchmpm/materials/table.py).
+    **{name: PARAMS[name][1].parametrization for name in PLASTIC_PARAMS},
     "Jp": "log",
 }
 
 #: The open interval ``(lo, hi)`` of each "interval" quantity: raw = logit((value - lo) / (hi - lo)).
-INTERVALS = {"friction_angle": (0.0, 90.0), "theta_c": (0.0, 1.0)}
+INTERVALS = {name: p.interval for name, (_, p) in PARAMS.items() if p.parametrization == "interval"}
 
 #: The plastic parameters a :class:`ParticleQuantities` may store (PHYSICS.md part 2).
 # What particle_kwargs derives its arguments from (volume last).
 _PARTICLE_KWARGS_READS = ("E", "nu", "mu", "lam", "density", "mass", "volume")
 
-PLASTIC_QUANTITIES = ("yield_stress", "friction_angle", "theta_c", "theta_s", "xi")
+PLASTIC_QUANTITIES = PLASTIC_PARAMS
 
 
 def _as_tensor(name: str, value: TensorLike, shape: Tuple[int, ...], dtype: torch.dtype,

@@ -152,7 +152,7 @@ def rollout(step: RolloutStep, state: State, steps: int, *, controller: Optional
         raise ValueError("record=('Jp',) needs a state with Jp (snow's plastic volume ratio); this one has none")
     rec_obs, rec_act = "observation" in record, "activation" in record
     bar = progress if isinstance(progress, ProgressBar) else ProgressBar(
-        steps, "rollout", enabled=None if progress else False)
+        steps, "rollout", enabled=bool(progress))
     done_segments = set()
     rows = open_loop_rows(controller, t0, steps, B)  # computed once, outside the checkpointed segments
 

@@ -20,6 +20,7 @@ heavier than they are, so the grid nodes they touch stay at rest.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Callable, Dict, Iterable, Optional, Sequence, Tuple, Union
 
 import torch
@@ -85,6 +86,24 @@ def _plastic_values(material_id: torch.Tensor, given: Dict[str, Optional[TensorL
         values[name] = pm.fill_unread(name, t, material_id)
         readers[name] = material_id == pm.MATERIAL_IDS[pm.reader(name)]
     return values, readers
+
+
+#: Particles per cell per axis above which a robot looks built for a finer grid than the simulator's.
+DENSE_PARTICLES_PER_CELL = 3.0
+
+
+def _warn_if_built_for_another_grid(robot, dx: float) -> None:
+    """Warn when the robot's particle spacing says it was built for a much finer grid than ``dx``
+    (a builder left at its default ``dx``): many times the particles, and the cost, for nothing."""
+    volume = torch.as_tensor(robot.particle_volume, dtype=torch.float64)
+    spacing = float(volume.median()) ** (1.0 / int(robot.dim))
+    per_cell = dx / spacing
+    if per_cell > DENSE_PARTICLES_PER_CELL:
+        warnings.warn(f"the robot has about {per_cell:.1f} particles per cell per axis of this grid (dx={dx:.4g}); "
+                      f"the builders make 2 at the dx they are given, so it was probably built for "
+                      f"dx={spacing * 2:.4g}: its {int(robot.positions.shape[0])} particles are about "
+                      f"{(per_cell / 2) ** int(robot.dim):.0f}x what this grid needs. Pass dx={dx:.4g} to the "
+                      f"builders (shapes, beds, from_mesh, from_image)", UserWarning, stacklevel=3)
 
 
 def _robot_material(robot, material, plastic: Dict[str, TensorLike]) -> pm.MaterialField:
@@ -354,6 +373,7 @@ class Simulator(ParticleQuantities):
         volume = robot.particle_volume if volume is None else volume
         legacy = {k: kwargs.pop(k) for k in list(kwargs) if k in LEGACY_KEYWORDS}
         grid, walls, plastic = legacy_keywords("Simulator.from_robot", legacy, grid, walls)
+        _warn_if_built_for_another_grid(robot, grid.dx)
         material = _robot_material(robot, material, plastic)
         channel, basis, n_act = act.probe_actuation(robot, torch.float64)
         kwargs.setdefault("fixed", getattr(robot, "fixed", None))

@@ -15,11 +15,15 @@
 namespace torchmpm {
 
 // Whether a step needs the per-particle material path: materials per particle,
-// or one model with a return map. The elastic models alone keep their own
-// (SIMD) paths.
+// one model with a return map, or one without a lane path (materials.h). The
+// others keep their own (SIMD) paths.
+TMPM_HD bool material_path_of(int material) {
+  return material < 0 || has_return_map(material) || !has_lane_path(material);
+}
+
 template <typename T>
 TMPM_HD bool uses_material_path(const StepParams<T>& p) {
-  return p.material < 0 || has_return_map(p.material);
+  return material_path_of(p.material);
 }
 
 template <typename T>
@@ -42,7 +46,11 @@ TMPM_HD T snow_hardening(const ParticleMaterial<T>& m) {
 
 template <typename T, int D>
 TMPM_HD Mat<T, D> material_pk1(const ParticleMaterial<T>& m, const Mat<T, D>& F) {
-  switch (m.id) {
+  switch (static_cast<Material>(m.id)) {
+    case kNeoHookean:
+    case kFixedCorotated:
+    case kLinear:
+      return pk1<T, D>(m.id, F, m.mu, m.lam);
     case kFluid:
       return volumetric_pk1(F, m.lam);
     case kSnow: {
@@ -52,19 +60,25 @@ TMPM_HD Mat<T, D> material_pk1(const ParticleMaterial<T>& m, const Mat<T, D>& F)
     case kSand:
     case kVonMises:
       return hencky_pk1(F, m.mu, m.lam);
-    default:
-      return pk1<T, D>(m.id, F, m.mu, m.lam);
+    case kNumMaterials:
+      break;
   }
+  return nan_matrix<T, D>();
 }
 
 // Adds the VJP of material_pk1 with cotangent gP into gF and g.
 template <typename T, int D>
 TMPM_HD void material_pk1_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& F, const Mat<T, D>& gP,
                               Mat<T, D>& gF, MaterialGrads<T>& g) {
-  switch (m.id) {
+  switch (static_cast<Material>(m.id)) {
+    case kNeoHookean:
+    case kFixedCorotated:
+    case kLinear:
+      pk1_vjp<T, D>(m.id, F, m.mu, m.lam, gP, gF, g.mu, g.lam);
+      return;
     case kFluid:
       volumetric_pk1_vjp(F, m.lam, gP, gF, g.lam);
-      break;
+      return;
     case kSnow: {
       const T h = snow_hardening(m);
       T gmu = T(0), glam = T(0);  // of mu h, lam h
@@ -74,15 +88,16 @@ TMPM_HD void material_pk1_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& F, 
       const T gh = (m.mu * gmu + m.lam * glam) * h;  // dL/dh times h
       g.q.xi += gh * (T(1) - m.Jp);
       g.Jp -= gh * m.q.xi;
-      break;
+      return;
     }
     case kSand:
     case kVonMises:
       hencky_pk1_vjp(F, m.mu, m.lam, gP, gF, g.mu, g.lam);
+      return;
+    case kNumMaterials:
       break;
-    default:
-      pk1_vjp<T, D>(m.id, F, m.mu, m.lam, gP, gF, g.mu, g.lam);
   }
+  gF = gF + nan_matrix<T, D>();
 }
 
 // Stress including actuation, P = P_mat(F) + F S, of particle material m.

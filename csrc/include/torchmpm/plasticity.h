@@ -18,22 +18,45 @@ using std::cbrt;
 using std::cos;
 using std::sin;
 
-// One particle's plastic parameters, in the layout of the op's [B, N, 5]
-// `plastic` tensor.
+// The op's packed plastic parameters, in the layout of its [B, N, 5] `plastic`
+// tensor: X(field). Checked at load against torchmpm/materials/table.py's
+// PLASTIC_PARAMS (torchmpm::plastic_param_names in ops.cpp).
+#define TORCHMPM_PLASTIC_PARAMS(X) \
+  X(yield_stress)   /* tau_Y, von Mises */         \
+  X(friction_angle) /* phi in degrees, sand */     \
+  X(theta_c)        /* snow */                      \
+  X(theta_s)        /* snow */                      \
+  X(xi)             /* snow */
+
+// One particle's plastic parameters.
 template <typename T>
 struct PlasticParams {
-  T yield_stress;    // tau_Y, von Mises
-  T friction_angle;  // phi in degrees, sand
-  T theta_c, theta_s, xi;  // snow
-  static constexpr int kSize = 5;
-  TMPM_HD static PlasticParams zero() { return PlasticParams{T(0), T(0), T(0), T(0), T(0)}; }
-  TMPM_HD static PlasticParams load(const T* p) { return PlasticParams{p[0], p[1], p[2], p[3], p[4]}; }
+#define TORCHMPM_PLASTIC_FIELD(f) T f;
+  TORCHMPM_PLASTIC_PARAMS(TORCHMPM_PLASTIC_FIELD)
+#undef TORCHMPM_PLASTIC_FIELD
+#define TORCHMPM_PLASTIC_COUNT(f) +1
+  static constexpr int kSize = 0 TORCHMPM_PLASTIC_PARAMS(TORCHMPM_PLASTIC_COUNT);
+#undef TORCHMPM_PLASTIC_COUNT
+  TMPM_HD static PlasticParams zero() {
+    PlasticParams q;
+#define TORCHMPM_PLASTIC_ZERO(f) q.f = T(0);
+    TORCHMPM_PLASTIC_PARAMS(TORCHMPM_PLASTIC_ZERO)
+#undef TORCHMPM_PLASTIC_ZERO
+    return q;
+  }
+  TMPM_HD static PlasticParams load(const T* p) {
+    PlasticParams q;
+    int k = 0;
+#define TORCHMPM_PLASTIC_LOAD(f) q.f = p[k++];
+    TORCHMPM_PLASTIC_PARAMS(TORCHMPM_PLASTIC_LOAD)
+#undef TORCHMPM_PLASTIC_LOAD
+    return q;
+  }
   TMPM_HD void store(T* p) const {
-    p[0] = yield_stress;
-    p[1] = friction_angle;
-    p[2] = theta_c;
-    p[3] = theta_s;
-    p[4] = xi;
+    int k = 0;
+#define TORCHMPM_PLASTIC_STORE(f) p[k++] = f;
+    TORCHMPM_PLASTIC_PARAMS(TORCHMPM_PLASTIC_STORE)
+#undef TORCHMPM_PLASTIC_STORE
   }
 };
 
@@ -53,8 +76,6 @@ struct MaterialGrads {
   PlasticParams<T> q;
   TMPM_HD static MaterialGrads zero() { return MaterialGrads{T(0), T(0), T(0), PlasticParams<T>::zero()}; }
 };
-
-TMPM_HD bool has_return_map(int id) { return id >= kFluid; }
 
 // Drucker-Prager cone coefficient alpha of friction angle phi (degrees), and
 // d alpha / d phi (per degree) into *dalpha. 3D: alpha = sqrt(2/3) 2 sin(phi) /
@@ -103,6 +124,7 @@ TMPM_HD LogReturn<T, D> log_return(const ParticleMaterial<T>& m, const Vec<T, D>
   }
   r.norm = sqrt(n2);
   T dg;
+  // Called for von Mises and sand only (return_map's switch).
   if (m.id == kVonMises) {
     r.beta = T(0);
     dg = r.norm - m.q.yield_stress / (T(2) * m.mu);
@@ -151,77 +173,84 @@ TMPM_HD T fluid_root(T J) {
 template <typename T, int D>
 TMPM_HD void return_map(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, Mat<T, D>& Fn, T& Jp) {
   Fn = Fs;
-  if (m.id == kFluid) {
-    const T r = fluid_root<T, D>(determinant(Fs));
-    Fn = r * Mat<T, D>::identity();
-    return;
-  }
-  if (!has_return_map(m.id)) return;
-  const Svd<T, D> f = svd(Fs);
-  if (m.id == kSnow) {
-    Vec<T, D> z;
-    if (!snow_clamp(m, f.s, z)) return;
-    T ps = T(1), pz = T(1);
-    for (int i = 0; i < D; ++i) {
-      ps *= f.s[i];
-      pz *= z[i];
-    }
-    Fn = svd_compose(f, z);
-    Jp = m.Jp * ps / pz;
-    return;
-  }
-  const LogReturn<T, D> r = log_return(m, f.s);
-  if (r.branch != kUnchanged) Fn = svd_compose(f, r.z);
-}
-
-// VJP of return_map: gFs = dL/dF* from gFn = dL/dF' and gJpn = dL/dJp'; the
-// parameters' cotangents are added to g.
-template <typename T, int D>
-TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, const Mat<T, D>& gFn, T gJpn,
-                            Mat<T, D>& gFs, MaterialGrads<T>& g) {
-  gFs = gFn;
-  if (m.id == kFluid) {
-    // F' = J^(1/d) I: dL/dF* = (1/d) J^(1/d - 1) tr(gFn) cof(F*).
-    const T J = determinant(Fs);
-    gFs = (trace(gFn) * fluid_root<T, D>(J) / (T(D) * J)) * cofactor(Fs);
-  }
-  if (m.id != kSnow) g.Jp += gJpn;  // Jp' = Jp
-  if (!has_return_map(m.id) || m.id == kFluid) return;
-  const Svd<T, D> f = svd(Fs);
-  Mat<T, D> sym = Mat<T, D>::zero(), anti = Mat<T, D>::zero();
-  Vec<T, D> gs;
-  if (m.id == kSnow) {
-    Vec<T, D> z;
-    if (!snow_clamp(m, f.s, z)) {
-      g.Jp += gJpn;
+  switch (static_cast<Material>(m.id)) {
+    case kNeoHookean:
+    case kFixedCorotated:
+    case kLinear:
+      return;  // elastic: F' = F*
+    case kFluid:
+      Fn = fluid_root<T, D>(determinant(Fs)) * Mat<T, D>::identity();
+      return;
+    case kSnow: {
+      const Svd<T, D> f = svd(Fs);
+      Vec<T, D> z;
+      if (!snow_clamp(m, f.s, z)) return;
+      T ps = T(1), pz = T(1);
+      for (int i = 0; i < D; ++i) {
+        ps *= f.s[i];
+        pz *= z[i];
+      }
+      Fn = svd_compose(f, z);
+      Jp = m.Jp * ps / pz;
       return;
     }
-    const Mat<T, D> G = singular_frame(f, gFn);
-    T ps = T(1), pz = T(1);
-    for (int i = 0; i < D; ++i) {
-      ps *= f.s[i];
-      pz *= z[i];
+    case kSand:
+    case kVonMises: {
+      const Svd<T, D> f = svd(Fs);
+      const LogReturn<T, D> r = log_return(m, f.s);
+      if (r.branch != kUnchanged) Fn = svd_compose(f, r.z);
+      return;
     }
-    const T Jpn = m.Jp * ps / pz, w = gJpn * Jpn;  // d Jp' = Jp' (sum ds/s - sum dz/z)
-    const T lo = T(1) - m.q.theta_c;
-    g.Jp += gJpn * ps / pz;
-    for (int i = 0; i < D; ++i) {
-      const bool inside = z[i] == f.s[i];
-      gs[i] = inside ? G(i, i) : w / f.s[i];
-      if (inside) continue;
-      if (z[i] == lo)
-        g.q.theta_c += w / z[i] - G(i, i);
-      else
-        g.q.theta_s += G(i, i) - w / z[i];
-    }
-    for (int i = 0; i < D; ++i)
-      for (int j = i + 1; j < D; ++j) {
-        sym(i, j) = f.s[i] != f.s[j] ? (z[i] - z[j]) / (f.s[i] - f.s[j]) : T(z[i] == f.s[i] ? 1 : 0);
-        anti(i, j) = (z[i] + z[j]) / (f.s[i] + f.s[j]);
-      }
-    gFs = isotropic_vjp(f, G, gs, sym, anti);
+    case kNumMaterials:
+      break;
+  }
+  Fn = nan_matrix<T, D>();
+}
+
+// VJP of snow's return map (F* = U diag(s) V^T already decomposed).
+template <typename T, int D>
+TMPM_HD void snow_return_map_vjp(const ParticleMaterial<T>& m, const Svd<T, D>& f, const Mat<T, D>& gFn, T gJpn,
+                                 Mat<T, D>& gFs, MaterialGrads<T>& g) {
+  Mat<T, D> sym = Mat<T, D>::zero(), anti = Mat<T, D>::zero();
+  Vec<T, D> gs;
+  Vec<T, D> z;
+  if (!snow_clamp(m, f.s, z)) {
+    g.Jp += gJpn;
     return;
   }
+  const Mat<T, D> G = singular_frame(f, gFn);
+  T ps = T(1), pz = T(1);
+  for (int i = 0; i < D; ++i) {
+    ps *= f.s[i];
+    pz *= z[i];
+  }
+  const T Jpn = m.Jp * ps / pz, w = gJpn * Jpn;  // d Jp' = Jp' (sum ds/s - sum dz/z)
+  const T lo = T(1) - m.q.theta_c;
+  g.Jp += gJpn * ps / pz;
+  for (int i = 0; i < D; ++i) {
+    const bool inside = z[i] == f.s[i];
+    gs[i] = inside ? G(i, i) : w / f.s[i];
+    if (inside) continue;
+    if (z[i] == lo)
+      g.q.theta_c += w / z[i] - G(i, i);
+    else
+      g.q.theta_s += G(i, i) - w / z[i];
+  }
+  for (int i = 0; i < D; ++i)
+    for (int j = i + 1; j < D; ++j) {
+      sym(i, j) = f.s[i] != f.s[j] ? (z[i] - z[j]) / (f.s[i] - f.s[j]) : T(z[i] == f.s[i] ? 1 : 0);
+      anti(i, j) = (z[i] + z[j]) / (f.s[i] + f.s[j]);
+    }
+  gFs = isotropic_vjp(f, G, gs, sym, anti);
+  return;
+}
+
+// VJP of the von Mises / sand return map on e = ln s.
+template <typename T, int D>
+TMPM_HD void log_return_map_vjp(const ParticleMaterial<T>& m, const Svd<T, D>& f, const Mat<T, D>& gFn,
+                                Mat<T, D>& gFs, MaterialGrads<T>& g) {
+  Mat<T, D> sym = Mat<T, D>::zero(), anti = Mat<T, D>::zero();
+  Vec<T, D> gs;
   const LogReturn<T, D> r = log_return(m, f.s);
   if (r.branch == kUnchanged) return;
   const Mat<T, D> G = singular_frame(f, gFn);
@@ -250,7 +279,7 @@ TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, c
   if (m.id == kVonMises) {
     g.q.yield_stress += ng / (T(2) * m.mu);
     g.mu -= ng * m.q.yield_stress / (T(2) * m.mu * m.mu);
-  } else {
+  } else {  // sand
     const T galpha = -ng * r.c * r.tr, gc = -ng * r.alpha * r.tr;
     g.q.friction_angle += galpha * r.dalpha;
     g.lam += gc * T(D) / (T(2) * m.mu);
@@ -262,6 +291,39 @@ TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, c
       anti(i, j) = (r.z[i] + r.z[j]) / (f.s[i] + f.s[j]);
     }
   gFs = isotropic_vjp(f, G, gs, sym, anti);
+}
+
+// VJP of return_map: gFs = dL/dF* from gFn = dL/dF' and gJpn = dL/dJp'; the
+// parameters' cotangents are added to g.
+template <typename T, int D>
+TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, const Mat<T, D>& gFn, T gJpn,
+                            Mat<T, D>& gFs, MaterialGrads<T>& g) {
+  gFs = gFn;
+  switch (static_cast<Material>(m.id)) {
+    case kNeoHookean:
+    case kFixedCorotated:
+    case kLinear:
+      g.Jp += gJpn;  // Jp' = Jp
+      return;
+    case kFluid: {
+      // F' = J^(1/d) I: dL/dF* = (1/d) J^(1/d - 1) tr(gFn) cof(F*).
+      const T J = determinant(Fs);
+      gFs = (trace(gFn) * fluid_root<T, D>(J) / (T(D) * J)) * cofactor(Fs);
+      g.Jp += gJpn;
+      return;
+    }
+    case kSnow:
+      snow_return_map_vjp(m, svd(Fs), gFn, gJpn, gFs, g);
+      return;
+    case kSand:
+    case kVonMises:
+      g.Jp += gJpn;
+      log_return_map_vjp(m, svd(Fs), gFn, gFs, g);
+      return;
+    case kNumMaterials:
+      break;
+  }
+  gFs = nan_matrix<T, D>();
 }
 
 }  // namespace torchmpm
