@@ -282,7 +282,7 @@ def main(argv=None) -> None:
     p.add_argument("--json", default=None, help="also write the full result (every repeat) to this file")
     p.add_argument("--actuation", choices=("op", "aten"), default="op",
                    help="how the rollout forms the actuation stress: the compiled op (default, what users get) or "
-                        "the ATen reference torchmpm.actuation.actuation_stress_aten (the path before the op, "
+                        "the ATen reference torchmpm.reference.actuation.actuation_stress (the path before the op, "
                         "for an A/B with the same kernels; implies --rollout loop)")
     p.add_argument("--rollout", choices=("fused", "loop"), default="fused",
                    help="fused (default, what users get): Simulator.rollout runs the open-loop rollout as one "
@@ -293,7 +293,7 @@ def main(argv=None) -> None:
         print(one_core_rate(args._one_core))
         return
     if args.actuation == "aten":
-        torchmpm.actuation.actuation_stress = torchmpm.actuation.actuation_stress_aten
+        torchmpm._actuation_op.actuation_stress = torchmpm.reference.actuation.actuation_stress
         args.rollout = "loop"  # the fused rollout calls the op itself
     if args.rollout == "loop":
         import torchmpm.simulator.simulator as simulator_module  # noqa: PLC0415

@@ -1,7 +1,7 @@
 """The compiled actuation-stress op (csrc/cpu/actuation_cpu.cpp) against its reference.
 
-``torchmpm.actuation.actuation_stress`` runs ``torch.ops.torchmpm.actuation_stress``
-on the CPU and :func:`torchmpm.actuation.actuation_stress_aten` (ATen operations,
+``torchmpm._actuation_op.actuation_stress`` runs ``torch.ops.torchmpm.actuation_stress``
+on the CPU and :func:`torchmpm.reference.actuation.actuation_stress` (ATen operations,
 the reference) elsewhere. Checked here: values and both gradients against the
 reference, float64 gradcheck and gradgradcheck (a double backward takes the
 reference path), bitwise batch and thread invariance, the raw op's registered
@@ -12,7 +12,9 @@ import torch
 
 from helpers import across_thread_counts
 from torchmpm import _actuation_op
-from torchmpm.actuation import actuation_stress, actuation_stress_aten, pad_channels
+from torchmpm._actuation_op import actuation_stress
+from torchmpm.actuation import pad_channels
+from torchmpm.reference.actuation import actuation_stress as actuation_stress_aten
 
 pytestmark = pytest.mark.skipif(not _actuation_op.available(), reason="the compiled extension is not built")
 

@@ -16,7 +16,8 @@ import torch
 
 import torchmpm
 from torchmpm import _ops
-from torchmpm.actuation import actuation_stress, pad_channels
+from torchmpm._actuation_op import actuation_stress
+from torchmpm.actuation import pad_channels
 from torchmpm.controllers import ActuationTable, ClosedLoopController, SinusoidController
 from torchmpm.controllers import _phase_rows, _TanhLinearOverSteps
 from torchmpm.materials import MATERIAL_IDS

@@ -1,8 +1,9 @@
-"""The autograd wiring of the actuation-stress op (``csrc/cpu/actuation_cpu.cpp``).
+"""The actuation-stress op: the compiled kernel (``csrc/cpu/actuation_cpu.cpp``) with its
+autograd, and :func:`actuation_stress`, which takes it where it applies and the reference elsewhere.
 
 ``torch.ops.torchmpm.actuation_stress`` forms ``S [B, N, dim, dim]`` from the
 activations on torchmpm's own CPU threads, where the same five ATen
-operations (:func:`torchmpm.actuation.actuation_stress_aten`, the reference)
+operations (:func:`torchmpm.reference.actuation.actuation_stress`, the reference)
 would wake ATen's OpenMP team from B = 4 on the walker and slow the next step
 down (benchmarks/RESULTS.md, "Batched rollouts"). Its backward is the
 hand-written ``actuation_stress_backward``; with ``create_graph`` the
@@ -16,6 +17,7 @@ from typing import List, Optional
 import torch
 
 from . import _ext
+from .reference.actuation import actuation_stress as reference_actuation_stress
 
 
 def _stress_fake(activation, channel, basis, strength):
@@ -42,9 +44,8 @@ def _backward(ctx, grad_stress):
     if not any(needs):
         return None, None, None, None
     if torch.is_grad_enabled():  # create_graph: differentiate the reference, which is differentiable again
-        from .actuation import actuation_stress_aten  # noqa: PLC0415 (actuation imports this module)
         with torch.enable_grad():
-            S = actuation_stress_aten(activation, channel, basis, ctx.strength)
+            S = reference_actuation_stress(activation, channel, basis, ctx.strength)
         wrt = [t for t, want in zip((activation, basis), needs) if want]
         got = iter(torch.autograd.grad(S, wrt, grad_stress, create_graph=True))
         grad_a, grad_basis = (next(got) if want else None for want in needs)
@@ -80,7 +81,33 @@ def available() -> bool:
 
 
 def actuation_stress(activation: torch.Tensor, channel: torch.Tensor, basis: torch.Tensor,
-                     strength: float) -> torch.Tensor:
+                     strength: float = 1.0) -> torch.Tensor:
+    """Material-space stress ``S_p = strength * sum_k a[channel[p, k]] basis[p, k]``.
+
+    On the CPU (eager mode, extension built) the compiled op
+    ``torch.ops.torchmpm.actuation_stress`` computes it and its gradient
+    (``csrc/include/torchmpm/actuation.h``); elsewhere, and for a tensor
+    ``strength``, :func:`torchmpm.reference.actuation.actuation_stress`.
+
+    Args:
+        activation: ``[B, n_actuators]``.
+        channel: ``[N, m]`` long, padded by :func:`torchmpm.actuation.pad_channels`
+            (unused slots = ``n_actuators``).
+        basis: ``[N, m, dim, dim]``.
+        strength: a number (or a tensor: the reference).
+    Returns:
+        ``[B, N, dim, dim]`` in ``activation``'s dtype, differentiable in ``activation`` and ``basis``.
+    """
+    basis = basis.to(activation.dtype)
+    if (activation.device.type == "cpu" and not isinstance(strength, torch.Tensor)
+            and not torch.compiler.is_compiling() and not torch._C._are_functorch_transforms_active()
+            and available()):
+        return compiled_actuation_stress(activation, channel, basis, strength)
+    return reference_actuation_stress(activation, channel, basis, strength)
+
+
+def compiled_actuation_stress(activation: torch.Tensor, channel: torch.Tensor, basis: torch.Tensor,
+                              strength: float) -> torch.Tensor:
     """The compiled op, differentiable in ``activation`` and ``basis``.
 
     Args:
@@ -111,7 +138,7 @@ def _no_double_backward(ctx, *grads) -> List[None]:
     # Only the raw backward op called with inputs that need gradients gets here: the library's
     # own backward takes the reference path under create_graph.
     raise RuntimeError("torchmpm: actuation_stress_backward has no derivative of its own; differentiate "
-                       "torchmpm.actuation.actuation_stress with create_graph=True instead (its gradient is "
+                       "torchmpm._actuation_op.actuation_stress with create_graph=True instead (its gradient is "
                        "then taken through the twice-differentiable reference)")
 
 

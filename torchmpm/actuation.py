@@ -10,6 +10,12 @@ One home for the per-kind basis matrices, shared by :class:`torchmpm.robot.Robot
 The per-particle form: particle ``p`` has ``m`` slots, each a channel index
 ``channel[p, k]`` (``-1`` unused) and a matrix ``basis[p, k]``;
 ``S_p = s sum_k a[channel[p, k]] basis[p, k]``. Any linear model fits it.
+
+This module is the model only: the stress of the per-particle form is
+:func:`torchmpm.reference.actuation.actuation_stress` (ATen operations, the
+reference) and :func:`torchmpm._actuation_op.actuation_stress` (the compiled
+CPU op where it applies, else the reference), which import this layer, never
+the reverse.
 """
 from __future__ import annotations
 
@@ -18,7 +24,7 @@ from typing import Optional, Sequence, Tuple
 import torch
 
 __all__ = ["KINDS", "n_channels", "fiber_basis", "kind_basis", "uniaxial_actuation", "particle_actuation",
-           "pad_channels", "actuation_stress", "actuation_stress_aten", "particle_activation", "check_activation", "probe_actuation"]
+           "pad_channels", "particle_activation", "check_activation", "probe_actuation"]
 
 KINDS = ("uniaxial", "three_axis", "pneumatic")
 """Actuator kinds: ``S = s a d d^T``, ``S = s diag(a_x, a_y[, a_z])``, ``S = s a I``."""
@@ -132,52 +138,9 @@ def particle_actuation(n_particles: int, dim: int, group: torch.Tensor, *, fiber
 def pad_channels(channel: torch.Tensor, n_actuators: int) -> torch.Tensor:
     """``channel`` with unused slots (``-1``) pointing at an extra always-zero column ``n_actuators``.
 
-    The gathers of :func:`actuation_stress` then need no masking.
+    The gathers of :func:`torchmpm.reference.actuation.actuation_stress` then need no masking.
     """
     return torch.where(channel < 0, torch.full_like(channel, n_actuators), channel)
-
-
-def actuation_stress(activation: torch.Tensor, channel: torch.Tensor, basis: torch.Tensor,
-                     strength: float = 1.0) -> torch.Tensor:
-    """Material-space stress ``S_p = strength * sum_k a[channel[p, k]] basis[p, k]``.
-
-    On the CPU (eager mode, extension built) the compiled op
-    ``torch.ops.torchmpm.actuation_stress`` computes it and its gradient
-    (``csrc/include/torchmpm/actuation.h``); elsewhere, and for a tensor
-    ``strength``, :func:`actuation_stress_aten`, the reference.
-
-    Args:
-        activation: ``[B, n_actuators]``.
-        channel: ``[N, m]`` long, padded by :func:`pad_channels` (unused slots = ``n_actuators``).
-        basis: ``[N, m, dim, dim]``.
-        strength: a number.
-    Returns:
-        ``[B, N, dim, dim]`` in ``activation``'s dtype, differentiable in ``activation`` and ``basis``.
-    """
-    basis = basis.to(activation.dtype)
-    if (activation.device.type == "cpu" and not isinstance(strength, torch.Tensor)
-            and not torch.compiler.is_compiling() and not torch._C._are_functorch_transforms_active()):
-        from . import _actuation_op  # noqa: PLC0415 (loads the extension)
-        if _actuation_op.available():
-            return _actuation_op.actuation_stress(activation, channel, basis, strength)
-    return actuation_stress_aten(activation, channel, basis, strength)
-
-
-def actuation_stress_aten(activation: torch.Tensor, channel: torch.Tensor, basis: torch.Tensor,
-                          strength: float = 1.0) -> torch.Tensor:
-    """:func:`actuation_stress` in ATen operations: the reference (and the CUDA path), twice differentiable.
-
-    Same arguments and result as :func:`actuation_stress`.
-    """
-    (B, _), (N, m) = activation.shape, channel.shape
-    a_pad = torch.nn.functional.pad(activation, (0, 1))  # the always-zero column n_actuators
-    a = a_pad.index_select(1, channel.reshape(-1)).view(B, N, m)  # a[channel[p, k]]
-    basis = basis.to(activation.dtype)
-    if m == 1:  # one slot per particle (uniaxial, pneumatic): a product, no sum over slots
-        S = a.view(B, N, 1, 1) * basis[:, 0]
-    else:
-        S = torch.einsum("bnm,nmij->bnij", a, basis)
-    return S if strength == 1.0 else strength * S  # x * 1 == x: skipping it changes no bit
 
 
 def particle_activation(activation: torch.Tensor, channel: torch.Tensor, n_actuators: int) -> torch.Tensor:
@@ -244,10 +207,11 @@ def probe_actuation(robot, dtype: torch.dtype = torch.float64) -> Tuple[torch.Te
         idx = torch.nonzero(mask[c]).flatten()
         channel[idx, slot[c, idx]] = c
         basis[idx, slot[c, idx]] = stresses[c][idx]
+    # Linear means S(a, s) = s sum_c a_c S(e_c, 1): the probes themselves, so this layer needs no stress op.
     gen = torch.Generator().manual_seed(0)
     a = torch.rand(2, n_act, generator=gen, dtype=dtype) * 2 - 1
     want = torch.as_tensor(robot.actuation_stress(a, 2.5)).to(dtype).detach()
-    got = actuation_stress(a, pad_channels(channel, n_act), basis, 2.5)
+    got = 2.5 * torch.einsum("bc,cnij->bnij", a, torch.stack(stresses))
     if not torch.allclose(got, want, rtol=1e-9, atol=1e-12 * float(want.abs().max()) + 1e-300):
         raise ValueError("robot.actuation_stress is not linear in (activation, strength); "
                          "the simulator cannot represent it with a per-particle basis")

@@ -1,5 +1,5 @@
 """Pure-PyTorch reference implementation of torchmpm's step: the test oracle."""
-from ..actuation import actuation_stress_aten as actuation_stress  # the op's reference (one home: actuation.py)
+from .actuation import actuation_stress
 from .materials import (cofactor, fixed_corotated_pk1, linear_pk1, neo_hookean_pk1, pk1,
                         polar_rotation)
 from .step import apply_boundary, bspline_weights, friction_project, mpm_step

@@ -24,6 +24,7 @@ from typing import Callable, Dict, Iterable, Optional, Sequence, Tuple, Union
 
 import torch
 
+from .. import _actuation_op
 from .. import actuation as act
 from .. import particle_materials as pm
 from ..domain import check_inside_box
@@ -470,7 +471,7 @@ class Simulator(ParticleQuantities):
         """
         B = activation.shape[0] if activation.dim() == 2 else -1
         act.check_activation(activation, B, self.n_actuators, "activation")
-        return act.actuation_stress(activation, self.act_channel, self.act_basis, self.strength)
+        return _actuation_op.actuation_stress(activation, self.act_channel, self.act_basis, self.strength)
 
     def particle_activation(self, activation: torch.Tensor) -> torch.Tensor:
         """Per-particle scalar activation ``[B, N]`` (mean over a particle's channels, 0 if passive), for rendering.
@@ -650,7 +651,7 @@ class Simulator(ParticleQuantities):
                 return RolloutResult(final, steps=steps)
 
         def step(t: int, s: State, a: Optional[torch.Tensor]) -> State:
-            return self._step(t, s, step_fn, None if a is None else act.actuation_stress(a, channel, basis, strength))
+            return self._step(t, s, step_fn, None if a is None else _actuation_op.actuation_stress(a, channel, basis, strength))
 
         return rollout(step, state, steps, controller=controller, observe=observe, check_action=check_action,
                        record=record, callback=callback, checkpoint_every=checkpoint_every, t0=t0,
