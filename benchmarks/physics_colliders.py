@@ -28,7 +28,7 @@ import torch
 import torchmpm
 from torchmpm import colliders as C
 from torchmpm.physics import lame_parameters
-from torchmpm.render import plot_loss_curve
+from torchmpm.viz import plot_loss_curve
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 D64 = torch.float64

@@ -1,5 +1,5 @@
 """A small line-and-points plot for the physics benchmarks (matplotlib is not a dependency): simulated
-curves as lines, measured data as dots, numeric axis labels. Drawn with torchmpm.render's primitives."""
+curves as lines, measured data as dots, numeric axis labels. Drawn with torchmpm.viz's primitives."""
 from __future__ import annotations
 
 import os
@@ -7,7 +7,7 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from torchmpm.render import _draw_line, _label, draw_text
+from torchmpm.viz import draw_line, draw_text, tick_label
 
 COLORS = ((0.12, 0.47, 0.71), (0.84, 0.15, 0.16), (0.17, 0.63, 0.17), (0.58, 0.40, 0.74), (1.0, 0.5, 0.05))
 
@@ -31,22 +31,22 @@ def plot_xy(path: str, lines: Sequence[Tuple[Sequence[float], Sequence[float]]] 
     for k in range(5):
         r = top + (bottom - top) * k / 4
         c = left + (right - left) * k / 4
-        _draw_line(img, (r, left), (r, right), grid)
-        _draw_line(img, (top, c), (bottom, c), grid)
-        draw_text(img, _label(y_hi - (y_hi - y_lo) * k / 4), int(r) - 5, 4)
-        draw_text(img, _label(x_lo + (x_hi - x_lo) * k / 4), bottom + 8, int(c) - 10)
-    _draw_line(img, (top, left), (bottom, left), axis, 2)
-    _draw_line(img, (bottom, left), (bottom, right), axis, 2)
+        draw_line(img, (r, left), (r, right), grid)
+        draw_line(img, (top, c), (bottom, c), grid)
+        draw_text(img, tick_label(y_hi - (y_hi - y_lo) * k / 4), int(r) - 5, 4)
+        draw_text(img, tick_label(x_lo + (x_hi - x_lo) * k / 4), bottom + 8, int(c) - 10)
+    draw_line(img, (top, left), (bottom, left), axis, 2)
+    draw_line(img, (bottom, left), (bottom, right), axis, 2)
     k = 0
     for x, y in lines:
         cx, cy = px(x), py(y)
         for i in range(len(cx) - 1):
-            _draw_line(img, (cy[i], cx[i]), (cy[i + 1], cx[i + 1]), COLORS[k % len(COLORS)], 2)
+            draw_line(img, (cy[i], cx[i]), (cy[i + 1], cx[i + 1]), COLORS[k % len(COLORS)], 2)
         k += 1
     for x, y in points:
         for cx, cy in zip(px(x), py(y)):
-            _draw_line(img, (cy - 3, cx - 3), (cy + 3, cx + 3), COLORS[k % len(COLORS)], 3)
-            _draw_line(img, (cy - 3, cx + 3), (cy + 3, cx - 3), COLORS[k % len(COLORS)], 3)
+            draw_line(img, (cy - 3, cx - 3), (cy + 3, cx + 3), COLORS[k % len(COLORS)], 3)
+            draw_line(img, (cy - 3, cx + 3), (cy + 3, cx - 3), COLORS[k % len(COLORS)], 3)
         k += 1
     out = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
     import imageio.v3 as iio

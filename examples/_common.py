@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from torchmpm.progress import ProgressBar
-from torchmpm.render import Camera, plot_loss_curve, render_frame_2d, render_frame_3d, save_video
+from torchmpm.viz import Camera, plot_loss_curve, render_frame_2d, render_frame_3d, save_video
 
 __all__ = ["parser", "Run", "frames_2d", "frames_3d", "pick_steps", "train_forward", "final_rollout"]
 

@@ -38,7 +38,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import Run, parser, pick_steps  # noqa: E402
 
 from torchmpm.controllers import ActuationTable  # noqa: E402
-from torchmpm.render import render_frame_2d  # noqa: E402
+from torchmpm.viz import render_frame_2d  # noqa: E402
 from torchmpm.robot import arm2d  # noqa: E402
 from torchmpm.simulator import Simulator  # noqa: E402
 

@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import Run, final_rollout, frames_3d, parser, train_forward  # noqa: E402
 
 from torchmpm.controllers import SinusoidController  # noqa: E402
-from torchmpm.render import Camera  # noqa: E402
+from torchmpm.viz import Camera  # noqa: E402
 from torchmpm.robot import crawler3d  # noqa: E402
 from torchmpm.simulator import Simulator  # noqa: E402
 

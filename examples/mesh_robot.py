@@ -33,7 +33,7 @@ from _common import Run, final_rollout, frames_3d, parser, train_forward  # noqa
 import make_quadruped  # noqa: E402
 
 from torchmpm.controllers import SinusoidController  # noqa: E402
-from torchmpm.render import Camera  # noqa: E402
+from torchmpm.viz import Camera  # noqa: E402
 from torchmpm.robot import Robot  # noqa: E402
 from torchmpm.simulator import Simulator  # noqa: E402
 

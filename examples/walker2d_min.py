@@ -14,7 +14,7 @@ import os
 import torch
 
 from torchmpm.controllers import SinusoidController
-from torchmpm.render import plot_loss_curve
+from torchmpm.viz import plot_loss_curve
 from torchmpm.robot import walker2d
 from torchmpm.simulator import Simulator
 

@@ -5,7 +5,7 @@ import torch
 
 from torchmpm import colliders as C
 from torchmpm import terrain
-from torchmpm.export import collider_mesh, export_rollout
+from torchmpm.viz.export import collider_mesh, export_rollout
 
 trimesh = pytest.importorskip("trimesh")
 
@@ -50,8 +50,8 @@ def test_collider_mesh_follows_the_pose():
 
 
 def test_frames_draw_colliders():
-    from torchmpm import render
-    from torchmpm.collider_drawing import COLLIDER_COLOR
+    from torchmpm import viz as render
+    from torchmpm.viz.colliders import COLLIDER_COLOR
 
     grey = np.round(np.asarray(COLLIDER_COLOR) * 255).astype(np.uint8)
     x = torch.full((4, 2), 0.9, dtype=torch.float64)

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from torchmpm.progress import ProgressBar, progress
-from torchmpm.render import (GROUP_COLORS, Camera, draw_text, particle_colors, plot_loss_curve, render_frame_2d,
-                             render_frame_3d, save_video, text_size)
+from torchmpm.viz import (GROUP_COLORS, Camera, draw_text, particle_colors, plot_loss_curve, render_frame_2d,
+                          render_frame_3d, save_video, text_size)
 
 WHITE = np.array([255, 255, 255])
 
@@ -221,9 +221,30 @@ def test_progress_bar():
     assert unknown.render().startswith("x: 3 [")
 
 
-def test_import_torchmpm_makes_render_available():
+def _python(code: str, *flags: str):
     import subprocess
     import sys
-    code = "import torchmpm; print(torchmpm.render.render_frame_3d.__name__)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0 and out.stdout.strip() == "render_frame_3d", out.stderr
+    return subprocess.run([sys.executable, *flags, "-c", code], capture_output=True, text=True, timeout=300)
+
+
+def test_import_torchmpm_makes_viz_available_without_the_shims_or_a_warning():
+    code = ("import sys, torchmpm\n"
+            "print(torchmpm.viz.render_frame_3d.__name__, [m for m in ('torchmpm.render', 'torchmpm.export') "
+            "if m in sys.modules])\n")
+    out = _python(code, "-W", "error::DeprecationWarning")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "render_frame_3d []", out.stdout
+
+
+@pytest.mark.parametrize("shim, new", [("render", "torchmpm.viz"), ("export", "torchmpm.viz.export")])
+@pytest.mark.parametrize("how", ["import torchmpm.{shim} as m", "from torchmpm import {shim} as m",
+                                 "import torchmpm\nm = torchmpm.{shim}"])
+def test_the_old_modules_warn_at_the_users_line_and_re_export_the_new(shim, new, how):
+    # Default warning filters: a DeprecationWarning shows only when attributed to __main__ (the -c code),
+    # so this also checks that the warning names the importer's line, not the import machinery.
+    code = how.format(shim=shim) + "\nimport importlib\nn = importlib.import_module('" + new + "')\n" \
+        "assert m.__all__ and all(getattr(m, k) is getattr(n, k) for k in m.__all__), m.__all__\n"
+    out = _python(code)
+    assert out.returncode == 0, out.stderr
+    assert (f"<string>:{how.count(chr(10)) + 1}: DeprecationWarning: torchmpm.{shim} is deprecated" in out.stderr
+            and f"import from {new} instead" in out.stderr), out.stderr

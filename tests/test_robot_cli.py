@@ -160,7 +160,7 @@ def test_cli_fit_fiber_strict_and_kmeans_words(tmp_path, capsys):
 
 def test_preview_palette_labels_and_solid_thin_plates():
     """The preview uses the renderer's colours, names its views, and draws a one-particle plate solid."""
-    from torchmpm.render import GROUP_COLORS, PASSIVE_COLOR
+    from torchmpm.viz import GROUP_COLORS, PASSIVE_COLOR
     from torchmpm.robot import preview_image
 
     h = 0.004

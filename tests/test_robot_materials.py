@@ -123,7 +123,7 @@ def test_builder_errors():
 def test_preview_colours_passive_particles_by_material():
     """A walker on a sand bed: the sand shows in the preview in sand's colour, named in the legend;
     an elastic robot alone keeps the plain passive grey."""
-    from torchmpm.render import MATERIAL_COLORS, PASSIVE_COLOR
+    from torchmpm.viz import MATERIAL_COLORS, PASSIVE_COLOR
     from torchmpm.robot import preview_image, walker2d
     from torchmpm.robot.beds import sand_bed
     from torchmpm.robot.preview import particle_colors

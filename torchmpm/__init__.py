@@ -9,18 +9,30 @@
   forward under a controller (``torchmpm.controllers``), with checkpointing.
 - ``torchmpm.physics``: the shared facts (Lamé parameters, rest state, the one
   stability criterion :func:`torchmpm.physics.check_stability`).
-- ``torchmpm.render``: 2D/3D frames, videos, loss curves.
+- ``torchmpm.viz``: 2D/3D frames, videos, loss curves, PLY export.
 - :func:`set_cpu_thread_policy` (``torchmpm.cpu_threads``): how CPU steps use threads
   (by default they measure whether torch's threads or the calling thread is faster).
 """
-from . import physics, reference, render
+import importlib
+
+from . import physics, reference, viz
 from ._ext import ExtensionError, available, built_with_cuda
 from .cpu_threads import cpu_thread_policy, cpu_thread_stats, set_cpu_thread_policy
 from .step import mpm_step, set_check_finite
 from .robot import ActuatorGroup, Robot
 from .simulator import RolloutResult, Simulator, State
 
-__all__ = ["mpm_step", "set_check_finite", "physics", "reference", "render", "available", "built_with_cuda",
+__all__ = ["mpm_step", "set_check_finite", "physics", "reference", "viz", "available", "built_with_cuda",
            "ExtensionError", "Robot", "ActuatorGroup", "Simulator", "State", "RolloutResult", "set_cpu_thread_policy",
            "cpu_thread_policy", "cpu_thread_stats"]
 __version__ = "0.1.0"
+
+
+_MOVED = ("render", "export")  # re-export shims of torchmpm.viz, kept for one release
+
+
+def __getattr__(name: str):
+    # ``torchmpm.render`` / ``torchmpm.export`` as attributes: import the shim (and warn) only when asked for.
+    if name in _MOVED:
+        return importlib.import_module(f".{name}", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

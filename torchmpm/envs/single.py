@@ -13,7 +13,7 @@ import gymnasium
 import numpy as np
 import torch
 
-from ..render import render_frame_2d
+from ..viz.frames2d import render_frame_2d
 from .episodes import EpisodeBatch, action_tensor, given_goals, numpy_observation
 from .specs import FINGER, WALKER, TaskSpec
 

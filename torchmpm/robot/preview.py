@@ -4,7 +4,7 @@ Plain numpy + imageio (no plotting library): 2D robots give one panel, 3D
 robots three (front x-y, side z-y, top x-z), nearer particles drawn last and
 shaded brighter. Each panel is titled with its view and axes and marked with
 the coordinates of the robot's bounding box; a legend under the panels names
-the groups. Colours are the renderer's (:mod:`torchmpm.render`), so a group
+the groups. Colours are the renderer's (:mod:`torchmpm.viz.colors`), so a group
 looks the same here and in a video.
 """
 from __future__ import annotations
@@ -16,8 +16,9 @@ from typing import List, Optional, Tuple, Union
 import numpy as np
 
 from ..materials import ELASTIC, MATERIALS
-from ..render import FIXED_COLOR, GROUP_COLORS, MATERIAL_COLORS, PASSIVE_COLOR, draw_text, text_size
-from ..render import particle_colors as _group_colors
+from ..viz.colors import FIXED_COLOR, GROUP_COLORS, PASSIVE_COLOR, material_color
+from ..viz.colors import particle_colors as _group_colors
+from ..viz.text import draw_text, text_size
 from .robot import Robot
 
 _AXIS = "xyz"
@@ -35,7 +36,7 @@ def _by_material(robot: Robot) -> bool:
 def particle_colors(robot: Robot) -> np.ndarray:
     """``[N, 3]`` float RGB in ``[0, 1]``: the renderer's group colours, passive and fixed greys.
 
-    Passive particles take their material's colour (:data:`torchmpm.render.MATERIAL_COLORS`)
+    Passive particles take their material's colour (:data:`torchmpm.viz.colors.MATERIAL_COLORS`)
     when the robot has several models or a non-elastic one, as in the renderer's frames.
     """
     materials = robot.material_id if _by_material(robot) else None
@@ -118,7 +119,7 @@ def _legend(robot: Robot, width: int, ts: int) -> np.ndarray:
                for g, grp in enumerate(robot.groups)]
     if robot.n_passive and _by_material(robot):
         passive = robot.material_id.numpy()[robot.group.numpy() < 0]
-        entries += [(MATERIAL_COLORS[MATERIALS[k]], f"passive {MATERIALS[k]}") for k in np.unique(passive)]
+        entries += [(material_color(MATERIALS[k]), f"passive {MATERIALS[k]}") for k in np.unique(passive)]
     elif robot.n_passive:
         entries.append((PASSIVE_COLOR, "passive"))
     if bool(robot.fixed.any()):

@@ -7,7 +7,9 @@ from typing import Sequence, Tuple
 import numpy as np
 import torch
 
-from .colliders import Collider, as_collider_list
+from ..colliders import Collider, as_collider_list
+from ..reference.colliders import contact_geometry
+from .export import collider_mesh
 
 #: Colour of colliders in frames (RGB in [0, 1]).
 COLLIDER_COLOR = (0.55, 0.56, 0.62)
@@ -16,8 +18,6 @@ COLLIDER_COLOR = (0.55, 0.56, 0.62)
 def inside_mask_2d(colliders: Sequence[Collider], H: int, W: int,
                    domain: Tuple[Tuple[float, float], Tuple[float, float]], batch_index: int = 0) -> np.ndarray:
     """``bool [H, W]``: pixels whose centre lies inside or on a collider (``phi <= 0``); row 0 is ``y_hi``."""
-    from .reference.colliders import contact_geometry
-
     (x0, x1), (y0, y1) = domain
     xs = x0 + (np.arange(W) + 0.5) / W * (x1 - x0)
     ys = y1 - (np.arange(H) + 0.5) / H * (y1 - y0)
@@ -33,8 +33,7 @@ def inside_mask_2d(colliders: Sequence[Collider], H: int, W: int,
 
 def surface_points_3d(colliders: Sequence[Collider], spacing: float, batch_index: int = 0) -> np.ndarray:
     """``[M, 3]`` points about ``spacing`` apart on the colliders' surfaces (their export meshes)."""
-    from .export import collider_mesh
-    from .robot.mesh import surface_samples
+    from ..robot.mesh import surface_samples  # at call time: it imports trimesh
 
     out = [np.zeros((0, 3))]
     for c in as_collider_list(colliders):

@@ -12,9 +12,9 @@ from typing import Callable, List, Optional, Sequence, Union
 import numpy as np
 import torch
 
-from .colliders import (Box, Capsule, Collider, HalfSpace, HeightField, MeshSDF, SDFGrid, Sphere,
-                        as_collider_list)
-from .render import particle_colors
+from ..colliders import (Box, Capsule, Collider, HalfSpace, HeightField, MeshSDF, SDFGrid, Sphere,
+                         as_collider_list)
+from .colors import particle_colors
 
 #: Half size of the square drawn for a (boundless) half-space, around its point t.
 HALF_SPACE_EXTENT = 1.0
