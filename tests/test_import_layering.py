@@ -1,12 +1,30 @@
-"""The import layering of the package, read from the source (module-level imports).
+"""The import layering of the package, read from the source: every import statement, at module
+level or inside a function, with relative imports resolved.
 
-Layers, bottom up: the shared facts (``physics``, ``actuation``, ``domain``, and the
-small helpers ``observations``, ``progress``) import no other torchmpm module; the
-``Robot`` data class imports only those; the importers (``robot.mesh``,
-``robot.image``, ...) build robots on top of it; the simulator takes a robot by
-duck typing and never imports ``torchmpm.robot``. ``Robot.from_mesh`` /
-``from_image`` reach their importers by a lookup on first use, not by an import
-at module level, so no module imports one that imports it back.
+Importing ``torchmpm.a.b`` runs ``torchmpm/a/__init__.py`` first, so an import of a
+module in a subpackage also depends on that subpackage's ``__init__`` (the root
+``torchmpm``, which imports the whole API, and the importer's own packages are left out).
+A function-level import is a dependency like any other: it only moves the cost to
+the first call. The graph has no cycles.
+
+Layers, bottom up:
+
+- the shared facts (``physics``, ``actuation``, ``domain``, and the small helpers
+  ``observations``, ``progress``) import no other torchmpm module;
+- the reference formulas the op wrappers fall back to (``reference.actuation``) import
+  no torchmpm module either; the op modules (``_actuation_op``, ``_ops``) import the
+  reference, never the reverse;
+- the ``Robot`` data class imports only the shared facts and the material table; the
+  importers (``robot.mesh``, ``robot.image``, ...) build robots on top of it; the
+  simulator takes a robot by duck typing and never imports ``torchmpm.robot``;
+- ``torchmpm.viz`` draws states: its colours (``viz.colors``) sit at its bottom and
+  import only the material table; nothing below the pictures (the step, the reference,
+  the simulator, colliders, materials) imports ``viz``, and no torchmpm module imports
+  the deprecated shims ``torchmpm.render`` / ``torchmpm.export``.
+
+``Robot.from_mesh`` / ``from_image`` are not imports but lookups on first use
+(``importlib`` in ``robot/robot.py``): the builder modules import ``robot.robot``, which
+finds them by name only when called.
 """
 import ast
 import os
@@ -29,45 +47,139 @@ def _modules() -> dict:
 
 MODULES = _modules()
 
+# Imports that close a cycle today, each to be removed by restructuring (and then from this list;
+# test_known_cycles_are_still_there fails once one no longer closes a cycle):
+KNOWN_CYCLE_IMPORTS = {
+    # reference/colliders.py takes friction_project from reference/step.py, which calls apply_colliders.
+    ("torchmpm.reference.colliders", "torchmpm.reference.step"),
+    # surface_samples and the inside test live in the robot package (robot/mesh.py, robot/_inside.py), whose
+    # __init__ imports robot.preview -> torchmpm.viz -> viz.colliders -> torchmpm.colliders -> _mesh_sdf;
+    # both importers below take them from there until they move to a module below colliders and robot.
+    ("torchmpm._mesh_sdf", "torchmpm.robot.mesh"),
+    ("torchmpm._mesh_sdf", "torchmpm.robot._inside"),
+    ("torchmpm.viz.colliders", "torchmpm.robot.mesh"),
+}
 
-def _module_level_imports(name: str) -> set:
-    """torchmpm modules that ``name`` imports at module level (parents, always imported first, left out)."""
+
+def _resolve(node: ast.ImportFrom, package: str) -> str:
+    if not node.level:
+        return node.module
+    base = package
+    for _ in range(node.level - 1):
+        base = base.rsplit(".", 1)[0]
+    return base + ("." + node.module if node.module else "")
+
+
+def _imported_modules(name: str) -> set:
+    """torchmpm modules named by the import statements of ``name`` (anywhere in it), itself and its parents left out."""
     path = MODULES[name]
     package = name if path.endswith("__init__.py") else name.rsplit(".", 1)[0]
     found = set()
-    for node in ast.parse(open(path).read()).body:
+    with open(path) as f:
+        tree = ast.parse(f.read())
+    for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            base = package
-            for _ in range(node.level - 1):
-                base = base.rsplit(".", 1)[0]
-            target = (base + ("." + node.module if node.module else "")) if node.level else node.module
+            target = _resolve(node, package)
             subs = {target + "." + a.name for a in node.names if target + "." + a.name in MODULES}
+            # `from pkg import name` of a name defined in pkg/__init__ depends on pkg itself.
             found |= subs if len(subs) == len(node.names) else subs | ({target} & set(MODULES))
         elif isinstance(node, ast.Import):
             found |= {a.name for a in node.names if a.name in MODULES}
     return {m for m in found if m != name and not name.startswith(m + ".")}
 
 
-GRAPH = {name: _module_level_imports(name) for name in MODULES}
+def _with_packages(name: str, imported: set) -> set:
+    """``imported`` and the subpackages an import of each runs first (not the root, not ``name``'s own)."""
+    out = set()
+    for target in imported:
+        parts = target.split(".")
+        for k in range(2, len(parts) + 1):
+            m = ".".join(parts[:k])
+            if m in MODULES and m != name and not name.startswith(m + "."):
+                out.add(m)
+    return out
+
+
+IMPORTS = {name: _imported_modules(name) for name in MODULES}
+GRAPH = {name: _with_packages(name, {m for m in deps if (name, m) not in KNOWN_CYCLE_IMPORTS})
+         for name, deps in IMPORTS.items()}
+
+
+def _path(graph: dict, start: str, goal: str):
+    """A list of modules from ``start`` to ``goal`` along ``graph``'s edges, or None."""
+    seen, stack = {start}, [[start]]
+    while stack:
+        route = stack.pop()
+        if route[-1] == goal:
+            return route
+        for nxt in sorted(graph[route[-1]] - seen):
+            seen.add(nxt)
+            stack.append(route + [nxt])
+    return None
+
+
+def _find_cycle(graph: dict):
+    """One import cycle ``[a, b, ..., a]`` of ``graph``, or None."""
+    done, on_stack = set(), []
+
+    def visit(node):
+        on_stack.append(node)
+        for nxt in sorted(graph[node]):
+            if nxt in on_stack:
+                return on_stack[on_stack.index(nxt):] + [nxt]
+            if nxt not in done:
+                cycle = visit(nxt)
+                if cycle:
+                    return cycle
+        on_stack.pop()
+        done.add(node)
+        return None
+
+    for name in sorted(graph):
+        if name not in done:
+            cycle = visit(name)
+            if cycle:
+                return cycle
+    return None
+
+
+def test_the_graph_reads_function_level_and_relative_imports():
+    # Seams of the reader itself: a function-level relative import (viz.colliders imports
+    # robot.mesh inside surface_points_3d) and a parent package an import runs first.
+    assert "torchmpm.robot.mesh" in IMPORTS["torchmpm.viz.colliders"]
+    assert "torchmpm.simulator.open_loop" in IMPORTS["torchmpm.simulator.simulator"]
+    assert {"torchmpm.reference", "torchmpm.reference.actuation"} <= GRAPH["torchmpm._actuation_op"]
+    assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
+    assert _find_cycle({"a": {"b"}, "b": set()}) is None
 
 
 def test_no_module_imports_one_that_imports_it_back():
-    def visit(node, stack):
-        for nxt in GRAPH[node]:
-            assert nxt not in stack, "import cycle: " + " -> ".join(stack[stack.index(nxt):] + [nxt])
-            if nxt not in done:
-                visit(nxt, stack + [nxt])
-        done.add(node)
+    cycle = _find_cycle(GRAPH)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
-    done = set()
-    for name in GRAPH:
-        visit(name, [name])
+
+@pytest.mark.parametrize("importer, imported", sorted(KNOWN_CYCLE_IMPORTS))
+def test_known_cycles_are_still_there(importer, imported):
+    # An allow-listed import that is gone, or no longer closes a cycle, must leave the list.
+    assert imported in IMPORTS[importer], f"{importer} no longer imports {imported}: remove it from KNOWN_CYCLE_IMPORTS"
+    full = {name: _with_packages(name, deps) for name, deps in IMPORTS.items()}
+    back = [_path(full, m, importer) for m in sorted(_with_packages(importer, {imported}))]  # it or its package
+    assert any(back), f"{importer} -> {imported} closes no cycle now: remove it from KNOWN_CYCLE_IMPORTS"
 
 
 @pytest.mark.parametrize("name", ["torchmpm.physics", "torchmpm.actuation", "torchmpm.domain",
-                                  "torchmpm.observations", "torchmpm.progress"])
+                                  "torchmpm.observations", "torchmpm.progress", "torchmpm.reference.actuation"])
 def test_shared_facts_are_the_bottom_layer(name):
     assert GRAPH[name] == set(), GRAPH[name]
+
+
+def test_op_modules_import_the_reference_never_the_reverse():
+    ops = {"torchmpm._actuation_op", "torchmpm._ops", "torchmpm._ext", "torchmpm.step"}
+    assert "torchmpm.reference.actuation" in GRAPH["torchmpm._actuation_op"]
+    assert "torchmpm.actuation" not in GRAPH["torchmpm._actuation_op"]
+    for name, deps in GRAPH.items():
+        if name.startswith("torchmpm.reference"):
+            assert not deps & ops, (name, deps & ops)
 
 
 def test_robot_data_class_sits_below_its_importers():
@@ -81,6 +193,22 @@ def test_simulator_does_not_import_the_robot_package():
     for name, deps in GRAPH.items():
         if name.startswith("torchmpm.simulator"):
             assert not any(d.startswith("torchmpm.robot") for d in deps), (name, deps)
+
+
+def test_viz_colours_are_its_bottom_and_nothing_below_the_pictures_imports_viz():
+    assert GRAPH["torchmpm.viz.colors"] <= {"torchmpm.materials", "torchmpm.viz._arrays"}, GRAPH["torchmpm.viz.colors"]
+    below = ("torchmpm.physics", "torchmpm.step", "torchmpm.reference", "torchmpm.simulator", "torchmpm.colliders",
+             "torchmpm.materials", "torchmpm.actuation", "torchmpm._")
+    for name, deps in GRAPH.items():
+        if name.startswith(below):
+            assert not any(d == "torchmpm.viz" or d.startswith("torchmpm.viz.") for d in deps), (name, deps)
+
+
+def test_no_module_imports_the_deprecated_shims():
+    shims = {"torchmpm.render", "torchmpm.export"}
+    for name, deps in IMPORTS.items():
+        if name not in shims:
+            assert not deps & shims, (name, deps & shims)
 
 
 def test_import_torchmpm_loads_neither_trimesh_nor_scipy_until_a_mesh_is_read():
