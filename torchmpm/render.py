@@ -1,4 +1,7 @@
-"""Deprecated: :mod:`torchmpm.viz` (frames, camera, videos, plots, colours); this module re-exports it for one release."""
+"""Deprecated: moved to :mod:`torchmpm.viz` (frames, camera, videos, plots, colours).
+
+This module re-exports those names for one release.
+"""
 from ._deprecation import warn_moved
 from .viz import (FIXED_COLOR, GROUP_COLORS, MATERIAL_COLORS, PASSIVE_COLOR, Camera, draw_text, particle_colors,
                   plot_loss_curve, render_frame_2d, render_frame_3d, save_video, text_size)

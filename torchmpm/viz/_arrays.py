@@ -42,7 +42,7 @@ def image_size(resolution: Union[int, Tuple[int, int]]) -> Tuple[int, int]:
 
 
 def floor_height(floor: Union[float, str, None], p: np.ndarray, axis: int, radius: float) -> Optional[float]:
-    """The floor height to draw: a number, None, or ``"auto"`` (just under the lowest particle of ``p`` ``[N, dim]``)."""
+    """The floor height to draw: a number, None, or ``"auto"`` (just under the lowest of ``p`` ``[N, dim]``)."""
     if isinstance(floor, str):
         if floor != "auto":
             raise ValueError(f"floor must be a height, None or 'auto', got {floor!r}")
