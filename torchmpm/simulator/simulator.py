@@ -651,7 +651,8 @@ class Simulator(ParticleQuantities):
                 return RolloutResult(final, steps=steps)
 
         def step(t: int, s: State, a: Optional[torch.Tensor]) -> State:
-            return self._step(t, s, step_fn, None if a is None else _actuation_op.actuation_stress(a, channel, basis, strength))
+            S = None if a is None else _actuation_op.actuation_stress(a, channel, basis, strength)
+            return self._step(t, s, step_fn, S)
 
         return rollout(step, state, steps, controller=controller, observe=observe, check_action=check_action,
                        record=record, callback=callback, checkpoint_every=checkpoint_every, t0=t0,
