@@ -57,7 +57,7 @@ def test_a_differing_kernel_table_is_refused_naming_the_column(monkeypatch):
 
 @pytest.mark.parametrize("model", MODELS, ids=IDS)
 def test_every_model_has_a_frame_colour(model):
-    from torchmpm.render import particle_colors
+    from torchmpm.viz import particle_colors
 
     colors = particle_colors(3, materials=np.full(3, model.id))
     assert np.allclose(colors, np.asarray(model.color)[None])
