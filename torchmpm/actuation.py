@@ -7,6 +7,10 @@ One home for the per-kind basis matrices, shared by :class:`torchmpm.robot.Robot
 - ``"three_axis"``: ``dim`` channels, ``S = s diag(a_0, ..., a_{dim-1})``;
 - ``"pneumatic"``: one channel, ``S = s a I``.
 
+The step adds ``F S`` to the elastic stress, so ``a > 0`` acts like tension and
+the material contracts (a fibre shortens, a pneumatic chamber shrinks):
+inflating a pneumatic chamber is a negative activation.
+
 The per-particle form: particle ``p`` has ``m`` slots, each a channel index
 ``channel[p, k]`` (``-1`` unused) and a matrix ``basis[p, k]``;
 ``S_p = s sum_k a[channel[p, k]] basis[p, k]``. Any linear model fits it.

@@ -83,7 +83,7 @@ def _crossings(uv: np.ndarray, w: np.ndarray, nx: int, ny: int):
 
 
 def inside_indices(triangles: np.ndarray, lower: np.ndarray, h: float, counts,
-                   caps: Optional[np.ndarray] = None) -> np.ndarray:
+                   caps: Optional[np.ndarray] = None, nonzero: bool = False, with_winding: bool = False):
     """Flat C-order indices of the lattice points inside a mesh.
 
     Args:
@@ -91,12 +91,19 @@ def inside_indices(triangles: np.ndarray, lower: np.ndarray, h: float, counts,
         lower: ``[3]``: lattice point ``(i, j, k)`` sits at ``lower + (i, j, k) * h``.
         h: lattice spacing; counts: ``(nx, ny, nz)`` points per axis.
         caps: None for a closed surface: a point is inside when an odd number of
-            surface crossings lie below it. For an open surface, the ``[C, 3, 3]``
-            cone of :func:`boundary_caps`: a point is inside when its
-            generalised winding number ``w_{S+D} - w_D`` has magnitude above 1/2
-            (the magnitude, so a surface oriented inwards works too).
+            surface crossings lie below it (``nonzero`` false), or when its winding
+            number, the signed crossings below it, is not zero (``nonzero``: the
+            union of several overlapping closed shells, which parity would hollow
+            out where they overlap; needs every shell's faces wound consistently).
+            For an open surface, the ``[C, 3, 3]`` cone of :func:`boundary_caps`:
+            a point is inside when its generalised winding number
+            ``w_{S+D} - w_D`` has magnitude above 1/2 (the magnitude, so a
+            surface oriented inwards works too); ``nonzero`` changes nothing there.
+        with_winding: also return the magnitude of each inside point's winding
+            number (1 for the parity rule), e.g. 2 where two shells overlap.
     Returns:
-        ``[M]`` int64 sorted indices ``(i * ny + j) * nz + k`` of the points inside.
+        ``[M]`` int64 sorted indices ``(i * ny + j) * nz + k`` of the points inside;
+        with ``with_winding``, ``(indices [M], |winding| [M] float64)``.
     """
     nx, ny, nz = (int(c) for c in counts)
     lower = np.asarray(lower, dtype=np.float64)
@@ -108,7 +115,7 @@ def inside_indices(triangles: np.ndarray, lower: np.ndarray, h: float, counts,
     w = uvw[..., 2]
     if caps is not None:
         balls = _cap_balls(caps)
-    out = []
+    out, winding = [], []
     # Slabs of columns along x bound the parity table's memory for large lattices.
     slab = max(1, _CELL_CHUNK // max(1, ny * (nz + 1)))
     umin, umax = uv[..., 0].min(1), uv[..., 0].max(1)
@@ -120,15 +127,21 @@ def inside_indices(triangles: np.ndarray, lower: np.ndarray, h: float, counts,
         k = np.clip(z, 0, nz).astype(np.int64)
         bins = col * (nz + 1) + k
         size = (i1 - i0) * ny * (nz + 1)
-        if caps is None:
+        if caps is None and not nonzero:
             toggles = np.bincount(bins, minlength=size)
-            inside = (np.cumsum(toggles.reshape(-1, nz + 1)[:, :nz], axis=1) & 1).astype(bool)
+            inside = (np.cumsum(toggles.reshape(-1, nz + 1)[:, :nz], axis=1) & 1).astype(bool).reshape(-1)
+            magnitude = inside.astype(np.float64)
+        elif caps is None:
+            steps = np.bincount(bins, weights=step, minlength=size)
+            magnitude = np.abs(np.cumsum(steps.reshape(-1, nz + 1)[:, :nz], axis=1).reshape(-1)).round()
+            inside = magnitude > 0.5
         else:
             steps = np.bincount(bins, weights=step, minlength=size)
             closed_w = np.cumsum(steps.reshape(-1, nz + 1)[:, :nz], axis=1).reshape(-1)
             # |closed_w - w_D| > 1/2 is closed_w != 0 wherever |w_D| < 1/2, i.e. away from the
             # holes; the cap's solid angles are summed only at the points near them.
             inside = closed_w != 0
+            magnitude = np.abs(closed_w)
             for f0 in range(0, closed_w.size, _POINT_CHUNK):
                 f = np.arange(f0, min(f0 + _POINT_CHUNK, closed_w.size))
                 ijk = np.stack(np.unravel_index(f, (i1 - i0, ny, nz)), 1).astype(np.float64)
@@ -138,9 +151,15 @@ def inside_indices(triangles: np.ndarray, lower: np.ndarray, h: float, counts,
                 pts = lower + ijk * h
                 near = _cap_bound(pts, *balls) > 0.25
                 f, pts = f[near], pts[near]
-                inside[f] = np.abs(closed_w[f] - winding_numbers(caps, pts)) > 0.5
-        out.append(np.flatnonzero(inside) + i0 * ny * nz)
-    return np.concatenate(out) if out else np.zeros(0, np.int64)
+                magnitude[f] = np.abs(closed_w[f] - winding_numbers(caps, pts))
+                inside[f] = magnitude[f] > 0.5
+        here = np.flatnonzero(inside)
+        out.append(here + i0 * ny * nz)
+        winding.append(magnitude[here])
+    idx = np.concatenate(out) if out else np.zeros(0, np.int64)
+    if with_winding:
+        return idx, (np.concatenate(winding) if winding else np.zeros(0))
+    return idx
 
 
 def _cap_balls(caps: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:

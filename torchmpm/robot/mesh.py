@@ -1,10 +1,11 @@
 """Robots from triangle meshes (trimesh): fill the inside with lattice particles.
 
 The inside of every part is found on the particle lattice (:mod:`._inside`):
-exactly for a closed part, by generalised winding number for one with holes
-(with an :class:`OpenMeshWarning`, or refused with ``strict=True``). Actuator
-groups come from the file's named parts, its face colours, a function of
-position, or k-means (see :func:`from_mesh`).
+exactly for a closed part (the union of its shells where several overlap), by
+generalised winding number for one with holes (with an :class:`OpenMeshWarning`,
+or refused with ``strict=True``). Particle volumes are scaled per part so that
+they sum to the part's volume. Actuator groups come from the file's named parts,
+its face colours, a function of position, or k-means (see :func:`from_mesh`).
 """
 from __future__ import annotations
 
@@ -100,6 +101,92 @@ def load_parts(source: MeshSource, scale: float = 1.0) -> List[Part]:
 
 class OpenMeshWarning(UserWarning):
     """A mesh part is not watertight; its inside was taken from generalised winding numbers."""
+
+
+class MeshImportWarning(UserWarning):
+    """An import that is probably not what was meant.
+
+    The robot lies (partly) where no simulation grid reaches (below ``dx / 2`` on
+    some axis) or is only a few cells across, or a ``"parts"`` / ``"colors"``
+    groups rule made a single group of every particle.
+    """
+
+
+@dataclass
+class Shells:
+    """How a closed part is filled and how much it holds.
+
+    ``triangles`` ``[T, 3, 3]``: the part's faces, each shell wound consistently
+    and outwards (a cavity's shell inwards); ``nonzero``: fill by nonzero winding
+    number (several shells: their union), else by parity (one shell);
+    ``signed_volume``: ``sum det / 6`` of ``triangles``, the integral of the
+    winding number (the part's volume where no shells overlap).
+    """
+
+    triangles: np.ndarray
+    nonzero: bool
+    signed_volume: float
+
+
+def _face_components(mesh: trimesh.Trimesh) -> np.ndarray:
+    """``[F]`` shell label of every face (faces sharing an edge are one shell)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    adj = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
+    nf = len(mesh.faces)
+    graph = coo_matrix((np.ones(adj.shape[0]), (adj[:, 0], adj[:, 1])), shape=(nf, nf))
+    return connected_components(graph, directed=False)[1]
+
+
+def closed_shells(mesh: trimesh.Trimesh, label: str) -> Shells:
+    """Orient the shells of a closed part for the nonzero rule.
+
+    A CAD multi-body export is one mesh of several closed shells that may
+    overlap; parity would count their overlap as outside. Each shell's faces
+    are wound consistently (``trimesh.repair.fix_winding`` when needed); a shell
+    that encloses negative volume is a cavity when its vertices lie inside the
+    other shells (winding number above 1/2), else an inside-out body, which is
+    turned outwards. A single shell keeps the parity rule, which does not depend
+    on its faces' winding.
+
+    Raises:
+        ValueError: a shell of a multi-shell part whose faces cannot be wound
+            consistently (so neither its volume nor the union is defined).
+    """
+    comp = _face_components(mesh)
+    n = int(comp.max()) + 1 if comp.size else 0
+    shells = []
+    for k in range(n):
+        sub = trimesh.Trimesh(mesh.vertices, mesh.faces[comp == k], process=False)
+        if not sub.is_winding_consistent:
+            try:
+                trimesh.repair.fix_winding(sub)
+            except ImportError:  # trimesh's traversal needs networkx
+                pass
+        if not sub.is_winding_consistent:
+            if n == 1:
+                # Parity fills a single shell whatever its winding; only the volume needs it.
+                return Shells(np.asarray(mesh.triangles, np.float64), False, float("nan"))
+            raise ValueError(f"{label}: shell {k} of its {n} shells ({int((comp == k).sum())} faces) cannot be "
+                             f"wound consistently (trimesh.repair.fix_winding, which needs networkx, did not "
+                             f"fix it), so the union of the shells is not defined; repair the mesh or split the "
+                             f"shells into separate parts")
+        shells.append(np.asarray(sub.triangles, np.float64))
+    volumes = [_inside.enclosed_volume(t) for t in shells]
+    if n == 1:
+        return Shells(shells[0], False, volumes[0])
+    if sum(volumes) < 0:  # the whole file is inside out: its cavities enclose positive volume
+        shells, volumes = [t[:, ::-1] for t in shells], [-v for v in volumes]
+    for k in range(n):
+        if volumes[k] >= 0:
+            continue
+        others = np.concatenate([t for j, t in enumerate(shells) if j != k])
+        probe = shells[k][:: max(1, shells[k].shape[0] // 8), 0]
+        if np.median(_inside.winding_numbers(others, probe)) <= 0.5:
+            shells[k] = shells[k][:, ::-1]  # an inside-out body, not a cavity
+            volumes[k] = -volumes[k]
+    tri = np.concatenate(shells)
+    return Shells(tri, True, float(sum(volumes)))
 
 
 def solid(mesh: trimesh.Trimesh, label: str, strict: bool = False
@@ -263,12 +350,24 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
     """A 3D robot filling a mesh with lattice particles.
 
     Particles sit on the lattice of spacing ``h = dx / particles_per_cell``
-    (centred on the mesh's bounding box) wherever the point is inside the mesh;
-    each has volume ``h^3``, so the count is about ``mesh volume / h^3``. A point
-    inside several parts belongs to the first by name. A part that is not
-    watertight (a scan with holes) is filled where its generalised winding
-    number exceeds 1/2, with an :class:`OpenMeshWarning` that says how open it
-    is; ``strict=True`` refuses it instead.
+    (centred on the mesh's bounding box) wherever the point is inside the mesh,
+    so the count is about ``mesh volume / h^3``. A point inside several parts
+    belongs to the first by name. A part made of several closed shells (a CAD
+    multi-body export) is filled where its winding number is not zero: the
+    union of the shells, their overlaps included (a shell oriented inwards
+    inside another is a cavity). A part that is not watertight (a scan with
+    holes) is filled where its generalised winding number exceeds 1/2, with an
+    :class:`OpenMeshWarning` that says how open it is; ``strict=True`` refuses
+    it instead.
+
+    Mass: the lattice points inside hold more or less than the mesh (up to
+    ``h / 2`` beyond every face: several percent for a part a few dozen points
+    across), so every part's particles share its volume equally: they sum
+    to the part's mesh volume (trimesh's ``mesh.volume`` of a closed part, less
+    the overlaps of its shells) and ``robot.mass.sum()`` is ``density`` times the
+    mesh volume. An open part has no volume of its own: there the volume its
+    winding-number fill takes on the lattice is the estimate, and its particles
+    keep ``h^3`` each (:func:`part_fill`).
 
     Args:
         source: a mesh file (anything trimesh loads: GLB/GLTF, OBJ, STL, PLY, OFF...),
@@ -288,12 +387,18 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
             ``{(r, g, b) or '#rrggbb': spec}``: the listed face colours (others passive);
             a particle takes the colour of its nearest face (to within about ``h``);
             a callable ``f(points [M, 3] ndarray) -> int ndarray [M]``: group ids
-            (``-1`` passive), groups ``group_0..group_max``;
+            (``-1`` passive), groups ``group_0..group_max``; ``points`` are the
+            robot's particle positions in world coordinates (after ``scale``,
+            ``fit`` or ``lower`` and ``jitter``: exactly ``robot.positions``), so a
+            rule like ``x < 0.5`` refers to the domain a ``fit`` box lives in;
             an int ``K`` or ``"kmeans:K"``: seeded k-means of the positions into
             ``cluster_0..K-1``.
             The command line's ``--groups`` takes the same words.
         kind: kind of groups the spec doesn't give; fiber: their fibre (default:
             the group's principal axis, its particles' largest-variance direction).
+            A ``"pneumatic"`` group (a PneuNet chamber) has stress ``s a I``, and a
+            positive activation contracts like a tensed fibre: inflating a
+            chamber is a negative activation ``a < 0``.
         scale: multiply mesh coordinates by this first (mesh units -> world units,
             e.g. 0.001 for a file in millimetres).
         lower: if given, move the result so that the mesh's bounding-box lower
@@ -317,6 +422,13 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
         k-means groups, unknown part names or colours.
     Warns:
         OpenMeshWarning: a part is not watertight (and ``strict`` is false).
+        MeshImportWarning: the robot lies partly below ``dx / 2`` on some axis
+            (outside every grid: a mesh centred on the origin, or in millimetres)
+            or spans fewer than 4 cells (``scale`` too small); ``groups="parts"``
+            or ``"colors"`` made one group of everything (one part, one colour).
+
+    The robot's out-of-domain errors (:meth:`Robot.check_inside`,
+    ``Simulator.from_robot``) suggest ``fit=`` for it.
     """
     h, fiber = _groups.check_import_args(dx, particles_per_cell, jitter, max_particles, kind, fiber, 3)
     groups = _groups.group_rule(groups)
@@ -348,11 +460,13 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
     axes = [centred_axis(lo[d], hi[d], h) for d in range(3)]
     counts = [a.size for a in axes]
     origin = np.array([a[0] for a in axes])
-    flat, owner = [], []
+    flat, owner, volume_per_particle = [], [], np.zeros(len(solids))
     for i, (m, caps, _) in enumerate(solids):
-        idx = _inside.inside_indices(m.triangles, origin, h, counts, caps)
+        idx, part_volume = part_fill(m, caps, origin, h, counts, f"part {parts[i].name!r} of {label}")
         flat.append(idx)
         owner.append(np.full(idx.size, i, dtype=np.int64))
+        if idx.size:
+            volume_per_particle[i] = part_volume / idx.size
     flat_all = np.concatenate(flat)
     owner_all = np.concatenate(owner)
     if flat_all.size == 0:
@@ -365,12 +479,18 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
     ijk = np.stack(np.unravel_index(flat_u, counts), 1)
     points = origin + ijk * h
 
+    # The robot's positions: the groups function sees them, in the world frame.
+    offset = vector("lower", lower, 3) - lo if lower is not None else np.zeros(3)
+    world = jitter_points(points, h, jitter, seed) + offset
     if groups is None:
         group, grps = np.full(points.shape[0], -1, dtype=np.int64), []
     elif (isinstance(groups, str) and groups == "parts") or isinstance(groups, re.Pattern) or (
             isinstance(groups, dict) and all(isinstance(k, str) and not k.startswith("#") for k in groups)):
         keys, specs = _part_keys(parts, part_of, groups, kind, fiber, 3)
         group, grps = _groups.assign(points, keys, specs)
+        if isinstance(groups, str) and len(grps) == 1:
+            _warn_one_group(groups, group, f"{label} has one part ({parts[0].name!r}); a single-part mesh is "
+                                           f"split by groups='kmeans:K' or a function of position")
     elif (isinstance(groups, str) and groups == "colors") or isinstance(groups, dict):
         tri = np.concatenate([p.mesh.triangles for p in parts])
         colors = np.concatenate([_face_colors(p.mesh) for p in parts])
@@ -382,13 +502,21 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
         if isinstance(groups, str):
             specs = [(_groups.color_name(c), kind, fiber) for c in present]
             group, grps = _groups.assign(points, color_idx, specs)
+            if len(grps) == 1:
+                why = (f"{label} has one face colour (#{_groups.color_name(present[0])[6:]})"
+                       if len(face_colors) == 1 else
+                       f"every particle's nearest face has colour #{_groups.color_name(present[0])[6:]} "
+                       f"(of the mesh's {len(face_colors)} face colours, the others colour faces too small or "
+                       f"too close to others to own a particle at lattice spacing {h:.4g})")
+                _warn_one_group(groups, group, f"{why}; a mesh without colour regions is split by "
+                                               f"groups='kmeans:K' or a function of position")
         else:
             key_of, keys, values = _groups.match_colors(present, groups, color_tolerance, "groups")
             specs = [_groups.parse_spec(v, f"groups[{k}]", _groups.color_name(k), kind, fiber, 3)
                      for k, v in zip(keys, values)]
             group, grps = _groups.assign(points, key_of[color_idx], specs)
     elif callable(groups):
-        ids = np.asarray(groups(points.copy()))
+        ids = np.asarray(groups(world.copy()))
         if ids.shape != (points.shape[0],):
             raise ValueError(f"the groups function must return one id per point, shape [{points.shape[0]}], "
                              f"got shape {list(ids.shape)}")
@@ -406,11 +534,82 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
         raise TypeError(f"groups must be None, 'parts', 'colors', a dict, a compiled regex or 'regex:PATTERN', "
                         f"a function of position, or an int or 'kmeans:K' (k-means), got {groups!r}")
 
-    points = jitter_points(points, h, jitter, seed)
-    if lower is not None:
-        points = points + (vector("lower", lower, 3) - lo)
-    return Robot(points, particle_volume=h ** 3, E=E, nu=nu, density=density, group=group, groups=grps,
-                 material=material)
+    _warn_placement(world, dx, label, scale, fit)
+    robot = Robot(world, particle_volume=volume_per_particle[part_of], E=E, nu=nu, density=density, group=group,
+                  groups=grps, material=material)
+    robot.placement_hint = (f"it was imported from {label}: Robot.from_mesh(..., fit=(lower, upper)) scales it "
+                            f"(aspect ratio kept) into a box of the domain and puts it there")
+    return robot
+
+
+def part_fill(mesh: trimesh.Trimesh, caps: Optional[np.ndarray], origin: np.ndarray, h: float, counts,
+              label: str) -> Tuple[np.ndarray, float]:
+    """The lattice points inside one part (``[M]`` flat indices, :func:`._inside.inside_indices`) and its volume.
+
+    A closed part's volume is its mesh volume (trimesh's ``mesh.volume``, the
+    signed volume of its outward shells) less the overlaps of its shells
+    (counted on the lattice: where the winding number is ``k > 1`` the mesh
+    volume holds the point ``k`` times, the union once). An open part has no
+    volume of its own; the volume its winding-number fill takes on the lattice
+    (``M h^3``) is the estimate, so its particles keep ``h^3``. The caps' cone
+    volume is not used: the fill closes a hole by ``|w| > 1/2``, not by the cone.
+
+    Raises:
+        ValueError: a closed part that encloses no volume while particles lie inside it.
+    """
+    if caps is not None:
+        idx = _inside.inside_indices(mesh.triangles, origin, h, counts, caps)
+        return idx, idx.size * h ** 3
+    shells = closed_shells(mesh, label)
+    idx, winding = _inside.inside_indices(shells.triangles, origin, h, counts, nonzero=shells.nonzero,
+                                          with_winding=True)
+    if not np.isfinite(shells.signed_volume):
+        warnings.warn(f"{label}: its faces cannot be wound consistently (trimesh.repair.fix_winding, which needs "
+                      f"networkx, did not fix them), so its volume is unknown; its {idx.size} particles keep the "
+                      f"lattice volume h^3 = {h ** 3:.4g} each", MeshImportWarning, stacklevel=3)
+        return idx, idx.size * h ** 3
+    volume = abs(shells.signed_volume) - float(np.maximum(winding - 1.0, 0.0).sum()) * h ** 3
+    if idx.size and not volume > 0:
+        raise ValueError(f"{label} encloses volume {volume:.4g} (its shells' signed volume "
+                         f"{shells.signed_volume:.4g}) but {idx.size} lattice points lie inside it; its faces are "
+                         f"probably oriented inconsistently between shells: repair the mesh")
+    return idx, volume
+
+
+def _warn_one_group(rule: str, group: np.ndarray, why: str) -> None:
+    """Warn that ``groups=rule`` made one group of everything, saying ``why``."""
+    if bool((group == 0).all()):
+        warnings.warn(f"groups={rule!r} made one actuator group of all {group.size} particles: {why}",
+                      MeshImportWarning, stacklevel=3)
+
+
+# A robot fewer cells across than this is barely resolved by the grid.
+_FEW_CELLS = 4
+
+
+def _warn_placement(points: np.ndarray, dx: float, label: str, scale: float, fit) -> None:
+    """Warn when the particles ``[N, 3]`` lie where no grid of spacing ``dx`` reaches, or span only a few cells.
+
+    Every simulation grid starts at the origin and holds particles at
+    ``x >= dx / 2`` (:func:`torchmpm.domain.particle_box`); a mesh centred on the
+    origin or left in millimetres lands elsewhere, and the simulator's refusal
+    comes much later.
+    """
+    lo, hi = points.min(0), points.max(0)
+    span = hi - lo
+    where = (f"{label} (scale={scale:g}{'' if fit is None else f', fit={fit!r}'}) gives a robot spanning "
+             f"{_round_list(lo)} .. {_round_list(hi)} (extents {_round_list(span)}, {float(span.max()) / dx:.3g} "
+             f"cells of dx={dx:g} across)")
+    advice = "fit=(lower, upper) scales it (aspect ratio kept) into a box of the domain and puts it there"
+    below = [d for d in range(3) if lo[d] < 0.5 * dx]
+    if below:
+        warnings.warn(f"{where}: it lies below dx/2 = {0.5 * dx:.4g} on axis {', '.join(map(str, below))}, "
+                      f"outside every simulation grid (grids start at 0); {advice}", MeshImportWarning,
+                      stacklevel=3)
+    if float(span.max()) < _FEW_CELLS * dx:
+        warnings.warn(f"{where}: fewer than {_FEW_CELLS} cells across, too few for the grid to resolve its "
+                      f"deformation (millimetre files want scale=0.001, not less); {advice}", MeshImportWarning,
+                      stacklevel=3)
 
 
 def _round_list(v: np.ndarray) -> list:

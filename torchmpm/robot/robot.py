@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..actuation import KINDS, kind_basis, n_channels
-from ..domain import check_inside_box
+from ..domain import check_inside_box, particle_box
 from ..materials import MATERIALS
 from ..particle_materials import (PLASTIC_PARAMS, MaterialSpec, check_Jp, check_plastic, fill_unread, material_ids,
                                   material_spec, plastic_defaults, present_models, read_by)
@@ -90,7 +90,10 @@ class ActuatorGroup:
             the others keep it as metadata (e.g. for rendering).
         kind: ``"uniaxial"`` (1 channel, ``S = s a d d^T``), ``"three_axis"``
             (``dim`` channels, ``S = s diag(a)``) or ``"pneumatic"`` (1 channel,
-            ``S = s a I``).
+            ``S = s a I``). Signs: the stress adds ``F S`` to the elastic ``P``,
+            so ``a > 0`` acts like tension, which the material relieves by
+            contracting (a uniaxial fibre shortens along ``d``, a pneumatic
+            chamber shrinks); inflating a pneumatic chamber is ``a < 0``.
     """
 
     name: str
@@ -171,6 +174,11 @@ class Robot:
             clamped base). The robot only records it; a simulator decides how to
             enforce it (for instance by resetting their velocity every step).
     """
+
+    #: What the out-of-domain message of :meth:`check_inside` adds for this robot
+    #: (a builder's way to size and place it, e.g. ``from_mesh``'s ``fit=``); None for
+    #: none. Kept by copies, moves and scalings, not written by :meth:`save`.
+    placement_hint: Optional[str] = None
 
     def __init__(
         self,
@@ -507,7 +515,9 @@ class Robot:
                       material=self.material_id, fixed=self.fixed,
                       **{k: getattr(self, k) for k in _PER_PARTICLE_FLOATS})
         fields.update(changes)
-        return Robot(fields.pop("positions"), **fields)
+        out = Robot(fields.pop("positions"), **fields)
+        out.placement_hint = self.placement_hint
+        return out
 
     def copy(self) -> "Robot":
         """An independent copy."""
@@ -551,8 +561,16 @@ class Robot:
         """
         blo, bhi = self.bounding_box()
         span = ", ".join(f"[{float(a):.6g}, {float(b):.6g}] on axis {d}" for d, (a, b) in enumerate(zip(blo, bhi)))
-        check_inside_box(self.positions, dx, grid_res, bound,
-                         hint=f"the robot spans {span}; move it with translate() or shrink it with scale()")
+        hint = f"the robot spans {span}; move it with translate() or shrink it with scale()"
+        valid_dx = isinstance(dx, numbers.Real) and not isinstance(dx, bool) and math.isfinite(dx) and dx > 0
+        if self.placement_hint and valid_dx:
+            box = particle_box(dx, grid_res, bound, self.dim)
+            fmt = lambda v: "(" + ", ".join(f"{x:.4g}" for x in v) + ")"  # noqa: E731
+            # Rounded inwards, so the suggested box lies inside the valid one.
+            lo = [math.ceil(a * 1e4) / 1e4 for a, _ in box]
+            hi = [math.floor(b * 1e4) / 1e4 for _, b in box]
+            hint += f"; {self.placement_hint}, e.g. fit=({fmt(lo)}, {fmt(hi)}), the whole valid box"
+        check_inside_box(self.positions, dx, grid_res, bound, hint=hint)
 
     # ---------------------------------------------------------- combination
     @staticmethod
@@ -603,9 +621,11 @@ class Robot:
             table = torch.tensor(remap + [-1], dtype=torch.long)  # index -1 -> passive
             ids.append(table[r.group])
         cat = lambda attr: torch.cat([getattr(r, attr) for r in robots])  # noqa: E731
-        return Robot(cat("positions"), particle_volume=cat("particle_volume"), E=cat("E"), nu=cat("nu"),
-                     density=cat("density"), group=torch.cat(ids), groups=groups, material=cat("material_id"),
-                     fixed=cat("fixed"), **{k: cat(k) for k in _PER_PARTICLE_FLOATS})
+        out = Robot(cat("positions"), particle_volume=cat("particle_volume"), E=cat("E"), nu=cat("nu"),
+                    density=cat("density"), group=torch.cat(ids), groups=groups, material=cat("material_id"),
+                    fixed=cat("fixed"), **{k: cat(k) for k in _PER_PARTICLE_FLOATS})
+        out.placement_hint = "; ".join(dict.fromkeys(r.placement_hint for r in robots if r.placement_hint)) or None
+        return out
 
     def __add__(self, other: "Robot") -> "Robot":
         if not isinstance(other, Robot):

@@ -330,6 +330,8 @@ class Simulator(ParticleQuantities):
         volume = robot.particle_volume if volume is None else volume
         material = robot.material_id if material is None else material
         channel, basis, n_act = act.probe_actuation(robot, torch.float64)
+        if getattr(robot, "placement_hint", None):  # the grid rule of check_grid, with the robot's own advice
+            robot.check_inside(dx, grid_res, bound=None)
         kwargs.setdefault("fixed", getattr(robot, "fixed", None))
         for name in PLASTIC_QUANTITIES + ("Jp",):
             if hasattr(robot, name):
