@@ -12,6 +12,10 @@ from torchmpm.robot.mesh import OpenMeshWarning
 
 H = 0.01  # lattice spacing of dx = 0.02 with 2 particles per cell
 
+# The meshes here sit on the origin, outside every grid, on purpose (the frame is easy to check);
+# the warning that says so is tested in test_robot_mesh_import.py.
+pytestmark = pytest.mark.filterwarnings("ignore:.*outside every simulation grid:torchmpm.robot.mesh.MeshImportWarning")
+
 
 def three_box_scene():
     """body on two legs; every face lies on the H/2 offset lattice of the union box."""
@@ -45,7 +49,10 @@ def test_counts_match_volume(make, volume):
     r = from_mesh(mesh, dx=0.02)
     assert r.dim == 3 and r.n_groups == 0
     assert abs(r.n_particles / (volume / H ** 3) - 1) < 0.03
-    assert torch.allclose(r.particle_volume, torch.full((r.n_particles,), H ** 3, dtype=torch.float64))
+    # one volume per particle of a one-part mesh, summing to the mesh's volume
+    assert torch.allclose(r.particle_volume, torch.full((r.n_particles,), mesh.volume / r.n_particles,
+                                                        dtype=torch.float64), rtol=1e-12, atol=0)
+    assert float(r.particle_volume.sum()) == pytest.approx(mesh.volume, rel=1e-12)
     # every particle is inside: compare with an analytic inside test of the same mesh family
     lo, hi = mesh.bounds
     assert (r.positions.numpy() >= lo - 1e-12).all() and (r.positions.numpy() <= hi + 1e-12).all()

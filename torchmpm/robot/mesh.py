@@ -534,7 +534,7 @@ def from_mesh(source: MeshSource, dx: float, *, particles_per_cell: int = 2, jit
         raise TypeError(f"groups must be None, 'parts', 'colors', a dict, a compiled regex or 'regex:PATTERN', "
                         f"a function of position, or an int or 'kmeans:K' (k-means), got {groups!r}")
 
-    _warn_placement(world, dx, label, scale, fit)
+    _warn_placement(world, lo + offset, hi + offset, dx, label, scale, fit)
     robot = Robot(world, particle_volume=volume_per_particle[part_of], E=E, nu=nu, density=density, group=group,
                   groups=grps, material=material)
     robot.placement_hint = (f"it was imported from {label}: Robot.from_mesh(..., fit=(lower, upper)) scales it "
@@ -587,28 +587,30 @@ def _warn_one_group(rule: str, group: np.ndarray, why: str) -> None:
 _FEW_CELLS = 4
 
 
-def _warn_placement(points: np.ndarray, dx: float, label: str, scale: float, fit) -> None:
-    """Warn when the particles ``[N, 3]`` lie where no grid of spacing ``dx`` reaches, or span only a few cells.
+def _warn_placement(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, dx: float, label: str, scale: float,
+                    fit) -> None:
+    """Warn when the particles ``[N, 3]`` lie where no grid of spacing ``dx`` reaches, or the mesh's
+    world bounding box ``[lo, hi]`` spans only a few cells.
 
     Every simulation grid starts at the origin and holds particles at
     ``x >= dx / 2`` (:func:`torchmpm.domain.particle_box`); a mesh centred on the
     origin or left in millimetres lands elsewhere, and the simulator's refusal
     comes much later.
     """
-    lo, hi = points.min(0), points.max(0)
     span = hi - lo
     where = (f"{label} (scale={scale:g}{'' if fit is None else f', fit={fit!r}'}) gives a robot spanning "
              f"{_round_list(lo)} .. {_round_list(hi)} (extents {_round_list(span)}, {float(span.max()) / dx:.3g} "
              f"cells of dx={dx:g} across)")
     advice = "fit=(lower, upper) scales it (aspect ratio kept) into a box of the domain and puts it there"
-    below = [d for d in range(3) if lo[d] < 0.5 * dx]
+    below = [d for d in range(3) if points[:, d].min() < 0.5 * dx]
     if below:
         warnings.warn(f"{where}: it lies below dx/2 = {0.5 * dx:.4g} on axis {', '.join(map(str, below))}, "
                       f"outside every simulation grid (grids start at 0); {advice}", MeshImportWarning,
                       stacklevel=3)
     if float(span.max()) < _FEW_CELLS * dx:
         warnings.warn(f"{where}: fewer than {_FEW_CELLS} cells across, too few for the grid to resolve its "
-                      f"deformation (millimetre files want scale=0.001, not less); {advice}", MeshImportWarning,
+                      f"deformation (a part tens of millimetres long given scale=0.001 is this small in a domain "
+                      f"about 1 wide); {advice}", MeshImportWarning,
                       stacklevel=3)
 
 
