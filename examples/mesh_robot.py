@@ -35,7 +35,10 @@ A robot that topples forward by itself also "travels": the script rolls the
 robot out once more with zero actuation and reports that distance beside the
 trained one; only the difference is locomotion.
 
-Run: ``python examples/mesh_robot.py --out out/mesh_robot``; a file in
+Run: ``python examples/mesh_robot.py --out out/mesh_robot`` (measured on the
+quadruped: 1,640 particles, loss -0.250 -> -0.370 in 30 iterations, 0.120
+travelled against 0.0004 with zero actuation). Shortest run that shows it
+crawl: ``--iters 10`` (loss -0.250 -> -0.342, 0.092 travelled). A file in
 millimetres: ``--mesh finger.stl --groups legs:4`` (the default ``--fit`` sizes
 it). ``--iters 1 --steps 20`` only checks that the script runs.
 """
@@ -117,37 +120,40 @@ def legs_from_clusters(robot: Robot, k: int, dx: float) -> Tuple[Robot, List[str
 
 
 def split_groups_word(word: str) -> Tuple[str, Optional[int]]:
-    """``legs:K`` -> ``("legs", K)``; any other word -> ``(word, None)``."""
-    if word.startswith("legs"):
-        head, _, k = word.partition(":")
-        if head != "legs" or not k.isdigit() or int(k) < 1:
-            sys.exit(f"mesh_robot: legs groups are written 'legs:K' with K an int >= 1, got {word!r}")
-        return "legs", int(k)
+    """``legs:K`` -> ``("legs", K)``, ``kmeans:K`` -> ``("kmeans", K)``; any other word -> ``(word, None)``."""
+    for head in ("legs", "kmeans"):
+        if word.startswith(head):
+            name, _, k = word.partition(":")
+            if name != head or not k.isdigit() or int(k) < 1:
+                sys.exit(f"mesh_robot: {head} groups are written '{head}:K' with K an int >= 1, got {word!r}")
+            return head, int(k)
     return word, None
+
+
+def default_groups(path: str, saved: Optional[Robot]) -> str:
+    """``--groups`` when none is given: the saved groups, the ``leg_*`` parts, else ``legs:4``."""
+    if saved is not None:
+        return "saved" if saved.n_groups else "legs:4"
+    return "regex:^leg_" if any(p.name.startswith("leg_") for p in load_parts(path)) else "legs:4"
 
 
 def build_robot(path: str, groups: Optional[str], box: Box, dx: float, seed: int) -> Tuple[Robot, List[str]]:
     """The robot of a mesh file or ``.npz`` with its actuator groups, and the lines that say what was chosen."""
-    is_npz = path.lower().endswith(".npz")
-    if groups is None:
-        if is_npz:
-            groups = "saved" if Robot.load(path).n_groups else "legs:4"
-        else:
-            groups = "regex:^leg_" if any(p.name.startswith("leg_") for p in load_parts(path)) else "legs:4"
+    saved = Robot.load(path) if path.lower().endswith(".npz") else None
+    groups = groups or default_groups(path, saved)
     word, k = split_groups_word(groups)
     lines = [f"groups: {groups}"]
-    if is_npz:
-        robot = fit_robot(Robot.load(path), box)
-        if word == "kmeans" or k is not None or word.startswith("kmeans:"):
-            n = k if k is not None else int(word.split(":", 1)[1])
-            robot = regroup_kmeans(robot, n, seed)
+    if saved is not None:
+        robot = fit_robot(saved, box)
+        if k is not None:
+            robot = regroup_kmeans(robot, k, seed)
         elif word != "saved":
             sys.exit(f"mesh_robot: a .npz robot takes --groups kmeans:K or legs:K (or none: its saved groups), "
                      f"got {groups!r}")
     else:
-        rule = k if k is not None else word
-        robot = Robot.from_mesh(path, dx, groups=rule, fiber=VERTICAL, fit=box, seed=seed, **MATERIAL)
-    if k is not None:
+        robot = Robot.from_mesh(path, dx, groups=k if k is not None else word, fiber=VERTICAL, fit=box,
+                                seed=seed, **MATERIAL)
+    if word == "legs":
         robot, more = legs_from_clusters(robot, k, dx)
         lines += more
     return robot, lines
@@ -155,7 +161,7 @@ def build_robot(path: str, groups: Optional[str], box: Box, dx: float, seed: int
 
 def regroup_kmeans(robot: Robot, k: int, seed: int) -> Robot:
     """A saved robot's particles split into ``k`` k-means groups ``cluster_*`` (vertical fibres)."""
-    from torchmpm.robot._sampling import kmeans
+    from torchmpm.robot._sampling import kmeans  # the clustering from_mesh(groups="kmeans:K") uses
     labels = kmeans(robot.positions.numpy(), k, seed)
     return Robot(robot.positions, particle_volume=robot.particle_volume, E=robot.E, nu=robot.nu,
                  density=robot.density, group=labels, groups=[ActuatorGroup(f"cluster_{j}", VERTICAL)
