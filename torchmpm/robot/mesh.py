@@ -129,21 +129,33 @@ class Shells:
 
 
 def _face_components(mesh: trimesh.Trimesh) -> np.ndarray:
-    """``[F]`` shell label of every face (faces sharing an edge are one shell)."""
+    """``[F]`` shell label of every face: faces that share an edge (any number of them) are one shell."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-    adj = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
-    nf = len(mesh.faces)
-    graph = coo_matrix((np.ones(adj.shape[0]), (adj[:, 0], adj[:, 1])), shape=(nf, nf))
-    return connected_components(graph, directed=False)[1]
+    edge_of = np.asarray(mesh.edges_unique_inverse, dtype=np.int64).reshape(-1, 3)
+    nf, ne = edge_of.shape[0], len(mesh.edges_unique)
+    faces = np.repeat(np.arange(nf), 3)
+    graph = coo_matrix((np.ones(faces.size), (faces, nf + edge_of.reshape(-1))), shape=(nf + ne, nf + ne))
+    return np.unique(connected_components(graph, directed=False)[1][:nf], return_inverse=True)[1].reshape(-1)
+
+
+def _oriented(mesh: trimesh.Trimesh) -> bool:
+    """Whether the faces' directed edges cancel (each edge used as often ``u -> v`` as ``v -> u``).
+
+    Then the winding number is an integer everywhere and the signed volume its
+    integral, also where more than two faces meet at an edge (two boxes sharing
+    a face), which trimesh's ``is_winding_consistent`` does not accept.
+    """
+    return _inside.boundary_caps(mesh.vertices, mesh.faces)[1].open_edges == 0
 
 
 def closed_shells(mesh: trimesh.Trimesh, label: str) -> Shells:
     """Orient the shells of a closed part for the nonzero rule.
 
     A CAD multi-body export is one mesh of several closed shells that may
-    overlap; parity would count their overlap as outside. Each shell's faces
-    are wound consistently (``trimesh.repair.fix_winding`` when needed); a shell
+    overlap; parity would count their overlap as outside. Shells are the sets
+    of faces connected through shared edges. Each shell's faces are wound
+    consistently (``trimesh.repair.fix_winding`` when needed); a shell
     that encloses negative volume is a cavity when its vertices lie inside the
     other shells (winding number above 1/2), else an inside-out body, which is
     turned outwards. A single shell keeps the parity rule, which does not depend
@@ -158,12 +170,12 @@ def closed_shells(mesh: trimesh.Trimesh, label: str) -> Shells:
     shells = []
     for k in range(n):
         sub = trimesh.Trimesh(mesh.vertices, mesh.faces[comp == k], process=False)
-        if not sub.is_winding_consistent:
+        if not _oriented(sub):
             try:
                 trimesh.repair.fix_winding(sub)
             except ImportError:  # trimesh's traversal needs networkx
                 pass
-        if not sub.is_winding_consistent:
+        if not _oriented(sub):
             if n == 1:
                 # Parity fills a single shell whatever its winding; only the volume needs it.
                 return Shells(np.asarray(mesh.triangles, np.float64), False, float("nan"))
