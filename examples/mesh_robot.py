@@ -60,7 +60,7 @@ from torchmpm.controllers import SinusoidController  # noqa: E402
 from torchmpm.render import Camera  # noqa: E402
 from torchmpm.robot import ActuatorGroup, Robot  # noqa: E402
 from torchmpm.robot.mesh import load_parts  # noqa: E402
-from torchmpm.simulator import Simulator  # noqa: E402
+from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 
 Box = Tuple[Tuple[float, ...], Tuple[float, ...]]
 VERTICAL = (0.0, 1.0, 0.0)
@@ -203,8 +203,8 @@ def main() -> None:
         run.print(line)
     if robot.n_groups == 0:
         sys.exit("mesh_robot: the robot has no actuator groups; choose them with --groups")
-    sim = Simulator.from_robot(robot, dx=dx, dt=2e-3, grid_res=args.grid, gravity=-10.0, bound=3, friction=1.5,
-                               strength=20.0, dtype=torch.float32, device=run.device, **MATERIAL)
+    sim = Simulator.from_robot(robot, grid=Grid(dx, args.grid), walls=Walls(bound=3, friction=1.5), dt=2e-3,
+                               gravity=-10.0, strength=20.0, dtype=torch.float32, device=run.device, **MATERIAL)
     ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
                               generator=torch.Generator().manual_seed(args.seed)).to(run.device)
     opt = torch.optim.Adam(ctrl.parameters(), lr=args.lr)

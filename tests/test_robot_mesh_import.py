@@ -10,7 +10,7 @@ import trimesh
 
 from torchmpm.robot import Robot, from_mesh, shapes
 from torchmpm.robot.mesh import MeshImportWarning, OpenMeshWarning, closed_shells
-from torchmpm.simulator import Simulator
+from torchmpm.simulator import Grid, Simulator
 
 DX = 1 / 48
 
@@ -212,7 +212,7 @@ def test_out_of_domain_errors_suggest_fit_for_mesh_robots():
                                          r"e.g. fit=\(\(0.0938, 0.0938, 0.0938\), \(0.875, 0.875, 0.875\)\)"):
         r.check_inside(1 / 32, 32)
     with pytest.raises(ValueError, match=r"outside the simulation domain.*fit=\(lower, upper\)"):
-        Simulator.from_robot(r, dx=1 / 32, dt=1e-3, grid_res=32)
+        Simulator.from_robot(r, grid=Grid(1 / 32, 32), dt=1e-3)
     moved = r.translate((0.05, 0.0, 0.0))  # still partly outside; a copy keeps the advice
     with pytest.raises(ValueError, match="fit="):
         moved.check_inside(1 / 32, 32)
@@ -224,7 +224,7 @@ def test_out_of_domain_errors_suggest_fit_for_mesh_robots():
     # once placed, the mesh robot builds a simulator
     placed = r.translate((0.3, 0.3, 0.3))
     placed.check_inside(1 / 32, 32)
-    Simulator.from_robot(placed, dx=1 / 32, dt=2e-4, grid_res=32)
+    Simulator.from_robot(placed, grid=Grid(1 / 32, 32), dt=2e-4)
 
 
 def test_pneumatic_sign_convention_is_documented_and_true():
@@ -236,7 +236,7 @@ def test_pneumatic_sign_convention_is_documented_and_true():
     block = from_mesh(trimesh.creation.box((0.2, 0.2, 0.2)), 1 / 32, groups="parts", kind="pneumatic",
                       lower=(0.4, 0.4, 0.4), E=100.0)
     assert block.groups[0].kind == "pneumatic"
-    sim = Simulator.from_robot(block, dx=1 / 32, dt=5e-4, grid_res=32, gravity=0.0, strength=5.0,
+    sim = Simulator.from_robot(block, grid=Grid(1 / 32, 32), dt=5e-4, gravity=0.0, strength=5.0,
                                dtype=torch.float64)
 
     def volume_after(a):
