@@ -143,6 +143,22 @@ def test_closed_shells_rules():
     assert not single.nonzero and single.signed_volume == pytest.approx(0.006)
     two = closed_shells(overlapping_boxes(), "two boxes")
     assert two.nonzero and two.signed_volume == pytest.approx(overlapping_boxes().volume)
+    # boxes sharing a face (four faces on its edges) are one shell: parity, and the volume of both
+    a = trimesh.creation.box((0.1, 0.1, 0.1))
+    b = a.copy()
+    b.apply_translation((0.1, 0.0, 0.0))
+    glued = trimesh.util.concatenate([a, b])
+    glued.merge_vertices()
+    shells = closed_shells(glued, "glued")
+    assert not shells.nonzero and shells.signed_volume == pytest.approx(0.002)
+    r = from_mesh(glued, 0.02, lower=(0.1, 0.1, 0.1))
+    assert r.n_particles == 2000 and float(r.particle_volume.sum()) == pytest.approx(0.002, rel=1e-9)
+    # one face wound the wrong way: the fill does not care, the volume is rewound to the box's
+    faces = a.faces.copy()
+    faces[0] = faces[0][::-1]
+    flipped = trimesh.Trimesh(a.vertices, faces, process=False)
+    r = from_mesh(flipped, 0.02, lower=(0.1, 0.1, 0.1))
+    assert r.n_particles == 1000 and float(r.particle_volume.sum()) == pytest.approx(0.001, rel=1e-9)
 
 
 # ---------------------------------------------------------------- the groups function's frame
