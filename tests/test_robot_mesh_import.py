@@ -1,6 +1,7 @@
 """Real meshes into robots: mass equals mesh volume, unions of overlapping shells, the groups
 function's frame, and the import's warnings and out-of-domain advice."""
 import math
+import re
 import warnings
 
 import numpy as np
@@ -187,9 +188,13 @@ def test_groups_function_sees_world_coordinates():
 
 def test_mm_file_scaled_but_left_on_the_origin_warns_with_its_extent():
     part = trimesh.creation.box((60.0, 20.0, 12.0))
-    with pytest.warns(MeshImportWarning, match=r"spanning \[-0.03, -0.01, -0.006\] .. \[0.03, 0.01, 0.006\] "
-                                               r"\(extents \[0.06, 0.02, 0.012\].*below dx/2 .* fit=\(lower, upper\)"):
+    with pytest.warns(MeshImportWarning) as record:
         from_mesh(part, DX, scale=0.001)
+    messages = [str(w.message) for w in record]
+    assert len(messages) == 2
+    assert re.search(r"spanning \[-0.03, -0.01, -0.006\] .. \[0.03, 0.01, 0.006\] \(extents \[0.06, 0.02, 0.012\]"
+                     r".*below dx/2 .* fit=\(lower, upper\)", messages[0]), messages[0]
+    assert "2.88 cells of dx=0.0208333 across): fewer than 4 cells across" in messages[1]
 
 
 def test_tiny_robot_warns():
@@ -249,8 +254,8 @@ def test_pneumatic_sign_convention_is_documented_and_true():
     assert "inflating a pneumatic chamber is ``a < 0``" in ActuatorGroup.__doc__
     assert "inflating a chamber is a negative activation" in " ".join(Robot.from_mesh.__doc__.split())
 
-    block = from_mesh(trimesh.creation.box((0.2, 0.2, 0.2)), 1 / 32, groups="parts", kind="pneumatic",
-                      lower=(0.4, 0.4, 0.4), E=100.0)
+    block = from_mesh(trimesh.creation.box((0.2, 0.2, 0.2)), 1 / 32, groups=lambda p: np.zeros(len(p), int),
+                      kind="pneumatic", lower=(0.4, 0.4, 0.4), E=100.0)
     assert block.groups[0].kind == "pneumatic"
     sim = Simulator.from_robot(block, grid=Grid(1 / 32, 32), dt=5e-4, gravity=0.0, strength=5.0,
                                dtype=torch.float64)
