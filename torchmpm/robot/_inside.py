@@ -6,6 +6,9 @@ does the classic parity scan instead: cast one ray per lattice column along z,
 collect its crossings with all triangles (vectorised over triangle-column
 pairs), and mark the lattice points with an odd number of crossings below them.
 Work is ~(surface columns + lattice points), memory is bounded by chunking.
+Several overlapping closed shells (a CAD multi-body export) take the nonzero
+rule instead: the signed crossings below a point sum to its winding number, and
+the point is inside where that is not zero (parity would hollow out the overlap).
 
 A surface with holes (a scan) has no parity inside. For it the inside is where
 the generalised winding number (Jacobson et al. 2013)
