@@ -122,6 +122,16 @@ def test_overlapping_shells_fill_their_union():
     assert mesh.volume > 1.1 * union
 
 
+def test_union_fill_in_slabs_matches(monkeypatch):
+    from torchmpm.robot import _inside
+    whole = from_mesh(overlapping_boxes(), 0.02, lower=(0.1, 0.1, 0.1))
+    monkeypatch.setattr(_inside, "_CELL_CHUNK", 500)  # many slabs
+    monkeypatch.setattr(_inside, "_PAIR_CHUNK", 1000)  # and many triangle chunks
+    sliced = from_mesh(overlapping_boxes(), 0.02, lower=(0.1, 0.1, 0.1))
+    assert torch.equal(whole.positions, sliced.positions)
+    assert torch.equal(whole.particle_volume, sliced.particle_volume)
+
+
 def test_a_cavity_stays_empty_and_an_inside_out_shell_is_a_body():
     outer = trimesh.creation.box((0.2, 0.2, 0.2))
     inner = trimesh.creation.box((0.1, 0.1, 0.1))
