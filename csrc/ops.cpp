@@ -36,8 +36,8 @@ std::vector<int64_t> material_param_counts() {
   return {TORCHMPM_MATERIALS(TORCHMPM_MATERIAL_NPARAMS)};
 #undef TORCHMPM_MATERIAL_NPARAMS
 }
-std::vector<bool> material_lane_paths() {
-#define TORCHMPM_MATERIAL_LANE(e, name, kind, n_params, lanes) lanes,
+std::vector<int64_t> material_lane_paths() {  // 1: the CPU's SIMD lanes have the model's stress
+#define TORCHMPM_MATERIAL_LANE(e, name, kind, n_params, lanes) int64_t(lanes),
   return {TORCHMPM_MATERIALS(TORCHMPM_MATERIAL_LANE)};
 #undef TORCHMPM_MATERIAL_LANE
 }
@@ -67,7 +67,7 @@ TORCH_LIBRARY(torchmpm, m) {
   m.def("material_names() -> str[]", &material_names);
   m.def("material_kinds() -> str[]", &material_kinds);
   m.def("material_param_counts() -> int[]", &material_param_counts);
-  m.def("material_lane_paths() -> bool[]", &material_lane_paths);
+  m.def("material_lane_paths() -> int[]", &material_lane_paths);
   m.def("plastic_param_names() -> str[]", &plastic_param_names);
 }
 

@@ -377,6 +377,8 @@ class Simulator(ParticleQuantities):
         _warn_if_built_for_another_grid(robot, grid.dx)
         material = _robot_material(robot, material, plastic)
         channel, basis, n_act = act.probe_actuation(robot, torch.float64)
+        if getattr(robot, "placement_hint", None) and grid is not None:  # check_grid's rule, the robot's advice
+            robot.check_inside(grid.dx, grid.res, bound=None)
         kwargs.setdefault("fixed", getattr(robot, "fixed", None))
         return cls(positions, grid=grid, walls=walls, dt=dt, gravity=gravity,
                    material=material, volume=volume, E=E, nu=nu, mu=mu, lam=lam, density=density, mass=mass,
