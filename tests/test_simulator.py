@@ -393,7 +393,7 @@ def test_from_robot_matches_robot_model():
     want = robot.step_kwargs(dtype=torch.float64)
     for key, val in sim.step_kwargs().items():
         assert_close(val, want[key])
-    with pytest.raises(ValueError, match="3D but grid_res has 2 axes"):
+    with pytest.raises(ValueError, match="3D but the grid's res has 2 axes"):
         Simulator.from_robot(robot, grid=Grid(dx, (16, 16)), dt=1e-3, step_fn=STEP)
     with pytest.raises(ValueError, match="3D but gravity has 2 components"):
         Simulator.from_robot(robot, grid=Grid(dx, 16), dt=1e-3, gravity=(0.0, -9.8), step_fn=STEP)
@@ -408,9 +408,9 @@ def test_bad_configuration_errors(monkeypatch):
                                          r"x must lie in \[0.03125, 0.90625\) on every axis"):
         Simulator(pos + 0.7, **base)
     with pytest.raises(ValueError, match=r"outside the simulation domain.*\[0.03125, 0.40625\) on every axis"):
-        Simulator(pos, **{**base, "grid_res": 8})
-    with pytest.raises(ValueError, match="2D but grid_res has 3 axes"):
-        Simulator(pos, **{**base, "grid_res": (16, 16, 16)})
+        Simulator(pos, **{**base, "grid": Grid(DX, 8)})
+    with pytest.raises(ValueError, match="2D but the grid's res has 3 axes"):
+        Simulator(pos, **{**base, "grid": Grid(DX, (16, 16, 16))})
     with pytest.raises(ValueError, match="2D but gravity has 3 components"):
         Simulator(pos, **{**base, "gravity": (0.0, -9.8, 0.0)})
     with pytest.raises(ValueError, match="strength must be a finite number >= 0"):

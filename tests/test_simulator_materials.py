@@ -7,6 +7,7 @@ from torchmpm import Simulator, State
 from torchmpm.materials import MATERIAL_IDS
 from torchmpm.robot import Robot, box, material_block, sand_bed
 from torchmpm.simulator import Grid
+from torchmpm.materials import MaterialField, Sand
 
 D64 = torch.float64
 DX = 1 / 16
@@ -151,10 +152,12 @@ def test_bad_material_arguments():
     with pytest.raises(ValueError, match="friction_angle is required"):
         Simulator(pts, material="sand", **kw)
     with pytest.raises(ValueError, match=r"friction_angle must be in \(0, 90\) degrees .*= 95.0"):
-        Simulator(pts, material="sand", friction_angle=95.0, **kw)
+        Simulator(pts, material=MaterialField.of("sand", len(pts), friction_angle=95.0), **kw)
     with pytest.raises(ValueError, match="yield_stress must be finite and > 0"):
-        Simulator(pts, material="von_mises", yield_stress=0.0, **kw)
+        Simulator(pts, material=MaterialField.of("von_mises", len(pts), yield_stress=0.0), **kw)
     with pytest.raises(ValueError, match="Jp must be finite and > 0"):
-        Simulator(pts, material="snow", Jp=-1.0, **kw)
-    ok = Simulator(pts, material="sand", friction_angle=30.0, **kw)
+        Simulator(pts, material=MaterialField.of("snow", len(pts), Jp=-1.0), **kw)
+    with pytest.raises(ValueError, match=r"Sand: friction_angle .* must be in \(0, 90\) degrees, got 95"):
+        Simulator(pts, material=Sand(friction_angle=95.0), **kw)
+    ok = Simulator(pts, material=Sand(friction_angle=30.0), **kw)
     assert ok.material == "sand" and set(ok.plastic_kwargs()) == {"friction_angle"}

@@ -97,7 +97,8 @@ class Material:
     def __post_init__(self) -> None:
         for p in self.params():
             value = getattr(self, p.name)
-            if value is None or isinstance(value, torch.Tensor) or hasattr(value, "__len__"):
+            if value is None or isinstance(value, torch.Tensor) or (hasattr(value, "__len__") and
+                                                                    not isinstance(value, (str, bytes))):
                 continue  # per-particle values are checked where they meet the particles
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise TypeError(f"{type(self).__name__}: {p.name} must be a number or per-particle values, got "

@@ -162,6 +162,30 @@ TMPM_HD bool snow_clamp(const ParticleMaterial<T>& m, const Vec<T, D>& s, Vec<T,
   return moved;
 }
 
+// Which return map a model has: the one complete switch over the models here,
+// so that a model added to the table must be placed (-Werror=switch), and no
+// model falls into another's map.
+enum ReturnMapFamily : int { kNoMap, kFluidMap, kSnowMap, kLogMap, kUnknownMap };
+
+TMPM_HD constexpr ReturnMapFamily return_map_family(int id) {
+  switch (static_cast<Material>(id)) {
+    case kNeoHookean:
+    case kFixedCorotated:
+    case kLinear:
+      return kNoMap;
+    case kFluid:
+      return kFluidMap;
+    case kSnow:
+      return kSnowMap;
+    case kSand:
+    case kVonMises:
+      return kLogMap;
+    case kNumMaterials:
+      break;
+  }
+  return kUnknownMap;
+}
+
 template <typename T, int D>
 TMPM_HD T fluid_root(T J) {
   if (!(J > T(0))) return std::numeric_limits<T>::quiet_NaN();  // inverted
@@ -173,84 +197,87 @@ TMPM_HD T fluid_root(T J) {
 template <typename T, int D>
 TMPM_HD void return_map(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, Mat<T, D>& Fn, T& Jp) {
   Fn = Fs;
-  switch (static_cast<Material>(m.id)) {
-    case kNeoHookean:
-    case kFixedCorotated:
-    case kLinear:
-      return;  // elastic: F' = F*
-    case kFluid:
-      Fn = fluid_root<T, D>(determinant(Fs)) * Mat<T, D>::identity();
-      return;
-    case kSnow: {
-      const Svd<T, D> f = svd(Fs);
-      Vec<T, D> z;
-      if (!snow_clamp(m, f.s, z)) return;
-      T ps = T(1), pz = T(1);
-      for (int i = 0; i < D; ++i) {
-        ps *= f.s[i];
-        pz *= z[i];
-      }
-      Fn = svd_compose(f, z);
-      Jp = m.Jp * ps / pz;
-      return;
-    }
-    case kSand:
-    case kVonMises: {
-      const Svd<T, D> f = svd(Fs);
-      const LogReturn<T, D> r = log_return(m, f.s);
-      if (r.branch != kUnchanged) Fn = svd_compose(f, r.z);
-      return;
-    }
-    case kNumMaterials:
-      break;
-  }
-  Fn = nan_matrix<T, D>();
-}
-
-// VJP of snow's return map (F* = U diag(s) V^T already decomposed).
-template <typename T, int D>
-TMPM_HD void snow_return_map_vjp(const ParticleMaterial<T>& m, const Svd<T, D>& f, const Mat<T, D>& gFn, T gJpn,
-                                 Mat<T, D>& gFs, MaterialGrads<T>& g) {
-  Mat<T, D> sym = Mat<T, D>::zero(), anti = Mat<T, D>::zero();
-  Vec<T, D> gs;
-  Vec<T, D> z;
-  if (!snow_clamp(m, f.s, z)) {
-    g.Jp += gJpn;
+  const ReturnMapFamily family = return_map_family(m.id);
+  if (family == kUnknownMap) {
+    Fn = nan_matrix<T, D>();
     return;
   }
-  const Mat<T, D> G = singular_frame(f, gFn);
-  T ps = T(1), pz = T(1);
-  for (int i = 0; i < D; ++i) {
-    ps *= f.s[i];
-    pz *= z[i];
+  if (family == kFluidMap) {
+    const T r = fluid_root<T, D>(determinant(Fs));
+    Fn = r * Mat<T, D>::identity();
+    return;
   }
-  const T Jpn = m.Jp * ps / pz, w = gJpn * Jpn;  // d Jp' = Jp' (sum ds/s - sum dz/z)
-  const T lo = T(1) - m.q.theta_c;
-  g.Jp += gJpn * ps / pz;
-  for (int i = 0; i < D; ++i) {
-    const bool inside = z[i] == f.s[i];
-    gs[i] = inside ? G(i, i) : w / f.s[i];
-    if (inside) continue;
-    if (z[i] == lo)
-      g.q.theta_c += w / z[i] - G(i, i);
-    else
-      g.q.theta_s += G(i, i) - w / z[i];
-  }
-  for (int i = 0; i < D; ++i)
-    for (int j = i + 1; j < D; ++j) {
-      sym(i, j) = f.s[i] != f.s[j] ? (z[i] - z[j]) / (f.s[i] - f.s[j]) : T(z[i] == f.s[i] ? 1 : 0);
-      anti(i, j) = (z[i] + z[j]) / (f.s[i] + f.s[j]);
+  if (family == kNoMap) return;
+  const Svd<T, D> f = svd(Fs);
+  if (family == kSnowMap) {
+    Vec<T, D> z;
+    if (!snow_clamp(m, f.s, z)) return;
+    T ps = T(1), pz = T(1);
+    for (int i = 0; i < D; ++i) {
+      ps *= f.s[i];
+      pz *= z[i];
     }
-  gFs = isotropic_vjp(f, G, gs, sym, anti);
-  return;
+    Fn = svd_compose(f, z);
+    Jp = m.Jp * ps / pz;
+    return;
+  }
+  const LogReturn<T, D> r = log_return(m, f.s);
+  if (r.branch != kUnchanged) Fn = svd_compose(f, r.z);
 }
 
-// VJP of the von Mises / sand return map on e = ln s.
+// VJP of return_map: gFs = dL/dF* from gFn = dL/dF' and gJpn = dL/dJp'; the
+// parameters' cotangents are added to g.
 template <typename T, int D>
-TMPM_HD void log_return_map_vjp(const ParticleMaterial<T>& m, const Svd<T, D>& f, const Mat<T, D>& gFn,
-                                Mat<T, D>& gFs, MaterialGrads<T>& g) {
+TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, const Mat<T, D>& gFn, T gJpn,
+                            Mat<T, D>& gFs, MaterialGrads<T>& g) {
+  gFs = gFn;
+  const ReturnMapFamily family = return_map_family(m.id);
+  if (family == kUnknownMap) {
+    gFs = nan_matrix<T, D>();
+    return;
+  }
+  if (family == kFluidMap) {
+    // F' = J^(1/d) I: dL/dF* = (1/d) J^(1/d - 1) tr(gFn) cof(F*).
+    const T J = determinant(Fs);
+    gFs = (trace(gFn) * fluid_root<T, D>(J) / (T(D) * J)) * cofactor(Fs);
+  }
+  if (family != kSnowMap) g.Jp += gJpn;  // Jp' = Jp
+  if (family == kNoMap || family == kFluidMap) return;
+  const Svd<T, D> f = svd(Fs);
   Mat<T, D> sym = Mat<T, D>::zero(), anti = Mat<T, D>::zero();
   Vec<T, D> gs;
+  if (family == kSnowMap) {
+    Vec<T, D> z;
+    if (!snow_clamp(m, f.s, z)) {
+      g.Jp += gJpn;
+      return;
+    }
+    const Mat<T, D> G = singular_frame(f, gFn);
+    T ps = T(1), pz = T(1);
+    for (int i = 0; i < D; ++i) {
+      ps *= f.s[i];
+      pz *= z[i];
+    }
+    const T Jpn = m.Jp * ps / pz, w = gJpn * Jpn;  // d Jp' = Jp' (sum ds/s - sum dz/z)
+    const T lo = T(1) - m.q.theta_c;
+    g.Jp += gJpn * ps / pz;
+    for (int i = 0; i < D; ++i) {
+      const bool inside = z[i] == f.s[i];
+      gs[i] = inside ? G(i, i) : w / f.s[i];
+      if (inside) continue;
+      if (z[i] == lo)
+        g.q.theta_c += w / z[i] - G(i, i);
+      else
+        g.q.theta_s += G(i, i) - w / z[i];
+    }
+    for (int i = 0; i < D; ++i)
+      for (int j = i + 1; j < D; ++j) {
+        sym(i, j) = f.s[i] != f.s[j] ? (z[i] - z[j]) / (f.s[i] - f.s[j]) : T(z[i] == f.s[i] ? 1 : 0);
+        anti(i, j) = (z[i] + z[j]) / (f.s[i] + f.s[j]);
+      }
+    gFs = isotropic_vjp(f, G, gs, sym, anti);
+    return;
+  }
   const LogReturn<T, D> r = log_return(m, f.s);
   if (r.branch == kUnchanged) return;
   const Mat<T, D> G = singular_frame(f, gFn);
@@ -279,7 +306,7 @@ TMPM_HD void log_return_map_vjp(const ParticleMaterial<T>& m, const Svd<T, D>& f
   if (m.id == kVonMises) {
     g.q.yield_stress += ng / (T(2) * m.mu);
     g.mu -= ng * m.q.yield_stress / (T(2) * m.mu * m.mu);
-  } else {  // sand
+  } else {  // sand (kLogMap holds von Mises and sand only)
     const T galpha = -ng * r.c * r.tr, gc = -ng * r.alpha * r.tr;
     g.q.friction_angle += galpha * r.dalpha;
     g.lam += gc * T(D) / (T(2) * m.mu);
@@ -291,39 +318,6 @@ TMPM_HD void log_return_map_vjp(const ParticleMaterial<T>& m, const Svd<T, D>& f
       anti(i, j) = (r.z[i] + r.z[j]) / (f.s[i] + f.s[j]);
     }
   gFs = isotropic_vjp(f, G, gs, sym, anti);
-}
-
-// VJP of return_map: gFs = dL/dF* from gFn = dL/dF' and gJpn = dL/dJp'; the
-// parameters' cotangents are added to g.
-template <typename T, int D>
-TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, const Mat<T, D>& gFn, T gJpn,
-                            Mat<T, D>& gFs, MaterialGrads<T>& g) {
-  gFs = gFn;
-  switch (static_cast<Material>(m.id)) {
-    case kNeoHookean:
-    case kFixedCorotated:
-    case kLinear:
-      g.Jp += gJpn;  // Jp' = Jp
-      return;
-    case kFluid: {
-      // F' = J^(1/d) I: dL/dF* = (1/d) J^(1/d - 1) tr(gFn) cof(F*).
-      const T J = determinant(Fs);
-      gFs = (trace(gFn) * fluid_root<T, D>(J) / (T(D) * J)) * cofactor(Fs);
-      g.Jp += gJpn;
-      return;
-    }
-    case kSnow:
-      snow_return_map_vjp(m, svd(Fs), gFn, gJpn, gFs, g);
-      return;
-    case kSand:
-    case kVonMises:
-      g.Jp += gJpn;
-      log_return_map_vjp(m, svd(Fs), gFn, gFs, g);
-      return;
-    case kNumMaterials:
-      break;
-  }
-  gFs = nan_matrix<T, D>();
 }
 
 }  // namespace torchmpm
