@@ -31,6 +31,14 @@ walls with friction 1.5; actuation strength 20. An open-loop 4-sine controller
 (omega 20) is trained with Adam to maximise the mean x of the particles after
 the last step.
 
+A bed under the robot (``--bed``, a material as the command line writes it:
+``sand:friction_angle=30``, ``fluid``, ``von_mises:yield_stress=20``): a block of
+that material ``--bed-depth`` deep (default 0.05) across the floor under the
+robot's path, with the robot's E, nu and density; the robot is fitted above it,
+and the loss and distances count the robot's particles only. A mesh robot
+trained on sand from the command line:
+``python examples/mesh_robot.py --mesh spot.obj --groups legs:4 --bed sand:friction_angle=30``.
+
 A robot that topples forward by itself also "travels": the script rolls the
 robot out once more with zero actuation and reports that distance beside the
 trained one; only the difference is locomotion.
@@ -80,9 +88,21 @@ def parse_fit(text: str) -> Box:
     return box
 
 
-def default_fit(dx: float) -> Box:
-    """The box the robot goes into by default: 0.3 x 0.4 x 0.16, just above the floor (walls 3 cells)."""
-    return (0.1, 3.2 * dx, 0.42), (0.4, 0.5, 0.58)
+def default_fit(dx: float, floor: Optional[float] = None) -> Box:
+    """The box the robot goes into by default: 0.3 x 0.4 x 0.16, just above the floor (walls 3 cells) or ``floor``."""
+    y0 = 3.2 * dx if floor is None else floor + 0.2 * dx
+    return (0.1, y0, 0.42), (0.4, y0 + 0.5 - 3.2 * dx, 0.58)
+
+
+def make_bed(material: str, depth: float, box: Box, dx: float) -> Robot:
+    """A passive block of ``material`` (command-line form) ``depth`` deep on the floor, under the robot's path."""
+    from torchmpm.materials import parse_material
+    from torchmpm.robot import material_block
+
+    floor = 3 * dx
+    lower = (3.5 * dx, floor, max(3.5 * dx, box[0][2] - 0.05))
+    upper = (1.0 - 3.5 * dx, floor + depth, min(1.0 - 3.5 * dx, box[1][2] + 0.05))
+    return material_block(lower, upper, parse_material(material), dx=dx, **MATERIAL)
 
 
 def fit_robot(robot: Robot, box: Box) -> Robot:
@@ -193,34 +213,45 @@ def main() -> None:
                         "are legs); default: regex:^leg_ for a mesh with leg_* parts, a .npz's own groups, "
                         "else legs:4")
     p.add_argument("--grid", type=int, default=32, help="grid nodes per axis (default 32)")
+    p.add_argument("--bed", default=None, metavar="MATERIAL",
+                   help="a bed of this material under the robot, e.g. sand:friction_angle=30 or fluid")
+    p.add_argument("--bed-depth", type=float, default=0.05, help="depth of the bed (default 0.05)")
     args = p.parse_args()
     run = Run(args, "mesh_robot")
     path = args.mesh or make_quadruped.write(os.path.join(run.out, "quadruped.glb"))
     dx = 1.0 / args.grid
-    box = parse_fit(args.fit) if args.fit else default_fit(dx)
+    floor = 3 * dx + args.bed_depth if args.bed else None
+    box = parse_fit(args.fit) if args.fit else default_fit(dx, floor)
     robot, lines = build_robot(path, args.groups, box, dx, args.seed)
     for line in describe(robot, path, box, lines):
         run.print(line)
     if robot.n_groups == 0:
         sys.exit("mesh_robot: the robot has no actuator groups; choose them with --groups")
-    sim = Simulator.from_robot(robot, grid=Grid(dx, args.grid), walls=Walls(bound=3, friction=1.5), dt=2e-3,
+    n_robot = robot.n_particles
+    scene = robot
+    if args.bed:
+        bed = make_bed(args.bed, args.bed_depth, box, dx)
+        run.print(f"bed: {bed.n_particles} particles of {bed.materials[0]} ({args.bed}), {args.bed_depth:g} deep")
+        scene = robot + bed  # the robot's particles first
+    # The robot and bed keep their models and parameters; E, nu and density are the example's for all.
+    sim = Simulator.from_robot(scene, grid=Grid(dx, args.grid), walls=Walls(bound=3, friction=1.5), dt=2e-3,
                                gravity=-10.0, strength=20.0, dtype=torch.float32, device=run.device, **MATERIAL)
     ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
                               generator=torch.Generator().manual_seed(args.seed)).to(run.device)
     opt = torch.optim.Adam(ctrl.parameters(), lr=args.lr)
 
     def loss_of(state):
-        return -state.x[0, :, 0].mean()
+        return -state.x[0, :n_robot, 0].mean()
 
     train_forward(run, sim, ctrl, opt, args.steps, loss_of)
 
-    start = float(sim.positions[:, 0].mean())
+    start = float(sim.positions[:n_robot, 0].mean())
     res, xs, acts = final_rollout(sim, ctrl, args.steps, min(args.frames, 80))
     final = float(loss_of(res.state))
     with torch.no_grad():
         passive = sim.rollout(None, args.steps, None)
     trained_distance = -final - start
-    passive_distance = float(passive.state.x[0, :, 0].mean()) - start
+    passive_distance = float(passive.state.x[0, :n_robot, 0].mean()) - start
     cam = Camera(eye=(0.45, 0.6, 1.5), target=(0.45, 0.12, 0.5), fov=32.0)
     frames = frames_3d(xs, groups=sim.group.cpu(), activations=acts, camera=cam,
                        radius=0.6 * dx / 2, floor=3 * dx)

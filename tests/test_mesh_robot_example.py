@@ -75,3 +75,13 @@ def test_voxelized_npz(capsule_stl, tmp_path):
     stdout = _run(["--mesh", str(npz), "--groups", "legs:2"], tmp_path / "out2")
     assert re.search(r"^  cluster_1: \d+ particles, mean height \S+ -> (leg_0|passive)$", stdout, re.M), stdout
     _distances(stdout)
+
+
+def test_a_mesh_robot_trains_on_a_sand_bed_from_the_command_line(capsule_stl, tmp_path):
+    stdout = _run(["--mesh", str(capsule_stl), "--groups", "legs:4", "--bed", "sand:friction_angle=30"],
+                  tmp_path / "out")
+    bed = re.search(r"^bed: (\d+) particles of sand \(sand:friction_angle=30\), 0.05 deep$", stdout, re.M)
+    assert bed and int(bed.group(1)) > 0, stdout
+    robot = int(re.search(r"(\d+) particles, fit box", stdout).group(1))
+    assert re.search(rf"^particles: {robot + int(bed.group(1))}$", stdout, re.M), stdout
+    _distances(stdout)
