@@ -38,6 +38,24 @@ def test_export_rollout_writes_readable_ply(tmp_path, dim):
     assert len(mesh.vertices) == want and len(mesh.faces) > 0
 
 
+def test_export_rollout_writes_the_final_step_and_material_colours(tmp_path):
+    from torchmpm.materials import Fluid, Sand
+    from torchmpm.viz import particle_colors
+
+    T, N = 10, 6
+    x = torch.rand(T, N, 2, dtype=torch.float64)
+    materials = torch.tensor([Sand.id] * 3 + [Fluid.id] * 3)
+    paths = export_rollout(tmp_path, x, materials=materials, every=4)
+    assert [p.rsplit("_", 1)[1] for p in paths] == ["00000.ply", "00004.ply", "00008.ply", "00009.ply"]
+    cloud = trimesh.load(tmp_path / "particles_00009.ply")
+    assert np.allclose(cloud.vertices[:, :2], x[-1].numpy(), atol=1e-6)
+    rgb = np.asarray(cloud.colors)[:, :3]
+    want = np.round(particle_colors(N, materials=materials) * 255)
+    assert np.abs(rgb.astype(float) - want).max() <= 1  # the renderer's palette: sand ochre, fluid blue
+    with pytest.raises(ValueError, match="every must be an int >= 1"):
+        export_rollout(tmp_path, x, every=0)
+
+
 def test_collider_mesh_follows_the_pose():
     s = C.Sphere(0.1, position=[0.5, 0.5, 0.5])
     v, _ = collider_mesh(s)

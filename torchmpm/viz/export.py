@@ -155,7 +155,7 @@ def collider_mesh(c: Collider, batch_index: int = 0):
     return _to3(np.asarray(v) @ Q.T + t), np.asarray(f)
 
 
-def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors=None,
+def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors=None, materials=None,
                    colliders: Union[None, Collider, Sequence[Collider], Callable[[int], Sequence[Collider]]] = None,
                    batch_index: int = 0, every: int = 1) -> List[str]:
     """One PLY per frame: ``particles_{t:05d}.ply`` and, with colliders, ``colliders_{t:05d}.ply``.
@@ -163,10 +163,12 @@ def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors
     Args:
         x: ``[T, N, dim]`` or ``[T, B, N, dim]`` trajectory (e.g. ``RolloutResult['x']``).
         groups / colors: per-particle group ids ``[N]`` (coloured like the renderer) or RGB ``[N, 3]``.
+        materials: ``[N]`` material ids (``Simulator.material_id``): passive particles take their
+            model's colour, as in the renderer's frames.
         colliders: static colliders, or a function of the frame index giving them
             (e.g. ``simulator.colliders.at``).
         batch_index: which batch element of a ``[T, B, N, dim]`` trajectory.
-        every: write every ``every``-th frame.
+        every: write every ``every``-th frame; the last frame is always written.
     Returns:
         The paths written.
     """
@@ -176,10 +178,15 @@ def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors
         traj = traj[:, batch_index]
     if traj.ndim != 3:
         raise ValueError(f"x must have shape [T, N, dim] or [T, B, N, dim], got {list(traj.shape)}")
-    rgb = particle_colors(traj.shape[1], groups=groups, colors=colors)
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"every must be an int >= 1, got {every!r}")
+    rgb = particle_colors(traj.shape[1], groups=groups, colors=colors, materials=materials)
     at = colliders if callable(colliders) else (lambda t, cs=as_collider_list(colliders): cs)
     paths = []
-    for t in range(0, traj.shape[0], every):
+    frames = list(range(0, traj.shape[0], every))
+    if frames and frames[-1] != traj.shape[0] - 1:
+        frames.append(traj.shape[0] - 1)  # the final state, whatever the stride
+    for t in frames:
         paths.append(write_points_ply(os.path.join(directory, f"particles_{t:05d}.ply"), traj[t], rgb))
         cs = as_collider_list(at(t)) if colliders is not None else []
         if cs:
