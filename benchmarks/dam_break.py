@@ -1,4 +1,4 @@
-"""2D dam break of the weakly compressible fluid against Martin and Moyce (1952) (issue 14).
+"""2D dam break of the weakly compressible fluid against Martin and Moyce (1952).
 
 A water column of width a and height 2a (n^2 = 2) at rest against the left wall collapses under gravity on a
 frictionless floor. The surge front, the largest particle x measured from the column's initial left edge, is
@@ -7,8 +7,14 @@ n^2 = 2, a = 1.125 in and 2.25 in, as digitised in PySPH's pysph/examples/db_exp
 T = t sqrt(2 g / a), i.e. Martin & Moyce's n t sqrt(g / a) with n^2 = 2.
 
 The fluid's bulk stiffness lam = rho c^2 with a sound speed c of ten times the largest free-fall speed
-sqrt(2 g 2a) (Mach number 0.1) keeps density changes of the order of 1%. Prints the front curve, the deviation from each data set and
-writes benchmarks/media/dam_break.png (line: torchmpm; crosses: Martin & Moyce, a = 1.125 in, then 2.25 in).
+sqrt(2 g 2a) (Mach number 0.1) keeps density changes of the order of 1%.
+
+The simulated dam vanishes at t = 0; Martin & Moyce's was a membrane removed in a finite time, so their front
+starts late and the simulated one runs ahead of it at every time by a near-constant delay. The script reports
+three comparisons: the raw deviation, the deviation after the one time shift (gate lag) that best aligns the
+curves (fitted, printed), and the late-phase front speed dZ/dT (a least-squares line over T >= 2), which a
+delay does not change. Prints the front curve and the three comparisons, and writes
+benchmarks/media/dam_break.png (line: torchmpm; crosses: Martin & Moyce, a = 1.125 in, then 2.25 in).
 
     python benchmarks/dam_break.py              # 128^2 grid, about 3k particles
     python benchmarks/dam_break.py --res 256
@@ -76,6 +82,22 @@ def deviation(T: np.ndarray, Z: np.ndarray, data: np.ndarray, z_max: float) -> t
     return float(d.max()), float(d.mean()), int(keep.sum())
 
 
+def gate_lag(T: np.ndarray, Z: np.ndarray, data: np.ndarray, z_max: float) -> tuple:
+    """The delay dT >= 0 minimising the mean |Z_sim(T - dT) - Z_exp(T)|, and that mean relative to Z_exp."""
+    keep = (data[:, 1] <= z_max) & (data[:, 0] <= T[-1])
+    Te, Ze = data[keep, 0], data[keep, 1]
+    shifts = np.linspace(0.0, 1.0, 1001)
+    errs = [float(np.mean(np.abs(np.interp(Te - s, T, Z) - Ze) / Ze)) for s in shifts]
+    k = int(np.argmin(errs))
+    return float(shifts[k]), errs[k], float(np.mean(np.abs(np.interp(Te, T, Z) - Ze) / Ze))
+
+
+def late_speed(T: np.ndarray, Z: np.ndarray, t_from: float, t_to: float) -> float:
+    """Least-squares slope dZ/dT of a front curve over ``t_from <= T <= t_to``."""
+    sel = (T >= t_from) & (T <= t_to)
+    return float(np.polyfit(T[sel], Z[sel], 1)[0])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--res", type=int, default=128)
@@ -101,6 +123,15 @@ def main() -> None:
     for name, data in (("a = 1.125 in", MM_A1125), ("a = 2.25 in", MM_A2250)):
         mx, mean, n = deviation(T, Z, data, z_max)
         print(f"against Martin & Moyce {name}: max |dZ| = {mx:.3f}, mean |dZ| = {mean:.3f} over {n} points")
+        lag, shifted, raw = gate_lag(T, Z, data, z_max)
+        print(f"  mean relative deviation {raw:.1%} raw; {shifted:.1%} with the best gate lag dT = {lag:.2f}")
+        inside = data[(data[:, 1] <= z_max) & (data[:, 0] <= T[-1]) & (data[:, 0] >= 2.0)]
+        if len(inside) >= 2:
+            lo, hi = float(inside[0, 0]), float(inside[-1, 0])
+            sim_v = late_speed(T[Z <= z_max], Z[Z <= z_max], lo, hi)
+            exp_v = float(np.polyfit(inside[:, 0], inside[:, 1], 1)[0])
+            print(f"  late-phase front speed dZ/dT over T in [{lo:.2f}, {hi:.2f}]: torchmpm {sim_v:.3f}, "
+                  f"experiment {exp_v:.3f} ({sim_v / exp_v - 1:+.1%})")
     if args.plot:
         from xy_plot import plot_xy
 
