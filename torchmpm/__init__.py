@@ -12,6 +12,8 @@
 - ``torchmpm.render``: 2D/3D frames, videos, loss curves.
 - :func:`set_cpu_thread_policy` (``torchmpm.cpu_threads``): how CPU steps use threads
   (by default they measure whether torch's threads or the calling thread is faster).
+- ``torchmpm.envs``: gymnasium environments; where gymnasium is installed, importing
+  torchmpm registers their ids (``gymnasium.make("torchmpm/Walker-v1")``).
 """
 from . import physics, reference, render
 from ._ext import ExtensionError, available, built_with_cuda
@@ -24,3 +26,8 @@ __all__ = ["mpm_step", "set_check_finite", "physics", "reference", "render", "av
            "ExtensionError", "Robot", "ActuatorGroup", "Simulator", "State", "RolloutResult", "set_cpu_thread_policy",
            "cpu_thread_policy", "cpu_thread_stats"]
 __version__ = "0.1.0"
+
+# Last: it imports torchmpm.envs' gymnasium-free modules, which need the names above.
+from .envs.registration import register_if_installed as _register_gymnasium_envs  # noqa: E402
+
+_register_gymnasium_envs()

@@ -39,11 +39,11 @@ FINGER_GOAL_LO = (0.35, 0.33)
 FINGER_GOAL_HI = (0.65, 0.44)
 
 
-def walker_simulator(grid_res: int = 128, *, device: Device = None, dtype: torch.dtype = torch.float32,
-                     **kwargs) -> Simulator:
+def walker_simulator(grid_res: int = 128, *, dt: float = 1e-3, device: Device = None,
+                     dtype: torch.dtype = torch.float32, **kwargs) -> Simulator:
     """DiffTaichi's diffmpm walker scene (the README's training snippet at ``grid_res = 128``).
 
-    Grid ``grid_res^2`` with ``dx = 1 / grid_res``, dt = 1e-3, the
+    Grid ``grid_res^2`` with ``dx = 1 / grid_res``, ``dt`` (DiffTaichi's 1e-3 by default), the
     :func:`torchmpm.robot.walker2d` robot sampled at ``dx`` (2,976 particles at
     128), fixed corotated with mu = lambda = 10, particle mass and volume 1,
     strength 4, gravity 3.8 down, sticky walls 3 cells thick. Coarser grids
@@ -58,7 +58,7 @@ def walker_simulator(grid_res: int = 128, *, device: Device = None, dtype: torch
     dx, bound = 1.0 / grid_res, 3
     lift = max(0.03, (bound + 0.5) * dx)  # 0.03 at 128, DiffTaichi's offset
     robot = walker2d(dx=dx, offset=(0.1, lift))
-    return Simulator.from_robot(robot, dx=dx, dt=1e-3, grid_res=grid_res, gravity=-3.8, bound=bound,
+    return Simulator.from_robot(robot, dx=dx, dt=dt, grid_res=grid_res, gravity=-3.8, bound=bound,
                                 friction=float("inf"), material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
                                 volume=1.0, strength=4.0, dtype=dtype, device=device, **kwargs)
 
@@ -68,17 +68,18 @@ def walker_progress(before: State, after: State) -> torch.Tensor:
     return after.x[..., 0].mean(1) - before.x[..., 0].mean(1)
 
 
-def finger_simulator(*, device: Device = None, dtype: torch.dtype = torch.float32, **kwargs) -> Simulator:
+def finger_simulator(*, dt: float = 2.5e-4, device: Device = None, dtype: torch.dtype = torch.float32,
+                     **kwargs) -> Simulator:
     """The soft finger scene: :func:`torchmpm.robot.finger2d` with its base pinned.
 
-    Grid 64^2, dx = 1/64, dt = 2.5e-4, gravity 9.8 down, sticky walls, actuation
+    Grid 64^2, dx = 1/64, ``dt`` (the example's 2.5e-4 by default), gravity 9.8 down, sticky walls, actuation
     strength 200 (Neo-Hookean, E = 1000, nu = 0.3, density 1 from the robot).
     ``kwargs`` go to :meth:`Simulator.from_robot`.
 
     Returns:
         A :class:`Simulator` with 2 actuators (the left and right columns).
     """
-    return Simulator.from_robot(finger2d(), dx=1 / 64, dt=2.5e-4, grid_res=64, gravity=-9.8,
+    return Simulator.from_robot(finger2d(), dx=1 / 64, dt=dt, grid_res=64, gravity=-9.8,
                                 friction=float("inf"), strength=200.0, dtype=dtype, device=device, **kwargs)
 
 

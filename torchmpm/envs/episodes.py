@@ -10,27 +10,16 @@ into any parameter of :attr:`EpisodeBatch.sim` (e.g. ``sim.make_parameter("E")``
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence, Tuple, Union
+from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
 
 from ..simulator import Simulator, State
 from .specs import TaskSpec
+from .stepping import Hold, advance
 
 __all__ = ["EpisodeBatch", "given_goals", "action_tensor", "numpy_observation", "as_seeds"]
-
-
-class _Hold:
-    """Controller that applies one activation ``[B, n_actuators]`` at every substep."""
-
-    uses_observation = False
-
-    def __init__(self, activation: torch.Tensor) -> None:
-        self.activation = activation
-
-    def __call__(self, t: int, obs: torch.Tensor) -> torch.Tensor:
-        return self.activation
 
 
 class EpisodeBatch:
@@ -46,6 +35,9 @@ class EpisodeBatch:
         state: the current :class:`State` ``[B, ...]``.
         goal: ``[B, dim]`` goals (tasks with goals) or None.
         elapsed: ``[B]`` int64 numpy, environment steps taken in each episode.
+        subdivisions: ``[B]`` int64 numpy, per environment the most pieces the last
+            :meth:`step` cut a time step into (guarded tasks; 1 for an unguarded one, 0
+            where the environment was not stepped).
     """
 
     def __init__(self, spec: TaskSpec, num_envs: int, *, device: Optional[Union[str, torch.device]] = None,
@@ -65,6 +57,7 @@ class EpisodeBatch:
         dim = self.sim.dim
         self.goal = None if spec.goal_box is None else self.state.x.new_zeros(num_envs, dim)
         self.elapsed = np.zeros(num_envs, dtype=np.int64)
+        self.subdivisions = np.zeros(num_envs, dtype=np.int64)
 
     # ------------------------------------------------------------------ episodes
 
@@ -124,24 +117,52 @@ class EpisodeBatch:
                              "(e.g. gymnasium.wrappers.ClipAction, or torch.tanh for a differentiable policy)")
         return action.to(device=self.state.x.device, dtype=self.state.x.dtype)
 
-    def step(self, action: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, np.ndarray, np.ndarray]:
+    def step(self, action: torch.Tensor, active: Optional[np.ndarray] = None
+             ) -> Tuple[torch.Tensor, torch.Tensor, np.ndarray, np.ndarray, List[Optional[str]]]:
         """Hold ``action`` ``[B, n_actuators]`` for ``substeps`` simulation steps.
 
+        A guarded task (``spec.guard``) advances through
+        :func:`torchmpm.envs.stepping.advance`: an environment whose state cannot go on
+        stably or on the grid stops and is truncated, with the reason. An unguarded
+        one (v0) runs one rollout, which raises ValueError if the state leaves the
+        stable range or the grid.
+
+        Args:
+            action: ``[B, n_actuators]`` in ``[-1, 1]``.
+            active: ``[B]`` bool, the environments to step (default all); the others keep
+                their state and ``elapsed`` (their reward is computed but meaningless).
+                Only a guarded task can leave environments out.
         Returns:
             ``(observation [B, obs_dim], reward [B], terminated [B] bool numpy,
-            truncated [B] bool numpy)``; observation and reward are tensors in the
-            autograd graph of ``action``, the previous state and the simulator's
-            parameters (when gradients are enabled).
+            truncated [B] bool numpy, reasons)``: observation and reward are tensors in
+            the autograd graph of ``action``, the previous state and the simulator's
+            parameters (when gradients are enabled); ``reasons[b]`` says why
+            environment ``b`` was truncated (None where it was not): ``"unstable: ..."``,
+            ``"left the domain: ..."`` or ``"time limit: ..."``.
         """
         a = self.check_action(action)
         before = self.state
-        after = self.sim.rollout(before, self.substeps, _Hold(a)).state
-        reward = self.spec.reward(self.sim, before, after, self.goal)
-        self.state = after
-        self.elapsed += 1
+        if self.spec.guard is None:
+            if active is not None and not np.all(active):
+                raise ValueError(f"the unguarded {self.spec.env_id} steps every environment; active must be None")
+            self.state = self.sim.rollout(before, self.substeps, Hold(a)).state
+            reasons: List[Optional[str]] = [None] * self.num_envs
+            self.subdivisions[:] = 1
+            stepped = np.ones(self.num_envs, dtype=bool)
+        else:
+            stepped = np.ones(self.num_envs, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+            if stepped.shape != (self.num_envs,):
+                raise ValueError(f"active must be a [{self.num_envs}] bool mask, got shape {list(stepped.shape)}")
+            out = advance(self.sim, before, a, self.substeps, self.spec.guard, stepped)
+            self.state, reasons, self.subdivisions = out.state, out.reasons, out.subdivisions
+        reward = self.spec.reward(self.sim, before, self.state, self.goal)
+        self.elapsed[stepped] += 1
         terminated = np.zeros(self.num_envs, dtype=bool)  # neither task has a terminal state
-        truncated = self.elapsed >= self.max_episode_steps
-        return self.observation(), reward, terminated, truncated
+        for b in np.flatnonzero(stepped & (self.elapsed >= self.max_episode_steps)):
+            if reasons[b] is None:
+                reasons[b] = f"time limit: {self.max_episode_steps} steps"
+        truncated = np.array([r is not None for r in reasons], dtype=bool)
+        return self.observation(), reward, terminated, truncated, reasons
 
     def observation_bounds(self) -> Tuple[np.ndarray, np.ndarray]:
         """``(low, high)`` ``[obs_dim]`` float32: centres of mass inside the grid, velocities unbounded, goals in their box."""

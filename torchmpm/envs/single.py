@@ -15,7 +15,7 @@ import torch
 
 from ..render import render_frame_2d
 from .episodes import EpisodeBatch, action_tensor, given_goals, numpy_observation
-from .specs import FINGER, WALKER, TaskSpec
+from .specs import LATEST_VERSION, TaskSpec, spec_for
 
 __all__ = ["MPMEnv", "WalkerEnv", "FingerEnv"]
 
@@ -24,7 +24,7 @@ class MPMEnv(gymnasium.Env):
     """One episode of ``spec``.
 
     Args:
-        spec: the task (``torchmpm.envs.WALKER`` or ``FINGER``).
+        spec: the task and version (a :class:`torchmpm.envs.TaskSpec`, e.g. ``torchmpm.envs.WALKER``).
         render_mode: None or ``"rgb_array"`` (``render()`` returns ``uint8 [H, W, 3]``).
         device, dtype, substeps, max_episode_steps: as :class:`torchmpm.envs.MPMVectorEnv`.
     """
@@ -62,22 +62,30 @@ class MPMEnv(gymnasium.Env):
         return numpy_observation(self.episodes.observation()[0]), {}
 
     def step(self, action: np.ndarray) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
-        """Hold ``action`` ``[n_actuators]`` in ``[-1, 1]`` for the task's substeps (no gradients)."""
+        """Hold ``action`` ``[n_actuators]`` in ``[-1, 1]`` for the task's substeps (no gradients).
+
+        Returns:
+            ``(observation [obs_dim] float32, reward, terminated, truncated, info)``;
+            a truncated step's ``info["truncation_reason"]`` says why: ``"time limit: ..."``,
+            or (v1) ``"unstable: ..."`` / ``"left the domain: ..."`` where the state could
+            not go on.
+        """
         with torch.no_grad():
             obs, reward, terminated, truncated, info = self.step_torch(action_tensor(action, self.sim.positions.device))
         return numpy_observation(obs), float(reward), bool(terminated), bool(truncated), info
 
     def step_torch(self, action: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, bool, bool, Dict[str, Any]]:
         """:meth:`step` on tensors: ``action`` ``[n_actuators]`` -> ``(obs [obs_dim], reward [], terminated,
-        truncated, {})``, observation and reward in the autograd graph (see :meth:`detach`)."""
+        truncated, info)``, observation and reward in the autograd graph (see :meth:`detach`)."""
         if self._done:
             raise RuntimeError("the episode has ended (or not started): call reset() before step()")
         if not isinstance(action, torch.Tensor) or action.dim() != 1:
             raise ValueError(f"action must be a tensor of shape [{self.episodes.n_actuators}], got "
                              f"{list(action.shape) if isinstance(action, torch.Tensor) else type(action).__name__}")
-        obs, reward, terminated, truncated = self.episodes.step(action.unsqueeze(0))
+        obs, reward, terminated, truncated, reasons = self.episodes.step(action.unsqueeze(0))
         self._done = bool(terminated[0] or truncated[0])
-        return obs[0], reward[0], bool(terminated[0]), bool(truncated[0]), {}
+        info = {} if reasons[0] is None else {"truncation_reason": reasons[0]}
+        return obs[0], reward[0], bool(terminated[0]), bool(truncated[0]), info
 
     def detach(self) -> None:
         """Cut the state from the autograd graph (start a new differentiable horizon)."""
@@ -94,14 +102,22 @@ class MPMEnv(gymnasium.Env):
 
 
 class WalkerEnv(MPMEnv):
-    """The DiffTaichi walker (:data:`torchmpm.envs.specs.WALKER`): reward = progress to the right."""
+    """The DiffTaichi walker (:data:`torchmpm.envs.specs.WALKER_V1`): reward = progress to the right.
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(WALKER, **kwargs)
+    ``version``: 1 (default, ``torchmpm/Walker-v1``) or 0 (the old, unguarded dynamics
+    of ``torchmpm/Walker-v0``, which raise mid-episode under random actions).
+    """
+
+    def __init__(self, *, version: int = LATEST_VERSION, **kwargs) -> None:
+        super().__init__(spec_for("walker", version), **kwargs)
 
 
 class FingerEnv(MPMEnv):
-    """The soft finger (:data:`torchmpm.envs.specs.FINGER`): reward = minus the head's distance to its goal."""
+    """The soft finger (:data:`torchmpm.envs.specs.FINGER_V1`): reward = minus the head's distance to its goal.
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(FINGER, **kwargs)
+    ``version``: 1 (default, ``torchmpm/Finger-v1``) or 0 (the old, unguarded dynamics
+    of ``torchmpm/Finger-v0``).
+    """
+
+    def __init__(self, *, version: int = LATEST_VERSION, **kwargs) -> None:
+        super().__init__(spec_for("finger", version), **kwargs)

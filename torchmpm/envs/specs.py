@@ -1,23 +1,61 @@
-"""What an environment is, per task: the scene, the control rate, the episode, the goals and the reward.
+"""What an environment is, per task and version: the scene, the control rate, the episode, the goals, the reward.
 
 gymnasium-free: :class:`torchmpm.envs.episodes.EpisodeBatch` and the gymnasium
 adapters read these. The scenes and scores themselves live in
 :mod:`torchmpm.tasks` (shared with the examples).
+
+Versions (the gymnasium ids ``torchmpm/Walker-v0`` ... are :attr:`TaskSpec.env_id`):
+
+- v0, the examples' time steps (walker dt = 1e-3, finger dt = 2.5e-4), unguarded:
+  an action inside the action space can drive the scene past the stability
+  criterion or off the grid, and the step then raises ValueError mid-episode
+  (random actions do so within about 15 walker steps). Kept unchanged for
+  results that were reported on it.
+- v1, a time step that carries the actuation the action space allows, guarded by
+  :func:`torchmpm.envs.stepping.advance`: a state that needs it runs each step as
+  more, smaller steps; one that would still leave the stable range or the grid
+  ends the episode (``truncated``, with the reason in ``info["truncation_reason"]``).
+  Same scene, actuation strength, simulated time per action and episode length
+  as v0.
+
+Why the v1 time steps: the fastest particle speed an action sequence reaches does
+not shrink with the time step (it is the motion, not a numerical artefact), so
+the step must carry it. Measured, largest particle speed over one episode of 2
+environments, per policy (CFL number = (wave speed + particle speed) dt / dx,
+the criterion's cells per step, limit 1):
+
+===========  =========  ======================  ============  ====================
+task         dt         uniform random actions  random signs  square waves (worst)
+===========  =========  ======================  ============  ====================
+walker v0    1e-3       5.74 (CFL 1.44)         left the grid  left the grid
+walker v1    4e-4       4.64 (CFL 0.52)         7.32 (0.66)    6.57 (0.62)
+finger v0    2.5e-4     22.3 (CFL 0.94)         44.4 (1.30)   12.5 (0.79)
+finger v1    1.25e-4    20.8 (CFL 0.46)         39.3 (0.61)    32.5 (0.55)
+===========  =========  ======================  ============  ====================
+
+(walker: wave speed 5.48, dx = 1/128, 40 steps of 0.4 ms per action; finger:
+wave speed 36.7, dx = 1/64, 20 steps of 0.125 ms per action. Random signs: each
+activation +-1 at random; square waves: all activations, or alternate ones,
+switching sign every 1 to 4 actions. The walker with random signs reaches 8.5
+at dt = 2.5e-4, the finger 41.8 at 6.25e-5.) The guard's subdivisions cover what
+a learning policy finds beyond these.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 import torch
 
 from .. import tasks
 from ..simulator import Simulator, State
+from .stepping import StepGuard
 
 Domain = Tuple[Tuple[float, float], Tuple[float, float]]
 
-__all__ = ["TaskSpec", "WALKER", "FINGER", "SPECS"]
+__all__ = ["TaskSpec", "WALKER_V0", "FINGER_V0", "WALKER_V1", "FINGER_V1", "WALKER", "FINGER", "SPECS",
+           "LATEST_VERSION", "spec_for"]
 
 
 @dataclass(frozen=True)
@@ -26,6 +64,7 @@ class TaskSpec:
 
     Attributes:
         name: ``"walker"`` or ``"finger"``.
+        version: the environment version (the ``-v<version>`` of :attr:`env_id`).
         make_simulator: ``(device, dtype) -> Simulator``.
         substeps: simulation steps per environment step (the action is held).
         max_episode_steps: environment steps until an episode is truncated.
@@ -34,9 +73,13 @@ class TaskSpec:
         sample_goal: ``rng -> [dim]`` float64 goal drawn with a numpy Generator (with ``goal_box``).
         reward: ``(sim, before, after, goal [B, dim] or None) -> [B]``, differentiable.
         render_domain: world rectangle of the rendered frame.
+        guard: how a step stays stable (:class:`torchmpm.envs.stepping.StepGuard`), or
+            None: one unchecked rollout per step, which raises if the state leaves the
+            stable range or the grid (v0).
     """
 
     name: str
+    version: int
     make_simulator: Callable[[Optional[torch.device], torch.dtype], Simulator]
     substeps: int
     max_episode_steps: int
@@ -44,6 +87,12 @@ class TaskSpec:
     sample_goal: Optional[Callable[[np.random.Generator], np.ndarray]]
     reward: Callable[[Simulator, State, State, Optional[torch.Tensor]], torch.Tensor]
     render_domain: Domain
+    guard: Optional[StepGuard]
+
+    @property
+    def env_id(self) -> str:
+        """The gymnasium id, e.g. ``"torchmpm/Walker-v1"``."""
+        return f"torchmpm/{self.name.capitalize()}-v{self.version}"
 
 
 def _walker_reward(sim: Simulator, before: State, after: State, goal: Optional[torch.Tensor]) -> torch.Tensor:
@@ -58,17 +107,56 @@ def _finger_reward(sim: Simulator, before: State, after: State, goal: Optional[t
     return -tasks.finger_distance(sim, after, goal)
 
 
-#: The DiffTaichi walker: reward = progress to the right per environment step
-#: (an episode's return is the distance walked); 16 substeps, 64 steps = the
-#: example's 1,024 simulation steps.
-WALKER = TaskSpec("walker", lambda device, dtype: tasks.walker_simulator(device=device, dtype=dtype),
-                  substeps=16, max_episode_steps=tasks.WALKER_STEPS // 16, goal_box=None, sample_goal=None,
-                  reward=_walker_reward, render_domain=((0.0, 1.0), (0.0, 0.32)))
-#: The soft finger: reward = minus the head's distance to the goal after each
-#: environment step; a new goal per episode; 10 substeps, 40 steps = the
-#: example's 400 simulation steps.
-FINGER = TaskSpec("finger", lambda device, dtype: tasks.finger_simulator(device=device, dtype=dtype),
-                  substeps=10, max_episode_steps=tasks.FINGER_STEPS // 10,
-                  goal_box=(tasks.FINGER_GOAL_LO, tasks.FINGER_GOAL_HI), sample_goal=_finger_goal,
-                  reward=_finger_reward, render_domain=((0.2, 0.8), (0.05, 0.65)))
-SPECS = {s.name: s for s in (WALKER, FINGER)}
+def _walker_v0_scene(device: Optional[torch.device], dtype: torch.dtype) -> Simulator:
+    return tasks.walker_simulator(device=device, dtype=dtype)
+
+
+def _walker_v1_scene(device: Optional[torch.device], dtype: torch.dtype) -> Simulator:
+    return tasks.walker_simulator(dt=4e-4, device=device, dtype=dtype)
+
+
+def _finger_v0_scene(device: Optional[torch.device], dtype: torch.dtype) -> Simulator:
+    return tasks.finger_simulator(device=device, dtype=dtype)
+
+
+def _finger_v1_scene(device: Optional[torch.device], dtype: torch.dtype) -> Simulator:
+    return tasks.finger_simulator(dt=1.25e-4, device=device, dtype=dtype)
+
+
+_WALKER_TASK = dict(name="walker", max_episode_steps=tasks.WALKER_STEPS // 16, goal_box=None, sample_goal=None, reward=_walker_reward,
+                    render_domain=((0.0, 1.0), (0.0, 0.32)))
+_FINGER_TASK = dict(name="finger", max_episode_steps=tasks.FINGER_STEPS // 10, goal_box=(tasks.FINGER_GOAL_LO, tasks.FINGER_GOAL_HI),
+                    sample_goal=_finger_goal, reward=_finger_reward, render_domain=((0.2, 0.8), (0.05, 0.65)))
+
+#: The DiffTaichi walker as DiffTaichi steps it: reward = progress to the right per
+#: environment step (an episode's return is the distance walked); 16 steps of 1 ms
+#: per action, 64 actions = the example's 1,024 simulation steps. Unguarded: random
+#: actions make it raise mid-episode (see the module docstring).
+WALKER_V0 = TaskSpec(version=0, make_simulator=_walker_v0_scene, substeps=16, guard=None, **_WALKER_TASK)
+#: The walker at dt = 0.4 ms: 40 steps per action (16 ms, as v0), 64 actions (1.024 s), guarded.
+WALKER_V1 = TaskSpec(version=1, make_simulator=_walker_v1_scene, substeps=40,
+                     guard=StepGuard(check_every=20, max_subdivisions=8), **_WALKER_TASK)
+#: The soft finger at the example's dt = 0.25 ms: reward = minus the head's distance
+#: to the goal after each environment step; a new goal per episode; 10 steps per
+#: action, 40 actions = the example's 400 simulation steps. Unguarded (see the module docstring).
+FINGER_V0 = TaskSpec(version=0, make_simulator=_finger_v0_scene, substeps=10, guard=None, **_FINGER_TASK)
+#: The finger at dt = 0.125 ms: 20 steps per action (2.5 ms, as v0), 40 actions (0.1 s), guarded.
+FINGER_V1 = TaskSpec(version=1, make_simulator=_finger_v1_scene, substeps=20,
+                     guard=StepGuard(check_every=10, max_subdivisions=8), **_FINGER_TASK)
+
+#: Every environment by its gymnasium id.
+SPECS: Dict[str, TaskSpec] = {s.env_id: s for s in (WALKER_V0, WALKER_V1, FINGER_V0, FINGER_V1)}
+#: The version the environment classes build by default.
+LATEST_VERSION = 1
+#: The latest walker and finger.
+WALKER = WALKER_V1
+FINGER = FINGER_V1
+
+
+def spec_for(name: str, version: int) -> TaskSpec:
+    """The :class:`TaskSpec` of task ``name`` (``"walker"``, ``"finger"``) at ``version``; ValueError if there is none."""
+    env_id = f"torchmpm/{name.capitalize()}-v{version}"
+    if isinstance(version, bool) or env_id not in SPECS:
+        known = sorted(s.version for s in SPECS.values() if s.name == name)
+        raise ValueError(f"no {name} environment of version {version!r}; versions: {known}")
+    return SPECS[env_id]

@@ -15,7 +15,7 @@ logic); :meth:`MPMVectorEnv.detach` starts a new horizon.
 """
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import gymnasium
 import numpy as np
@@ -25,16 +25,16 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .episodes import EpisodeBatch, action_tensor, as_seeds, given_goals, numpy_observation
-from .specs import FINGER, WALKER, TaskSpec
+from .specs import LATEST_VERSION, TaskSpec, spec_for
 
-__all__ = ["MPMVectorEnv", "WalkerVectorEnv", "FingerVectorEnv"]
+__all__ = ["MPMVectorEnv", "WalkerVectorEnv", "FingerVectorEnv", "truncation_info"]
 
 
 class MPMVectorEnv(VectorEnv):
     """``num_envs`` episodes of ``spec``, simulated as one batch.
 
     Args:
-        spec: the task (``torchmpm.envs.WALKER`` or ``FINGER``).
+        spec: the task and version (a :class:`torchmpm.envs.TaskSpec`, e.g. ``torchmpm.envs.WALKER``).
         num_envs: ``B``.
         device, dtype: of the simulation (default cpu, float32).
         substeps, max_episode_steps: override the task's.
@@ -102,16 +102,21 @@ class MPMVectorEnv(VectorEnv):
         Args:
             actions: ``[B, n_actuators]`` in ``[-1, 1]``, any float dtype, e.g. a policy's output.
         Returns:
-            ``(observations [B, obs_dim], rewards [B], terminations [B], truncations [B], {})``:
+            ``(observations [B, obs_dim], rewards [B], terminations [B], truncations [B], infos)``:
             observations and rewards are tensors (simulation dtype) in the autograd
             graph of ``actions``, of earlier steps since the last :meth:`detach` or
             reset, and of the simulator's parameters; environments restarted by the
-            autoreset contribute constants (reward 0).
+            autoreset contribute constants (reward 0). ``infos``: gymnasium's vector
+            form, ``{"truncation_reason": [B] object array, "_truncation_reason": [B] bool}``
+            where an environment was truncated (``"unstable: ..."``, ``"left the
+            domain: ..."``, ``"time limit: ..."``), else ``{}``.
         """
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        obs, reward, terminated, truncated = self.episodes.step(actions)
         restart = self._autoreset
+        # A guarded task does not simulate the environments it restarts (their action is ignored anyway).
+        active = None if self.spec_task.guard is None else ~restart
+        obs, reward, terminated, truncated, reasons = self.episodes.step(actions, active)
         if restart.any():
             self._restart(restart)
             obs = self.episodes.observation()
@@ -119,7 +124,7 @@ class MPMVectorEnv(VectorEnv):
             reward = torch.where(keep, reward, torch.zeros_like(reward))
             terminated, truncated = terminated & ~restart, truncated & ~restart
         self._autoreset = terminated | truncated
-        return obs, reward, terminated, truncated, {}
+        return obs, reward, terminated, truncated, truncation_info(truncated, reasons)
 
     def step(self, actions: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:
         """One environment step of every environment (no gradients).
@@ -128,7 +133,7 @@ class MPMVectorEnv(VectorEnv):
             actions: ``[B, n_actuators]`` in ``[-1, 1]``.
         Returns:
             ``(observations [B, obs_dim] float32, rewards [B] float64, terminations [B],
-            truncations [B], {})``, next-step autoreset.
+            truncations [B], infos)`` (``infos`` as :meth:`step_torch`'s), next-step autoreset.
         """
         with torch.no_grad():
             obs, reward, terminated, truncated, info = self.step_torch(action_tensor(actions, self.sim.positions.device))
@@ -140,15 +145,31 @@ class MPMVectorEnv(VectorEnv):
         self.episodes.detach()
 
 
-class WalkerVectorEnv(MPMVectorEnv):
-    """The DiffTaichi walker (:data:`torchmpm.envs.specs.WALKER`): reward = progress to the right."""
+def truncation_info(truncated: np.ndarray, reasons: List[Optional[str]]) -> Dict[str, np.ndarray]:
+    """gymnasium's vector ``infos`` for ``truncated`` ``[B]``: each truncated environment's reason, with its mask."""
+    if not truncated.any():
+        return {}
+    values = np.array([r if t else None for r, t in zip(reasons, truncated)], dtype=object)
+    return {"truncation_reason": values, "_truncation_reason": truncated.copy()}
 
-    def __init__(self, num_envs: int = 1, **kwargs) -> None:
-        super().__init__(WALKER, num_envs, **kwargs)
+
+class WalkerVectorEnv(MPMVectorEnv):
+    """The DiffTaichi walker (:data:`torchmpm.envs.specs.WALKER_V1`): reward = progress to the right.
+
+    ``version``: 1 (default, ``torchmpm/Walker-v1``) or 0 (the old, unguarded dynamics
+    of ``torchmpm/Walker-v0``, which raise mid-episode under random actions).
+    """
+
+    def __init__(self, num_envs: int = 1, *, version: int = LATEST_VERSION, **kwargs) -> None:
+        super().__init__(spec_for("walker", version), num_envs, **kwargs)
 
 
 class FingerVectorEnv(MPMVectorEnv):
-    """The soft finger (:data:`torchmpm.envs.specs.FINGER`): reward = minus the head's distance to its goal."""
+    """The soft finger (:data:`torchmpm.envs.specs.FINGER_V1`): reward = minus the head's distance to its goal.
 
-    def __init__(self, num_envs: int = 1, **kwargs) -> None:
-        super().__init__(FINGER, num_envs, **kwargs)
+    ``version``: 1 (default, ``torchmpm/Finger-v1``) or 0 (the old, unguarded dynamics
+    of ``torchmpm/Finger-v0``).
+    """
+
+    def __init__(self, num_envs: int = 1, *, version: int = LATEST_VERSION, **kwargs) -> None:
+        super().__init__(spec_for("finger", version), num_envs, **kwargs)
