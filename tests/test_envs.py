@@ -1,5 +1,9 @@
-"""The gymnasium environments (torchmpm.envs): the checker, vector conventions and autoreset, batch equality, gradients."""
+"""The gymnasium environments (torchmpm.envs): the checker, vector conventions and autoreset, batch equality,
+gradients, steps that never raise inside the action space (v1), the old dynamics (v0), registration, PPO."""
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,13 +13,21 @@ gymnasium = pytest.importorskip("gymnasium", reason="gymnasium is the optional '
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import torchmpm.envs as envs  # noqa: E402
+from torchmpm import tasks  # noqa: E402
+from torchmpm.envs.registration import register_envs  # noqa: E402
+from torchmpm.envs.stepping import Hold  # noqa: E402
+from torchmpm.simulator import State  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+V1_IDS = ["torchmpm/Walker-v1", "torchmpm/Finger-v1"]
+ALL_IDS = ["torchmpm/Walker-v0", "torchmpm/Walker-v1", "torchmpm/Finger-v0", "torchmpm/Finger-v1"]
 
 # check_env's only complaint may be about the velocity components of the observation,
 # which have no physical bound (Box low/high = -inf/inf).
 ALLOWED = ("minimum value is -infinity", "maximum value is infinity")
 
 
-@pytest.mark.parametrize("env_id", ["torchmpm/Walker-v0", "torchmpm/Finger-v0"])
+@pytest.mark.parametrize("env_id", ALL_IDS)
 def test_single_env_passes_gymnasiums_checker(env_id):
     env = gymnasium.make(env_id, render_mode="rgb_array").unwrapped  # with a spec: render modes get checked too
     with warnings.catch_warnings(record=True) as caught:
@@ -44,6 +56,11 @@ def test_vector_env_spaces_random_actions_and_next_step_autoreset():
         assert not term.any()
         ends = t % (T + 1) == T - 1  # steps T-1, 2T, ... end an episode (truncation)
         assert (trunc == ends).all(), (t, trunc)
+        if ends:  # each truncation says why, in gymnasium's vector info form
+            assert info["_truncation_reason"].all()
+            assert list(info["truncation_reason"]) == [f"time limit: {T} steps"] * n
+        else:
+            assert info == {}
         if t % (T + 1) == T:  # the step after the end restarts: rest state, a new goal, reward 0
             assert (rew == 0).all() and np.array_equal(obs[:, :-2], obs0[:, :-2])
             assert not np.array_equal(obs[:, -2:], goals[-1])
@@ -54,8 +71,10 @@ def test_vector_env_spaces_random_actions_and_next_step_autoreset():
     env.close()
 
 
-def test_vector_env_via_make_vec():
-    env = gymnasium.make_vec("torchmpm/Walker-v0", num_envs=2, vectorization_mode="vector_entry_point")
+@pytest.mark.parametrize("env_id", ["torchmpm/Walker-v0", "torchmpm/Walker-v1"])
+def test_vector_env_via_make_vec(env_id):
+    env = gymnasium.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point")
+    assert env.unwrapped.spec_task.env_id == env_id
     obs, _ = env.reset(seed=1)
     assert obs.shape == (2, 16)
     obs, rew, term, trunc, _ = env.step(np.zeros((2, 4), dtype=np.float32))
@@ -143,3 +162,217 @@ def test_bad_actions_and_order_are_refused():
         finger.reset(options={"goal": [0.5, 0.4, 0.1]})
     obs, _ = finger.reset(options={"goal": [0.5, 0.4]})
     assert np.allclose(obs[:, -2:], [0.5, 0.4])
+
+
+# ---------------------------------------------------------------------- v1: never raises inside the action space
+
+
+def _random_episode(env, seed: int, steps: int):
+    """Step ``env`` (single) with its action space's samples; returns the infos of the steps and the last observation."""
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    infos = []
+    for _ in range(steps):
+        obs, rew, term, trunc, info = env.step(env.action_space.sample())
+        assert np.isfinite(obs).all() and np.isfinite(rew)
+        infos.append(info)
+        assert bool(trunc) == ("truncation_reason" in info)  # a truncation carries its reason
+        if term or trunc:
+            break
+    return infos, obs
+
+
+@pytest.mark.parametrize("env_id", V1_IDS)
+def test_v1_full_random_episode_ends_by_its_time_limit(env_id):
+    # The defect: v0's walker raised the stability check's ValueError after 15 random actions.
+    env = gymnasium.make(env_id)
+    T = env.unwrapped.episodes.max_episode_steps
+    infos, _ = _random_episode(env, 0, T + 1)
+    assert len(infos) == T
+    assert infos[-1]["truncation_reason"] == f"time limit: {T} steps"
+
+
+@pytest.mark.parametrize("env_id,seed", [("torchmpm/Walker-v1", 1), ("torchmpm/Walker-v1", 2),
+                                         ("torchmpm/Finger-v1", 1), ("torchmpm/Finger-v1", 2)])
+def test_v1_random_actions_from_other_seeds(env_id, seed):
+    steps = 16 if "Walker" in env_id else 40  # past the 15 actions that broke Walker-v0
+    infos, _ = _random_episode(gymnasium.make(env_id), seed, steps)
+    assert all("truncation_reason" not in i or i["truncation_reason"].startswith("time limit") for i in infos)
+
+
+@pytest.mark.parametrize("env_id,n,steps", [("torchmpm/Walker-v1", 4, 11), ("torchmpm/Finger-v1", 2, 42)])
+def test_v1_vector_random_actions(env_id, n, steps):
+    # make_vec of v0's walker with 4 environments raised after 10 steps. The finger runs past one autoreset.
+    env = gymnasium.make_vec(env_id, num_envs=n)
+    obs, _ = env.reset(seed=5)
+    env.action_space.seed(5)
+    truncations = 0
+    for _ in range(steps):
+        obs, rew, term, trunc, info = env.step(env.action_space.sample())
+        assert obs.shape == env.observation_space.shape and np.isfinite(obs).all() and np.isfinite(rew).all()
+        if trunc.any():
+            assert np.array_equal(info["_truncation_reason"], trunc)
+            assert all(isinstance(r, str) and r for r in info["truncation_reason"][trunc])
+            truncations += int(trunc.sum())
+        else:
+            assert "truncation_reason" not in info
+    assert truncations == (n if steps > env.unwrapped.episodes.max_episode_steps else 0)
+
+
+def _with_velocity(state: State, dv) -> State:
+    return State(state.x, state.v + torch.as_tensor(dv, dtype=state.v.dtype), state.C, state.F, state.Jp)
+
+
+def test_v1_unstable_state_truncates_with_the_reason_instead_of_raising():
+    env = envs.WalkerEnv()
+    env.reset(seed=0)
+    ep = env.episodes
+    before = ep.state
+    ep.state = _with_velocity(before, [1000.0, 0.0])  # needs a time step ~50x smaller: beyond max_subdivisions
+    obs, rew, term, trunc, info = env.step(np.zeros(4, dtype=np.float32))
+    assert trunc and not term
+    assert info["truncation_reason"].startswith("unstable:") and "max_subdivisions=8" in info["truncation_reason"]
+    assert np.isfinite(obs).all() and np.isfinite(rew)
+    assert torch.equal(ep.state.x, before.x)  # stopped where it was
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(4, dtype=np.float32))
+    # The same state in v0 raises: the old dynamics.
+    old = envs.WalkerEnv(version=0)
+    old.reset(seed=0)
+    old.episodes.state = _with_velocity(old.episodes.state, [1000.0, 0.0])
+    with pytest.raises(ValueError, match="too large"):
+        old.step(np.zeros(4, dtype=np.float32))
+
+
+def test_v1_fast_state_runs_as_smaller_steps_of_the_same_simulated_time():
+    # At 20 per unit time the walker crosses 1.3 cells per 0.4 ms step: each step runs as two of 0.2 ms,
+    # bitwise what a 0.2 ms simulator does in 80 steps.
+    env = envs.WalkerEnv()
+    env.reset(seed=0)
+    start = _with_velocity(env.episodes.state, [20.0, 0.0])
+    env.episodes.state = start
+    a = np.full(4, 0.5, dtype=np.float32)
+    obs, rew, term, trunc, info = env.step(a)
+    assert not trunc and info == {}
+    assert env.episodes.subdivisions.tolist() == [2]
+    fine = tasks.walker_simulator(dt=2e-4)
+    with torch.no_grad():
+        want = fine.rollout(start, 80, Hold(torch.from_numpy(a)[None])).state
+    assert torch.equal(env.episodes.state.x, want.x) and torch.equal(env.episodes.state.v, want.v)
+
+
+def test_v1_particle_leaving_the_grid_truncates_with_the_reason():
+    env = envs.WalkerEnv()
+    env.reset(seed=0)
+    ep = env.episodes
+    # With the stability check off nothing is subdivided: at 3000 per unit time the body jumps 1.2 to the
+    # right, off the grid, in one step; the next step refuses it, and the chunk is replayed step by step
+    # to the last valid state.
+    ep.sim.cfl_limit = None
+    start = _with_velocity(ep.state, [3000.0, 0.0])
+    ep.state = start
+    obs, rew, term, trunc, info = env.step(np.zeros(4, dtype=np.float32))
+    assert trunc and info["truncation_reason"].startswith("left the domain:"), info
+    assert np.isfinite(obs).all()
+    assert torch.equal(ep.state.x, start.x)
+    # A state already off the grid stops at once.
+    env.reset(seed=0)
+    x = ep.state.x.clone()
+    x[0, 0, 0] = 1.5
+    ep.state = State(x, *ep.state[1:])
+    _, _, _, trunc, info = env.step(np.zeros(4, dtype=np.float32))
+    assert trunc and info["truncation_reason"].startswith("left the domain: 1 particle(s)")
+
+
+def test_v1_vector_truncates_only_the_unstable_env_and_restarts_it_next_step():
+    n = 3
+    env = envs.WalkerVectorEnv(n)
+    obs0, _ = env.reset(seed=0)
+    ep = env.episodes
+    ep.state = _with_velocity(ep.state, torch.tensor([[[0.0, 0.0]], [[1000.0, 0.0]], [[20.0, 0.0]]]))
+    a = np.zeros((n, 4), dtype=np.float32)
+    obs, rew, term, trunc, info = env.step(a)
+    assert trunc.tolist() == [False, True, False] and info["_truncation_reason"].tolist() == [False, True, False]
+    assert info["truncation_reason"][1].startswith("unstable:") and info["truncation_reason"][0] is None
+    assert ep.subdivisions.tolist() == [1, 0, 2] and np.isfinite(obs).all()
+    obs, rew, term, trunc, info = env.step(a)  # next-step autoreset of environment 1 only
+    assert not trunc.any() and info == {}
+    assert np.array_equal(obs[1], obs0[1]) and rew[1] == 0 and ep.elapsed.tolist() == [2, 0, 2]
+
+
+# ---------------------------------------------------------------------- v0: the old dynamics
+
+
+def test_v0_steps_are_the_old_unguarded_rollouts():
+    env = envs.WalkerEnv(version=0)
+    assert env.sim.dt == 1e-3 and env.episodes.substeps == 16 and env.spec_task.guard is None
+    env.reset(seed=0)
+    sim = tasks.walker_simulator()
+    state = sim.initial_state(1)
+    rng = np.random.default_rng(0)
+    with torch.no_grad():
+        for _ in range(3):
+            a = rng.uniform(-1, 1, 4).astype(np.float32)
+            obs, *_ = env.step(a)
+            state = sim.rollout(state, 16, Hold(torch.from_numpy(a)[None])).state
+            assert np.array_equal(obs, sim.observe(state)[0].numpy())
+
+
+# ---------------------------------------------------------------------- registration
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def test_ids_are_registered_by_import_torchmpm_in_a_fresh_process():
+    out = _python("import gymnasium, torchmpm\n"
+                  "env = gymnasium.make('torchmpm/Walker-v1'); obs, _ = env.reset(seed=0); print(obs.shape)\n"
+                  "print(sorted(k for k in gymnasium.registry if k.startswith('torchmpm/')))")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["(16,)", str(sorted(ALL_IDS))]
+
+
+def test_module_prefixed_id_needs_no_import_of_torchmpm():
+    out = _python("import sys, gymnasium\nassert 'torchmpm' not in sys.modules\n"
+                  "env = gymnasium.make('torchmpm:torchmpm/Finger-v1'); print(env.reset(seed=0)[0].shape)")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(10,)"
+
+
+def test_import_torchmpm_without_gymnasium():
+    # gymnasium blocked: torchmpm and the gymnasium-free parts of torchmpm.envs import; the adapters say what is missing.
+    out = _python("import sys\nsys.modules['gymnasium'] = None\nimport torchmpm, torchmpm.envs as e\n"
+                  "print(e.EpisodeBatch(e.WALKER, 1).obs_dim)\n"
+                  "try:\n    e.WalkerEnv\nexcept ImportError as exc:\n    print(exc)")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["16", "torchmpm.envs.WalkerEnv needs gymnasium: pip install gymnasium "
+                                             "(or the extra: pip install -e '.[rl]')"]
+
+
+def test_register_envs_registers_each_id_once():
+    for env_id in ALL_IDS:
+        gymnasium.registry.pop(env_id, None)
+    register_envs()
+    register_envs()  # again: already registered, left as they are
+    for env_id in ALL_IDS:
+        spec = gymnasium.spec(env_id)
+        assert spec.kwargs == {"version": int(env_id[-1])}
+        assert spec.entry_point.startswith("torchmpm.envs.single:")
+        assert spec.vector_entry_point.startswith("torchmpm.envs.vector:")
+    with pytest.raises(ValueError, match=r"no walker environment of version 7; versions: \[0, 1\]"):
+        envs.WalkerEnv(version=7)
+
+
+# ---------------------------------------------------------------------- a real RL library
+
+
+def test_stable_baselines3_ppo_trains_on_finger_v1():
+    # v0: PPO drove the finger to a particle speed of 33.8 within 5,120 steps and the stability check stopped it.
+    sb3 = pytest.importorskip("stable_baselines3")
+    env = gymnasium.make("torchmpm/Finger-v1")
+    model = sb3.PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    model.learn(total_timesteps=1024)
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert action.shape == (2,) and env.action_space.contains(action)

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Dict, Iterator, List, Optional
+from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -202,11 +202,16 @@ def _run_group(sim: Simulator, state: State, activation: torch.Tensor, members: 
     idx = torch.as_tensor(members, device=state.x.device)
     before = state if whole else _rows(state, idx)
     act = activation if whole else activation.index_select(0, idx)
+    why_stopped: List[Optional[str]] = [None] * len(members)
     with _time_step(sim, sim.dt / k):
         try:
             after = sim.rollout(before, n * k, Hold(act)).state
         except ValueError:
-            after = _replay(sim, before, act, n * k)  # a particle left the grid inside the chunk
+            after, why_stopped = _replay(sim, before, act, n * k)  # a particle left the grid inside the chunk
+    for local, why in enumerate(why_stopped):
+        if why is not None:
+            reasons[members[local]] = why
+            running[members[local]] = False
     # Rows that end invalid go back to their state before the chunk.
     bad = []
     for local, why in enumerate(_invalid(sim, after)):
@@ -221,23 +226,26 @@ def _run_group(sim: Simulator, state: State, activation: torch.Tensor, members: 
     return after if whole else _put_rows(state, idx, after)
 
 
-def _replay(sim: Simulator, state: State, activation: torch.Tensor, steps: int) -> State:
-    # One step at a time (Simulator.step: the same kernels, no stability check), holding each row
-    # that becomes invalid at its last valid state; rows that are held are not stepped again.
+def _replay(sim: Simulator, state: State, activation: torch.Tensor, steps: int) -> Tuple[State, List[Optional[str]]]:
+    # One step at a time (Simulator.step: the same kernels, no stability check), holding each row that
+    # becomes invalid at its last valid state; held rows are not stepped again. Returns the state and,
+    # per row, why it was held (None where it was not).
     B = state.batch_size
-    valid = torch.ones(B, dtype=torch.bool, device=state.x.device)
+    reasons: List[Optional[str]] = [None] * B
     for _ in range(steps):
-        live = torch.nonzero(valid).flatten()
-        if live.numel() == 0:
+        live = [b for b in range(B) if reasons[b] is None]
+        if not live:
             break
-        current = _rows(state, live)
-        nxt = sim.step(current, activation.index_select(0, live))
-        broken = torch.tensor([r is not None for r in _invalid(sim, nxt)], dtype=torch.bool,
-                              device=state.x.device)
-        nxt = _where_rows(broken, current, nxt)
-        state = _put_rows(state, live, nxt)
-        valid[live[broken]] = False
-    return state
+        idx = torch.as_tensor(live, device=state.x.device)
+        current = _rows(state, idx)
+        nxt = sim.step(current, activation.index_select(0, idx))
+        broken = _invalid(sim, nxt)
+        for local, why in enumerate(broken):
+            if why is not None:
+                reasons[live[local]] = why
+        held = torch.tensor([why is not None for why in broken], dtype=torch.bool, device=state.x.device)
+        state = _put_rows(state, idx, _where_rows(held, current, nxt))
+    return state, reasons
 
 
 # ---------------------------------------------------------------------- rows of a State
