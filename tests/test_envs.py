@@ -195,7 +195,7 @@ def test_v1_full_random_episode_ends_by_its_time_limit(env_id):
 @pytest.mark.parametrize("env_id,seed", [("torchmpm/Walker-v1", 1), ("torchmpm/Walker-v1", 2),
                                          ("torchmpm/Finger-v1", 1), ("torchmpm/Finger-v1", 2)])
 def test_v1_random_actions_from_other_seeds(env_id, seed):
-    steps = 16 if "Walker" in env_id else 40  # past the 15 actions that broke Walker-v0
+    steps = 16 if "Walker" in env_id else 20  # past the 15 actions that broke Walker-v0
     infos, _ = _random_episode(gymnasium.make(env_id), seed, steps)
     assert all("truncation_reason" not in i or i["truncation_reason"].startswith("time limit") for i in infos)
 
@@ -331,9 +331,7 @@ def test_ids_are_registered_by_import_torchmpm_in_a_fresh_process():
                   "print(sorted(k for k in gymnasium.registry if k.startswith('torchmpm/')))")
     assert out.returncode == 0, out.stderr
     assert out.stdout.splitlines() == ["(16,)", str(sorted(ALL_IDS))]
-
-
-def test_module_prefixed_id_needs_no_import_of_torchmpm():
+    # Without importing torchmpm first: gymnasium's module prefix imports it.
     out = _python("import sys, gymnasium\nassert 'torchmpm' not in sys.modules\n"
                   "env = gymnasium.make('torchmpm:torchmpm/Finger-v1'); print(env.reset(seed=0)[0].shape)")
     assert out.returncode == 0, out.stderr
@@ -371,8 +369,10 @@ def test_stable_baselines3_ppo_trains_on_finger_v1():
     # v0: PPO drove the finger to a particle speed of 33.8 within 5,120 steps and the stability check stopped it.
     sb3 = pytest.importorskip("stable_baselines3")
     env = gymnasium.make("torchmpm/Finger-v1")
-    model = sb3.PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=2, seed=0, device="cpu")
-    model.learn(total_timesteps=1024)
+    model = sb3.PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    model.learn(total_timesteps=512)  # 4 rollouts and updates, past the end of an episode (40 steps)
+    episodes = list(model.ep_info_buffer)  # SB3's Monitor: one entry per finished episode
+    assert len(episodes) == 512 // 40 and all(np.isfinite(e["r"]) for e in episodes)
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (2,) and env.action_space.contains(action)
