@@ -20,25 +20,31 @@ Versions (the gymnasium ids ``torchmpm/Walker-v0`` ... are :attr:`TaskSpec.env_i
 
 Why the v1 time steps: the fastest particle speed an action sequence reaches does
 not shrink with the time step (it is the motion, not a numerical artefact), so
-the step must carry it. Measured, largest particle speed over one episode of 2
-environments, per policy (CFL number = (wave speed + particle speed) dt / dx,
-the criterion's cells per step, limit 1):
+the step must carry it. Measured: the largest particle speed over one episode of
+2 environments (every simulation step), per policy, with the CFL number
+(wave speed + particle speed) dt / dx, the stability criterion's cells per step
+(limit 1):
 
-===========  =========  ======================  ============  ====================
-task         dt         uniform random actions  random signs  square waves (worst)
-===========  =========  ======================  ============  ====================
-walker v0    1e-3       5.74 (CFL 1.44)         left the grid  left the grid
-walker v1    4e-4       4.64 (CFL 0.52)         7.32 (0.66)    6.57 (0.62)
-finger v0    2.5e-4     22.3 (CFL 0.94)         44.4 (1.30)   12.5 (0.79)
-finger v1    1.25e-4    20.8 (CFL 0.46)         39.3 (0.61)    32.5 (0.55)
-===========  =========  ======================  ============  ====================
+==========  =======  ==============  ==============  =======================
+scene       dt       uniform random  random signs    square waves (worst)
+==========  =======  ==============  ==============  =======================
+walker v0   1e-3     5.55 (1.41)     left the grid   left the grid (5 of 8)
+walker v1   4e-4     4.64 (0.52)     7.32 (0.66)     7.83 (0.68)
+finger v0   2.5e-4   25.8 (1.00)     left the grid   36.9 (1.18)
+finger v1   1.25e-4  25.1 (0.49)     39.3 (0.61)     32.5 (0.55)
+==========  =======  ==============  ==============  =======================
 
-(walker: wave speed 5.48, dx = 1/128, 40 steps of 0.4 ms per action; finger:
-wave speed 36.7, dx = 1/64, 20 steps of 0.125 ms per action. Random signs: each
-activation +-1 at random; square waves: all activations, or alternate ones,
-switching sign every 1 to 4 actions. The walker with random signs reaches 8.5
-at dt = 2.5e-4, the finger 41.8 at 6.25e-5.) The guard's subdivisions cover what
-a learning policy finds beyond these.
+Walker: wave speed sqrt((lam + 2 mu) / rho) = 5.48, dx = 1/128, 40 steps of
+0.4 ms per action. Finger: wave speed 36.7, dx = 1/64, 20 steps of 0.125 ms per
+action. Random signs: each activation -1 or +1 at random per action; square
+waves: all activations, or alternate ones, switching sign every 1 to 4 actions.
+Random signs at smaller time steps reach the same speeds (4 environments: walker
+8.5 at dt = 2.5e-4, finger 41.8 at dt = 6.25e-5). stable-baselines3's PPO
+(default settings, 6,144 steps) drives Finger-v1 to 39.2, CFL 0.61.
+
+``max_subdivisions = 8`` lets a step run down to dt / 8, that is up to a particle
+speed of about 150 (walker) or 960 (finger), some 20 times the fastest measured
+motion: a state beyond that is a blow-up, and its episode ends.
 """
 from __future__ import annotations
 
