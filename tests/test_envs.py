@@ -369,10 +369,10 @@ def test_stable_baselines3_ppo_trains_on_finger_v1():
     # v0: PPO drove the finger to a particle speed of 33.8 within 5,120 steps and the stability check stopped it.
     sb3 = pytest.importorskip("stable_baselines3")
     env = gymnasium.make("torchmpm/Finger-v1")
-    model = sb3.PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
-    model.learn(total_timesteps=512)  # 4 rollouts and updates, past the end of an episode (40 steps)
+    model = sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=2, seed=0, device="cpu")
+    model.learn(total_timesteps=320)  # 5 rollouts and updates, 8 episodes of 40 steps
     episodes = list(model.ep_info_buffer)  # SB3's Monitor: one entry per finished episode
-    assert len(episodes) == 512 // 40 and all(np.isfinite(e["r"]) for e in episodes)
+    assert [e["l"] for e in episodes] == [40] * 8 and all(np.isfinite(e["r"]) for e in episodes)
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (2,) and env.action_space.contains(action)
