@@ -125,6 +125,31 @@ def test_step_torch_gradient_matches_finite_differences():
     assert env.episodes.state.x.grad_fn is None
 
 
+def test_step_torch_gradient_through_subdivided_and_stopped_envs():
+    # Environment 0 steps as usual, 1 is fast enough to run as two half steps, 2 is beyond max_subdivisions
+    # and stops: d(rewards)/d(policy gain) through the row gathers and scatters, against central differences.
+    env = envs.FingerVectorEnv(3, dtype=torch.float64, substeps=5)
+
+    def ret(gain: torch.Tensor) -> torch.Tensor:
+        obs, _ = env.reset(seed=3)
+        ep = env.episodes
+        ep.state = _with_velocity(ep.state, torch.tensor([[[0.0, 0.0]], [[100.0, 0.0]], [[1e4, 0.0]]],
+                                                         dtype=torch.float64))
+        obs = torch.as_tensor(obs, dtype=torch.float64)
+        action = torch.tanh(gain * (obs[:, -2:] - obs[:, :2]))
+        _, rew, _, trunc, _ = env.step_torch(action)
+        assert ep.subdivisions.tolist() == [1, 2, 0] and trunc.tolist() == [False, False, True]
+        return (rew * torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)).sum()
+
+    gain = torch.tensor(3.0, dtype=torch.float64, requires_grad=True)
+    (g,) = torch.autograd.grad(ret(gain), gain)
+    h = 1e-5
+    with torch.no_grad():
+        fd = (ret(gain + h) - ret(gain - h)) / (2 * h)
+    assert abs(float(g)) > 1e-8
+    assert float(g) == pytest.approx(float(fd), rel=1e-5)
+
+
 def test_design_parameters_get_gradients_through_step_torch():
     env = envs.WalkerVectorEnv(2, substeps=4)
     mu = env.sim.make_parameter("mu", shared=True)
