@@ -40,7 +40,9 @@ action. Random signs: each activation -1 or +1 at random per action; square
 waves: all activations, or alternate ones, switching sign every 1 to 4 actions.
 Random signs at smaller time steps reach the same speeds (4 environments: walker
 8.5 at dt = 2.5e-4, finger 41.8 at dt = 6.25e-5). stable-baselines3's PPO
-(default settings, 6,144 steps) drives Finger-v1 to 39.2, CFL 0.61.
+(default settings, 6,144 steps; speeds read after each action) drives Walker-v1
+to 9.05 (CFL 0.74) and Finger-v1 to 39.2 (CFL 0.61), neither subdivided nor
+truncated but by the time limit.
 
 ``max_subdivisions = 8`` lets a step run down to dt / 8, that is up to a particle
 speed of about 150 (walker) or 960 (finger), some 20 times the fastest measured
