@@ -9,8 +9,9 @@ Versions (the gymnasium ids ``torchmpm/Walker-v0`` ... are :attr:`TaskSpec.env_i
 - v0, the examples' time steps (walker dt = 1e-3, finger dt = 2.5e-4), unguarded:
   an action inside the action space can drive the scene past the stability
   criterion or off the grid, and the step then raises ValueError mid-episode
-  (random actions do so within about 15 walker steps). Kept unchanged for
-  results that were reported on it.
+  (random actions do so within about 15 walker steps). Its dynamics are kept
+  unchanged for results obtained on it; like v1, a truncation by the time limit
+  says so in ``info["truncation_reason"]``.
 - v1, a time step that carries the actuation the action space allows, guarded by
   :func:`torchmpm.envs.stepping.advance`: a state that needs it runs each step as
   more, smaller steps; one that would still leave the stable range or the grid
@@ -131,10 +132,12 @@ def _finger_v1_scene(device: Optional[torch.device], dtype: torch.dtype) -> Simu
     return tasks.finger_simulator(dt=1.25e-4, device=device, dtype=dtype)
 
 
-_WALKER_TASK = dict(name="walker", max_episode_steps=tasks.WALKER_STEPS // 16, goal_box=None, sample_goal=None, reward=_walker_reward,
-                    render_domain=((0.0, 1.0), (0.0, 0.32)))
-_FINGER_TASK = dict(name="finger", max_episode_steps=tasks.FINGER_STEPS // 10, goal_box=(tasks.FINGER_GOAL_LO, tasks.FINGER_GOAL_HI),
-                    sample_goal=_finger_goal, reward=_finger_reward, render_domain=((0.2, 0.8), (0.05, 0.65)))
+# What both versions of a task share; the episode is the examples' rollout, in actions of v0's length.
+_WALKER_TASK = dict(name="walker", max_episode_steps=tasks.WALKER_STEPS // 16, goal_box=None, sample_goal=None,
+                    reward=_walker_reward, render_domain=((0.0, 1.0), (0.0, 0.32)))
+_FINGER_TASK = dict(name="finger", max_episode_steps=tasks.FINGER_STEPS // 10,
+                    goal_box=(tasks.FINGER_GOAL_LO, tasks.FINGER_GOAL_HI), sample_goal=_finger_goal,
+                    reward=_finger_reward, render_domain=((0.2, 0.8), (0.05, 0.65)))
 
 #: The DiffTaichi walker as DiffTaichi steps it: reward = progress to the right per
 #: environment step (an episode's return is the distance walked); 16 steps of 1 ms
