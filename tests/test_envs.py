@@ -193,7 +193,7 @@ def test_bad_actions_and_order_are_refused():
 
 
 def _random_episode(env, seed: int, steps: int):
-    """Step ``env`` (single) with its action space's samples; returns the infos of the steps and the last observation."""
+    """Step ``env`` (single) with its action space's samples; returns the steps' infos and the last observation."""
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     infos = []
@@ -364,7 +364,8 @@ def test_ids_are_registered_by_import_torchmpm_in_a_fresh_process():
 
 
 def test_import_torchmpm_without_gymnasium():
-    # gymnasium blocked: torchmpm and the gymnasium-free parts of torchmpm.envs import; the adapters say what is missing.
+    # gymnasium blocked: torchmpm and the gymnasium-free parts of torchmpm.envs import; the adapters say what is
+    # missing.
     out = _python("import sys\nsys.modules['gymnasium'] = None\nimport torchmpm, torchmpm.envs as e\n"
                   "print(e.EpisodeBatch(e.WALKER, 1).obs_dim)\n"
                   "try:\n    e.WalkerEnv\nexcept ImportError as exc:\n    print(exc)")

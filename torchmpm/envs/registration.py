@@ -23,7 +23,7 @@ __all__ = ["register_envs", "register_if_installed"]
 
 
 def register_envs() -> None:
-    """Register every id of :data:`torchmpm.envs.specs.SPECS` with gymnasium (ids already registered are left as they are).
+    """Register every id of :data:`torchmpm.envs.specs.SPECS` with gymnasium; ids already there are left as they are.
 
     Each id makes ``torchmpm.envs.single.<Task>Env(version=v)`` (``gymnasium.make``)
     and ``torchmpm.envs.vector.<Task>VectorEnv(num_envs, version=v)``

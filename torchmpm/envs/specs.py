@@ -165,7 +165,7 @@ FINGER = FINGER_V1
 
 
 def spec_for(name: str, version: int) -> TaskSpec:
-    """The :class:`TaskSpec` of task ``name`` (``"walker"``, ``"finger"``) at ``version``; ValueError if there is none."""
+    """The :class:`TaskSpec` of task ``name`` (``"walker"``, ``"finger"``) at ``version``; ValueError if none."""
     env_id = f"torchmpm/{name.capitalize()}-v{version}"
     if isinstance(version, bool) or env_id not in SPECS:
         known = sorted(s.version for s in SPECS.values() if s.name == name)
