@@ -39,9 +39,9 @@ setup(
     extras_require={
         "mesh": ["trimesh", "scipy"],
         "video": ["imageio", "imageio-ffmpeg"],
-        "rl": ["gymnasium"],
-        "test": ["pytest", "trimesh", "scipy", "imageio", "imageio-ffmpeg", "gymnasium"],
-        "all": ["ninja", "pytest", "trimesh", "scipy", "imageio", "imageio-ffmpeg", "gymnasium"],
+        "rl": ["gymnasium>=1.1"],
+        "test": ["pytest", "trimesh", "scipy", "imageio", "imageio-ffmpeg", "gymnasium>=1.1"],
+        "all": ["ninja", "pytest", "trimesh", "scipy", "imageio", "imageio-ffmpeg", "gymnasium>=1.1"],
     },
     ext_modules=[ext],
     cmdclass={"build_ext": BuildExtension.with_options(use_ninja=True)},

@@ -12,6 +12,8 @@
 - ``torchmpm.viz``: 2D/3D frames, videos, loss curves, PLY export.
 - :func:`set_cpu_thread_policy` (``torchmpm.cpu_threads``): how CPU steps use threads
   (by default they measure whether torch's threads or the calling thread is faster).
+- ``torchmpm.envs``: gymnasium environments; where gymnasium is installed, importing
+  torchmpm registers their ids (``gymnasium.make("torchmpm/Walker-v1")``).
 """
 import importlib
 
@@ -37,3 +39,9 @@ def __getattr__(name: str):
     if name in _MOVED:
         return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+# Last: it imports torchmpm.envs' gymnasium-free modules, which need the names above.
+from .envs.registration import register_if_installed as _register_gymnasium_envs  # noqa: E402
+
+_register_gymnasium_envs()
