@@ -20,11 +20,9 @@ leg contracts along y; a < 0: it extends). The rest of the step (the
 the same, so iteration 0 reproduces DiffTaichi's loss of about -0.25.
 
 Iterations: 100, as DiffTaichi (loss -0.25 -> -0.50 at iteration 99); one
-iteration (1,024 steps forward and backward) took 1.0 s on an idle core of
-an earlier machine (examples/README.md) and takes 0.9-1.1 s on one core of
-today's 2-core development machine (2026-12-16, benchmarks/RESULTS.md, "Fixed
-cost per step": the build of the morning takes 1.75-2.0 s there when the host
-is quiet, 2.4-3.3 s otherwise). The step kernels are nearly all of it:
+iteration (1,024 steps forward and backward) takes about 1 s on one CPU core
+(examples/README.md; docs/benchmarks.md, "Walker iteration"). The step kernels
+are nearly all of it:
 ``Simulator.rollout`` runs this open-loop rollout as one autograd node whose
 loops are C++ (torchmpm/simulator/open_loop.py). ``--iters 60`` already reaches -0.46.
 

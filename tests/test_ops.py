@@ -207,8 +207,9 @@ def test_mpm_step_with_shared_plastic_parameters_equals_per_element_copies_bitwi
 
 
 def test_shared_inputs_reach_the_op_as_broadcast_views():
-    # What keeps a batched step free of PyTorch's [B, N] copies (benchmarks/RESULTS.md, "Per-particle
-    # parameters without PyTorch's copy"): numbers and [N] tensors stay stride-0 views over the batch,
+    # What keeps a batched step free of PyTorch's [B, N] copies (docs/benchmarks.md, "Threads under load";
+    # measured before and after: git show 4eb5757:benchmarks/RESULTS.md, "Per-particle parameters without
+    # PyTorch's copy"): numbers and [N] tensors stay stride-0 views over the batch,
     # shared plastic parameters are one stacked row, and the int32 ids are made once per ids tensor.
     from torchmpm import _material_args, _validate
 

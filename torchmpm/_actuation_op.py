@@ -4,7 +4,8 @@
 activations on torchmpm's own CPU threads, where the same five ATen
 operations (:func:`torchmpm.actuation.actuation_stress_aten`, the reference)
 would wake ATen's OpenMP team from B = 4 on the walker and slow the next step
-down (benchmarks/RESULTS.md, "Batched rollouts"). Its backward is the
+down (docs/benchmarks.md, "Batched rollouts"; the measurement before and after:
+``git show 4eb5757:benchmarks/RESULTS.md``, "The actuation stress as an op"). Its backward is the
 hand-written ``actuation_stress_backward``; with ``create_graph`` the
 gradient is taken through the reference instead, so a double backward is
 right rather than zero.
