@@ -79,7 +79,8 @@ inline void check_tensor(const at::Tensor& t, const char* name, const at::Tensor
 // copy of more than 32,768 elements runs on its OpenMP team, whose idle
 // threads then spin for milliseconds beside the step's own threads (a batch
 // of 8 cube3d-8k scenes: two threads no faster than one quiet, 1.4x slower
-// beside two trainers; benchmarks/RESULTS.md, "Oversubscription").
+// beside two trainers; docs/benchmarks.md, "Threads under load"; before and after:
+// git show 4eb5757:benchmarks/RESULTS.md, "Per-particle parameters without PyTorch's copy").
 inline at::Tensor dense_per_particle(const at::Tensor& t) {
   if (t.is_contiguous()) return t;
   if (!t.device().is_cpu()) return t.contiguous();

@@ -2,8 +2,9 @@
 // backward. They replace five ATen operations per step whose [B, N, dim, dim]
 // tensors pass ATen's parallel grain from B = 4 on the walker: ATen then wakes
 // its OpenMP team, whose idle threads spin after the operation and take the
-// cores from the step's helper threads (benchmarks/RESULTS.md, "Batched
-// rollouts"). Here the work goes to those same helpers (parallel.h).
+// cores from the step's helper threads (docs/benchmarks.md, "Batched rollouts";
+// the measurement before and after: git show 4eb5757:benchmarks/RESULTS.md, "The actuation stress as an op").
+// Here the work goes to those same helpers (parallel.h).
 //
 // Deterministic and batch-invariant: every output entry is a sum in a fixed
 // order (slots in order; particles in order within fixed 4,096-particle chunks,

@@ -5,7 +5,8 @@
 // Why not at::parallel_for: an OpenMP team joins at a barrier every thread
 // must reach, and GNU OpenMP's idle threads spin before they sleep. On 2 cores
 // beside other training processes both cost a multi-threaded step far more
-// than it gains (benchmarks/RESULTS.md, "Oversubscription"). Here a helper
+// than it gains (docs/benchmarks.md, "Threads under load"; the measurement before
+// and after: git show 4eb5757:benchmarks/RESULTS.md, "Oversubscription"). Here a helper
 // the system has descheduled simply takes no item, and an idle helper takes
 // no CPU.
 #pragma once

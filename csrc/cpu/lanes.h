@@ -126,8 +126,9 @@ inline Lanes<T, L> index_to_lanes(const LaneIndex<L>& i) {
 // TORCHMPM_HW_GATHER=1. Hardware gathers are microcoded and slower than scalar
 // loads on AMD cores before Zen 5, and Intel's Gather Data Sampling microcode
 // mitigation (2023) slows them on most Intel cores since; GCC's generic tuning
-// stopped emitting them for the same reasons. On the Zen 1 machine of
-// benchmarks/RESULTS.md they made the walker's step about 1.5x slower.
+// stopped emitting them for the same reasons. On an AMD EPYC Zen 1 VM they made
+// the walker's step about 1.5x slower (measured when they were replaced: the
+// git history of benchmarks/RESULTS.md).
 #ifndef TORCHMPM_HW_GATHER
 #define TORCHMPM_HW_GATHER 0
 #endif

@@ -7,7 +7,8 @@
 // once its dynamic mmap threshold has risen, and the holes those objects leave
 // do not fit the next step's outputs, so the heap keeps growing: a 3,000-step
 // cube3d-8k rollout with checkpoint_every=50 reached 1.0-1.7 GB of resident
-// memory with 140-180 MB in use (benchmarks/RESULTS.md, "Resident memory").
+// memory with 140-180 MB in use (docs/benchmarks.md, "Checkpointed rollout memory";
+// the measurement before: git show 4eb5757:benchmarks/RESULTS.md, "Simulator").
 // Blocks of their own cannot fragment the heap, and reusing a freed block keeps
 // its pages resident, so steady-state steps take no page faults either.
 #pragma once
