@@ -13,6 +13,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # (file, section heading) of every quick snippet; each section's first python block runs.
 SNIPPETS = (
     ("README.md", "## A gradient through a few steps"),
+    ("README.md", "## Materials as values"),
+    ("README.md", "## Reinforcement learning"),
     ("docs/guide.md", "## Simulator"),
     ("docs/materials.md", "## Example: a sand column beside a tank of water"),
     ("docs/colliders.md", "## Example: a block falling onto a ball on an incline"),
