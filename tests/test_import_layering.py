@@ -183,9 +183,9 @@ def test_op_modules_import_the_reference_never_the_reverse():
 
 
 def test_robot_data_class_sits_below_its_importers():
-    allowed = {"torchmpm.physics", "torchmpm.actuation", "torchmpm.domain", "torchmpm.materials",
-               "torchmpm.reference.materials",  # the material table (moving to torchmpm.materials)
-               "torchmpm.particle_materials"}  # a material per particle and its plastic parameters
+    allowed = {"torchmpm.physics", "torchmpm.actuation", "torchmpm.domain",
+               "torchmpm.materials",  # the material table and values
+               "torchmpm.materials.per_particle"}  # a material per particle and its plastic parameters
     assert GRAPH["torchmpm.robot.robot"] <= allowed, GRAPH["torchmpm.robot.robot"]
 
 

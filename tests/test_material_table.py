@@ -228,24 +228,26 @@ def test_a_material_field_carries_a_mixed_scene_into_the_simulator():
     field = robot.material_field
     assert isinstance(field, MaterialField) and set(torchmpm.materials.per_particle.present_models(field.ids)) == \
         {"von_mises", "sand"}
-    sim = torchmpm.Simulator(robot.positions, grid=torchmpm.Grid(1 / 32, 32), dt=5e-4, material=field, dtype=f64)
-    assert sim.step_kwargs()["friction_angle"].unique().tolist() == [33.0]
-    assert sim.step_kwargs()["yield_stress"].unique().tolist() == [20.0]
+    sim = torchmpm.Simulator(robot.positions, grid=torchmpm.Grid(1 / 32, 32), dt=5e-4, material=field, E=robot.E,
+                             nu=robot.nu, density=1.0, volume=robot.particle_volume, dtype=f64)
+    assert sim.plastic_kwargs()["friction_angle"].unique().tolist() == [33.0]
+    assert sim.plastic_kwargs()["yield_stress"].unique().tolist() == [20.0]
 
 
 def test_deprecated_simulator_keywords_warn_and_give_the_same_simulator():
     pos = torch.rand(20, 2, dtype=f64) * 0.2 + 0.4
+    elastic = dict(E=100.0, nu=0.3, density=1.0, dtype=f64)
     new = torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), walls=torchmpm.Walls(bound=2, friction=0.5),
-                             dt=1e-3, material=Sand(friction_angle=30), dtype=f64)
+                             dt=1e-3, material=Sand(friction_angle=30), **elastic)
     with pytest.warns(DeprecationWarning, match="dx, friction, friction_angle, grid_res are deprecated"):
         old = torchmpm.Simulator(pos, dx=1 / 16, grid_res=16, friction=0.5, bound=2, dt=1e-3, material="sand",
-                                 friction_angle=30.0, dtype=f64)
+                                 friction_angle=30.0, **elastic)
     assert (old.dx, old.grid_res, old.bound, old.friction) == (new.dx, new.grid_res, new.bound, new.friction)
-    assert torch.equal(old.step_kwargs()["friction_angle"], new.step_kwargs()["friction_angle"])
+    assert torch.equal(old.plastic_kwargs()["friction_angle"], new.plastic_kwargs()["friction_angle"])
     with pytest.raises(TypeError, match="give the grid once"):
-        torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dx=1 / 16, grid_res=16, dt=1e-3)
+        torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dx=1 / 16, grid_res=16, dt=1e-3, **elastic)
     with pytest.raises(TypeError, match="unexpected keyword argument"):
-        torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-3, frictoin=0.5)
+        torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-3, frictoin=0.5, **elastic)
 
 
 @pytest.mark.parametrize("name", PLASTIC)
@@ -255,7 +257,8 @@ def test_every_plastic_parameter_is_learnable_in_its_interval(name):
     if not params:
         pytest.skip(f"{name} has no parameters of its own")
     pos = torch.rand(12, 2, dtype=f64) * 0.2 + 0.4
-    sim = torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-4, material=_value(type(model)), dtype=f64)
+    sim = torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-4, material=_value(type(model)), E=100.0,
+                             nu=0.3, density=1.0, dtype=f64)
     for p in params:
         prm = sim.make_parameter(p.name)
         assert torch.allclose(sim.quantity(p.name), torch.full_like(sim.quantity(p.name), p.example))

@@ -30,7 +30,8 @@ def test_default_progress_stays_silent_off_a_terminal():
 
 def test_rollout_progress_true_reaches_a_captured_stderr(capsys):
     pos = torch.rand(10, 2, dtype=torch.float64) * 0.2 + 0.4
-    sim = torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-4, dtype=torch.float64)
+    sim = torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-4, E=100.0, nu=0.3, density=1.0,
+                             dtype=torch.float64)
     sim.rollout(None, 20, progress=True)
     err = capsys.readouterr().err
     assert "rollout: 100%" in err and "20/20" in err
