@@ -230,8 +230,9 @@ def test_a_material_field_carries_a_mixed_scene_into_the_simulator():
         {"von_mises", "sand"}
     sim = torchmpm.Simulator(robot.positions, grid=torchmpm.Grid(1 / 32, 32), dt=5e-4, material=field, E=robot.E,
                              nu=robot.nu, density=1.0, volume=robot.particle_volume, dtype=f64)
-    assert sim.plastic_kwargs()["friction_angle"].unique().tolist() == [33.0]
-    assert sim.plastic_kwargs()["yield_stress"].unique().tolist() == [20.0]
+    kw = sim.plastic_kwargs()  # stored parametrised (log, logit): equal to rounding
+    assert torch.allclose(kw["friction_angle"], torch.full_like(kw["friction_angle"], 33.0), rtol=1e-14)
+    assert torch.allclose(kw["yield_stress"], torch.full_like(kw["yield_stress"], 20.0), rtol=1e-14)
 
 
 def test_deprecated_simulator_keywords_warn_and_give_the_same_simulator():
