@@ -14,26 +14,29 @@ namespace schema {
 // per particle, material_id [B, N] int32; plastic: [B, N, 5] (yield stress,
 // friction angle in degrees, theta_c, theta_s, xi; PlasticParams in
 // include/torchmpm/plasticity.h), needed for snow, sand, von Mises and -1; Jp:
-// snow's [B, N] plastic volume ratio (PHYSICS.md part 2). Returns (x, v, C, F,
-// Jp, F_trial): the new Jp (empty without Jp) and G2P's F* before the return
-// map (empty for the elastic models), which the backward takes back.
+// snow's [B, N] plastic volume ratio (PHYSICS.md part 2); viscosity: the
+// [B, N] Kelvin-Voigt viscosity eta_p >= 0 (PHYSICS.md part 3; None: none,
+// today's step bitwise). Returns (x, v, C, F, Jp, F_trial): the new Jp (empty
+// without Jp) and G2P's F* before the return map (empty for the elastic
+// models), which the backward takes back.
 inline constexpr const char* kStepForward =
     "mpm_step_forward(Tensor x, Tensor v, Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, "
     "Tensor lam, Tensor? actuation, float dx, float dt, int[] grid_res, float[] gravity, int bound, "
     "float friction, int material, Tensor? collider_params=None, Tensor? collider_data=None, "
-    "Tensor? material_id=None, Tensor? plastic=None, Tensor? Jp=None) "
+    "Tensor? material_id=None, Tensor? plastic=None, Tensor? Jp=None, Tensor? viscosity=None) "
     "-> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)";
 
 // Hand-derived backward. Returns the cotangents of (x, v, C, F, mass, volume,
-// mu, lam, actuation, collider_params, plastic, Jp); an entry whose needs_grad
-// is false is an empty tensor. F_trial: the forward's sixth output; grad_Jp:
-// the cotangent of its fifth (or None).
+// mu, lam, actuation, collider_params, plastic, Jp, viscosity); an entry whose
+// needs_grad (13 flags) is false is an empty tensor. F_trial: the forward's
+// sixth output; grad_Jp: the cotangent of its fifth (or None); viscosity: the
+// forward's.
 inline constexpr const char* kStepBackward =
     "mpm_step_backward(Tensor grad_x, Tensor grad_v, Tensor grad_C, Tensor grad_F, Tensor x, Tensor v, "
     "Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, Tensor lam, Tensor? actuation, float dx, "
     "float dt, int[] grid_res, float[] gravity, int bound, float friction, int material, "
     "Tensor? collider_params, Tensor? collider_data, Tensor? material_id, Tensor? plastic, Tensor? Jp, "
-    "Tensor? F_trial, Tensor? grad_Jp, bool[] needs_grad) -> Tensor[]";
+    "Tensor? F_trial, Tensor? grad_Jp, bool[] needs_grad, Tensor? viscosity=None) -> Tensor[]";
 
 // The actuation stress the step takes: S [B, N, dim, dim] from activation
 // [B, n_actuators], channel [N, m] int64 (slot k of particle p drives

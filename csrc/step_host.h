@@ -44,8 +44,9 @@ StepInputs<T> step_inputs(const at::Tensor& x, const at::Tensor& v, const at::Te
                           const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
                           const at::Tensor& lam, const c10::optional<at::Tensor>& act,
                           const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
-                          const c10::optional<at::Tensor>& Jp) {
+                          const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& viscosity) {
   StepInputs<T> in{};
+  in.viscosity = given(viscosity) ? viscosity->data_ptr<T>() : nullptr;
   in.material_id = given(material_id) ? material_id->data_ptr<int32_t>() : nullptr;
   in.plastic = given(plastic) ? plastic->data_ptr<T>() : nullptr;
   in.Jp = given(Jp) ? Jp->data_ptr<T>() : nullptr;
@@ -128,21 +129,28 @@ inline at::Tensor zeros_on_calling_thread(const at::Tensor& like, at::Tensor (*e
 }
 
 // The step's per-particle inputs (mass, volume, mu, lam, and material_id,
-// plastic and Jp where given), each dense (dense_per_particle); what the
-// drivers hand the kernels.
+// plastic, Jp and viscosity where given), each dense (dense_per_particle); what
+// the drivers hand the kernels.
 struct DenseParameters {
   at::Tensor mass, volume, mu, lam;
-  c10::optional<at::Tensor> material_id, plastic, Jp;
+  c10::optional<at::Tensor> material_id, plastic, Jp, viscosity;
   DenseParameters(const at::Tensor& m, const at::Tensor& V, const at::Tensor& u, const at::Tensor& l,
                   const c10::optional<at::Tensor>& ids, const c10::optional<at::Tensor>& q,
-                  const c10::optional<at::Tensor>& J)
+                  const c10::optional<at::Tensor>& J, const c10::optional<at::Tensor>& eta)
       : mass(dense_per_particle(m)), volume(dense_per_particle(V)), mu(dense_per_particle(u)),
         lam(dense_per_particle(l)) {
     if (ids.has_value() && ids->defined()) material_id = dense_per_particle(*ids);
     if (q.has_value() && q->defined()) plastic = dense_per_particle(*q);
     if (J.has_value() && J->defined()) Jp = dense_per_particle(*J);
+    if (eta.has_value() && eta->defined()) viscosity = dense_per_particle(*eta);
   }
 };
+
+// Checks the step's optional viscosity (schemas.h): [B, N] of x's dtype and
+// device, any strides. Its values (finite, >= 0) are the Python API's to check.
+inline void check_viscosity(const at::Tensor& x, const c10::optional<at::Tensor>& viscosity) {
+  if (given(viscosity)) check_tensor(*viscosity, "viscosity", x, {x.size(0), x.size(1)}, false);
+}
 
 // Checks the step's tensors; returns dim.
 inline int check_step_inputs(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C,
@@ -212,21 +220,24 @@ inline ForwardOutputs forward_outputs(const at::Tensor& x, const at::Tensor& v, 
 }
 
 // The backward's common preamble: checks the cotangents of (x, v, C, F) and turns
-// needs_grad (12 flags: x, v, C, F, mass, volume, mu, lam, actuation,
-// collider_params, plastic, Jp) into a mask; flag 9 is collider_grad_needed's.
-// Also checks the material inputs, F_trial and grad_Jp.
+// needs_grad (13 flags: x, v, C, F, mass, volume, mu, lam, actuation,
+// collider_params, plastic, Jp, viscosity) into a mask; flag 9 is
+// collider_grad_needed's. Also checks the material inputs, viscosity, F_trial
+// and grad_Jp.
 inline GradMask backward_mask(const at::Tensor& grad_x, const at::Tensor& grad_v, const at::Tensor& grad_C,
                               const at::Tensor& grad_F, const at::Tensor& x,
                               const c10::optional<at::Tensor>& actuation, int64_t material,
                               const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
                               const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
-                              const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad) {
+                              const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
+                              const c10::optional<at::Tensor>& viscosity) {
   const int64_t B = x.size(0), N = x.size(1), D = x.size(2);
   check_tensor(grad_x, "grad_x", x, {B, N, D});
   check_tensor(grad_v, "grad_v", x, {B, N, D});
   check_tensor(grad_C, "grad_C", x, {B, N, D, D});
   check_tensor(grad_F, "grad_F", x, {B, N, D, D});
   check_material_inputs(x, material, material_id, plastic, Jp);
+  check_viscosity(x, viscosity);
   if (material_path(material)) {
     TORCH_CHECK(given(F_trial), "torchmpm: the backward of material ", material,
                 " needs F_trial (the forward's sixth output)");
@@ -236,14 +247,23 @@ inline GradMask backward_mask(const at::Tensor& grad_x, const at::Tensor& grad_v
     TORCH_CHECK(given(Jp), "torchmpm: grad_Jp given without Jp");
     check_tensor(*grad_Jp, "grad_Jp", x, {B, N});
   }
-  TORCH_CHECK(needs_grad.size() == 12, "torchmpm: needs_grad must have 12 entries, got ", needs_grad.size());
-  return GradMask{needs_grad[0], needs_grad[1],  needs_grad[2],  needs_grad[3],
-                  needs_grad[4], needs_grad[5],  needs_grad[6],  needs_grad[7],
-                  needs_grad[8] && given(actuation), needs_grad[10] && given(plastic), needs_grad[11] && given(Jp)};
+  TORCH_CHECK(needs_grad.size() == 13, "torchmpm: needs_grad must have 13 entries, got ", needs_grad.size());
+  return GradMask{needs_grad[0],
+                  needs_grad[1],
+                  needs_grad[2],
+                  needs_grad[3],
+                  needs_grad[4],
+                  needs_grad[5],
+                  needs_grad[6],
+                  needs_grad[7],
+                  needs_grad[8] && given(actuation),
+                  needs_grad[10] && given(plastic),
+                  needs_grad[11] && given(Jp),
+                  needs_grad[12] && given(viscosity)};
 }
 
 inline bool collider_grad_needed(const c10::List<bool>& needs_grad, const c10::optional<at::Tensor>& params) {
-  return needs_grad.size() == 12 && needs_grad[9] && has_colliders(params);
+  return needs_grad.size() == 13 && needs_grad[9] && has_colliders(params);
 }
 
 // The backward's outputs in schema order, each made by empty(like); an unneeded
@@ -256,6 +276,7 @@ inline std::vector<at::Tensor> backward_outputs(const GradMask& need, const at::
                                                 const c10::optional<at::Tensor>& collider_params,
                                                 bool need_colliders, const c10::optional<at::Tensor>& plastic,
                                                 const c10::optional<at::Tensor>& Jp,
+                                                const c10::optional<at::Tensor>& viscosity,
                                                 at::Tensor (*empty)(const at::Tensor&) = plain_empty_like) {
   auto make = [&](bool want, const at::Tensor& like) { return want ? empty(like) : at::empty({0}, x.options()); };
   // The plastic and Jp gradients start at zero too (the material path adds to them).
@@ -265,11 +286,13 @@ inline std::vector<at::Tensor> backward_outputs(const GradMask& need, const at::
           need.actuation ? empty(*actuation) : at::empty({0}, x.options()),
           need_colliders ? zeros_on_calling_thread(*collider_params, empty) : at::empty({0}, x.options()),
           need.plastic ? zeros_on_calling_thread(*plastic, empty) : at::empty({0}, x.options()),
-          need.Jp ? zeros_on_calling_thread(*Jp, empty) : at::empty({0}, x.options())};
+          need.Jp ? zeros_on_calling_thread(*Jp, empty) : at::empty({0}, x.options()),
+          need.viscosity ? empty(*viscosity) : at::empty({0}, x.options())};
 }
 
 template <typename T>
-StepParams<T> make_params(const StepArgs& a, int dim, int64_t B, int64_t N, bool has_actuation) {
+StepParams<T> make_params(const StepArgs& a, int dim, int64_t B, int64_t N, bool has_actuation,
+                          bool has_viscosity) {
   TORCH_CHECK(a.dx > 0 && std::isfinite(a.dx), "torchmpm: dx must be finite and > 0, got ", a.dx);
   TORCH_CHECK(a.dt > 0 && std::isfinite(a.dt), "torchmpm: dt must be finite and > 0, got ", a.dt);
   TORCH_CHECK(static_cast<int>(a.grid_res.size()) == dim, "torchmpm: grid_res must have ", dim,
@@ -302,6 +325,7 @@ StepParams<T> make_params(const StepArgs& a, int dim, int64_t B, int64_t N, bool
   p.batch = B;
   p.n_particles = N;
   p.has_actuation = has_actuation;
+  p.has_viscosity = has_viscosity;
   return p;
 }
 

@@ -60,7 +60,7 @@ StepInputs<T> element_inputs(const StepInputs<T>& in, int64_t b, int64_t n_parti
                        particle_rows(in.F, o, D * D), particle_rows(in.mass, o, 1),  particle_rows(in.volume, o, 1),
                        particle_rows(in.mu, o, 1),    particle_rows(in.lam, o, 1),   particle_rows(in.S, o, D * D),
                        particle_rows(in.material_id, o, 1), particle_rows(in.plastic, o, PlasticParams<T>::kSize),
-                       particle_rows(in.Jp, o, 1)};
+                       particle_rows(in.Jp, o, 1),          particle_rows(in.viscosity, o, 1)};
 }
 
 // Which threads take the elements besides the calling one.

@@ -45,13 +45,13 @@ using StepForwardSig = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor
     const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
     const at::Tensor&, const at::Tensor&, const OptTensor&, double, double, at::IntArrayRef, at::ArrayRef<double>,
     int64_t, double, int64_t, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&,
-    const OptTensor&);
+    const OptTensor&, const OptTensor&);
 using StepBackwardSig = std::vector<at::Tensor>(
     const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
     const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
     const OptTensor&, double, double, at::IntArrayRef, at::ArrayRef<double>, int64_t, double, int64_t,
     const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&,
-    const OptTensor&, const c10::List<bool>&);
+    const OptTensor&, const c10::List<bool>&, const OptTensor&);
 
 template <typename Sig>
 c10::TypedOperatorHandle<Sig> op(const char* name) {
@@ -106,10 +106,10 @@ at::Tensor element(const at::Tensor& t, int64_t b) { return t.narrow(0, b, 1); }
 c10::List<bool> step_needs_at(int64_t t, const std::array<bool, 4>& want_state, const std::array<bool, 4>& want_params,
                               bool want_table) {
   c10::List<bool> needs;
-  needs.reserve(12);
+  needs.reserve(13);
   for (int k = 0; k < 4; ++k) needs.push_back(t == 0 ? want_state[k] : true);
   for (int k = 0; k < 4; ++k) needs.push_back(want_params[k]);
-  for (bool b : {want_table, false, false, false}) needs.push_back(b);
+  for (bool b : {want_table, false, false, false, false}) needs.push_back(b);
   return needs;
 }
 
@@ -160,7 +160,7 @@ std::array<at::Tensor, 4> forward_steps(const RolloutArgs& a, std::array<at::Ten
     try {
       auto out = step.call(s[0], s[1], s[2], s[3], mass, volume, mu, lam, S, a.dx, a.dt, a.grid_res, a.gravity,
                            a.bound, a.friction, a.material, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-                           std::nullopt);
+                           std::nullopt, std::nullopt);
       s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
     } catch (const c10::ValueError& e) {  // as Simulator.rollout's loop names the step
       TORCH_CHECK_VALUE(false, "step ", first_step + t, ": ", e.what_without_backtrace());
@@ -194,7 +194,7 @@ void backward_steps(const RolloutArgs& a, at::TensorList states, const Wants& w,
         cot[0], cot[1], cot[2], cot[3], part(st[0]), part(st[1]), part(st[2]), part(st[3]), mass, volume, mu, lam,
         S, a.dx, a.dt, a.grid_res, a.gravity, a.bound, a.friction, a.material, std::nullopt, std::nullopt,
         std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-        step_needs_at(t, w.state, w.params, w.table));
+        step_needs_at(t, w.state, w.params, w.table), std::nullopt);
     for (int k = 0; k < 4; ++k) cot[k] = out[k];
     add_param_grads(w.params, out, param_grads);
     if (w.table)

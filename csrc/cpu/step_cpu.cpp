@@ -58,8 +58,8 @@ Bins bin_or_throw(const StepParams<T>& p, const T* x, const StepArgs& a) {
 constexpr int kFwdW = 4;
 constexpr int kBwdW = 8;
 
-// The batch's particle state into the tape (v, C, F, S, m, vol), and its Lame
-// parameters.
+// The batch's particle state into the tape (v, C, F, S, m, vol, eta), and its
+// Lame parameters.
 template <typename T, int L, int D>
 void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, ParticleTape<Lanes<T, L>, D>& t, Lanes<T, L>& mu,
                   Lanes<T, L>& lam) {
@@ -73,6 +73,7 @@ void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, ParticleTape<Lanes
   }
   t.m = gather(in.mass, i);
   t.vol = gather(in.volume, i);
+  t.eta = in.viscosity != nullptr ? gather(in.viscosity, i) : Lanes<T, L>(T(0));
   mu = gather(in.mu, i);
   lam = gather(in.lam, i);
 }
@@ -93,7 +94,7 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
     gather_state<T, L, D>(in, lb.i, st, mu, lam);
     const Mat<V, D> P = uses_material_path(p) ? lane_material_total_pk1<T, D>(p, in, lb, st.F)
                                               : lane_total_pk1<T, D, L>(p, st.F, mu, lam, in.S ? &st.S : nullptr);
-    const Mat<V, D> G = affine_momentum<T, V, D>(p, P, st.F, st.C, st.m, st.vol);
+    const Mat<V, D> G = affine_momentum<T, V, D>(p, P, st.F, st.C, st.m, st.vol, st.eta);
     Vec<V, D> mv;
     for (int d = 0; d < D; ++d) mv[d] = st.m * st.v[d];
     set_affine_records<T, D, W>(lb, rec, 0, st.m, mv, G, p.dx);
@@ -177,7 +178,8 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
 template <typename T, int D>
 void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& need, const Inputs<T>& in,
                    const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF,
-                   T* gmass, T* gvol, T* gmu, T* glam, T* gS, const ColliderGradRows& cgrad, T* gq, T* gJp) {
+                   T* gmass, T* gvol, T* gmu, T* glam, T* gS, const ColliderGradRows& cgrad, T* gq, T* gJp,
+                   T* geta) {
   const MaterialGradArrays<T> ga{gmu, glam, gq, gJp};
   constexpr int W = kBwdW, L = kLanes<T>;
   using V = Lanes<T, L>;
@@ -273,6 +275,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     if (need.mu) scatter(gmu, lb.i, g.mu);
     if (need.lam) scatter(glam, lb.i, g.lam);
     if (need.actuation) scatter_lanes(gS, lb.i, g.S);
+    if (need.viscosity) scatter(geta, lb.i, g.viscosity);
   });
 }
 
@@ -299,12 +302,12 @@ void forward_batch(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& i
 template <typename T, int D>
 void backward_batch(const StepParams<T>& p, const StepArgs& a, const GradMask& need, const Inputs<T>& in,
                     const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF, T* gmass,
-                    T* gvol, T* gmu, T* glam, T* gS, T* gcolliders, T* gq, T* gJp, bool by_element) {
+                    T* gvol, T* gmu, T* glam, T* gS, T* gcolliders, T* gq, T* gJp, T* geta, bool by_element) {
   const int64_t per_batch = chunks_per_batch(p.n_nodes / p.res[D - 1]);
   ColliderGradChunks cgrad(gcolliders != nullptr ? p.batch * per_batch : 0, per_batch, p.colliders.count);
   if (!by_element) {
     backward_impl<T, D>(p, a, need, in, gxo, gvo, gCo, gFo, gx, gv, gC, gF, gmass, gvol, gmu, glam, gS,
-                        cgrad.rows(0), gq, gJp);
+                        cgrad.rows(0), gq, gJp, geta);
   } else {
     check_cpu_limits(p, a);
     const int64_t N = p.n_particles;
@@ -319,7 +322,8 @@ void backward_batch(const StepParams<T>& p, const StepArgs& a, const GradMask& n
                               particle_rows(gC, o, DD), particle_rows(gF, o, DD), particle_rows(gmass, o, 1),
                               particle_rows(gvol, o, 1), particle_rows(gmu, o, 1), particle_rows(glam, o, 1),
                               particle_rows(gS, o, DD), cgrad.rows(b * per_batch),
-                              particle_rows(gq, o, PlasticParams<T>::kSize), particle_rows(gJp, o, 1));
+                              particle_rows(gq, o, PlasticParams<T>::kSize), particle_rows(gJp, o, 1),
+                              particle_rows(geta, o, 1));
         },
         [&] { bin_or_throw<T, D>(p, in.x, a); });
   }
@@ -335,21 +339,23 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
                                     const c10::optional<at::Tensor>& collider_params,
                                     const c10::optional<at::Tensor>& collider_data,
                                     const c10::optional<at::Tensor>& material_id,
-                                    const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp) {
+                                    const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp,
+                                    const c10::optional<at::Tensor>& viscosity) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
-  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
+  check_viscosity(x, viscosity);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp, viscosity);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   ForwardOutputs out = forward_outputs(x, v, C, F, dense.Jp, material_path(material), empty_output);
   if (x.size(1) == 0) return out;
   const bool has_act = actuation.has_value() && actuation->defined();
   StepThreading threading(step_kind(false, D, x.scalar_type() == at::kDouble), x.size(0), x.size(1));
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_forward_cpu", [&] {
-    auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act);
+    auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     const auto in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          dense.material_id, dense.plastic, dense.Jp);
+                                          dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     auto run = D == 2 ? forward_batch<scalar_t, 2> : forward_batch<scalar_t, 3>;
     run(p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)), ptr(std::get<3>(out)),
@@ -368,29 +374,30 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     const c10::optional<at::Tensor>& collider_params, const c10::optional<at::Tensor>& collider_data,
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
-    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad) {
+    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
+    const c10::optional<at::Tensor>& viscosity) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   const int64_t B = x.size(0), N = x.size(1);
   const bool has_act = actuation.has_value() && actuation->defined();
   const GradMask need = backward_mask(grad_x, grad_v, grad_C, grad_F, x, actuation, material, material_id, plastic,
-                                      Jp, F_trial, grad_Jp, needs_grad);
-  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
+                                      Jp, F_trial, grad_Jp, needs_grad, viscosity);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp, viscosity);
   const bool need_colliders = collider_grad_needed(needs_grad, collider_params);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
-                       need_colliders, dense.plastic, dense.Jp, empty_output);
+                       need_colliders, dense.plastic, dense.Jp, dense.viscosity, empty_output);
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
-             &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11];
+             &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11], &geta = out[12];
   if (N == 0) return out;
   const bool with_grad_Jp = given(grad_Jp) && grad_Jp->numel() > 0;
   StepThreading threading(step_kind(true, D, x.scalar_type() == at::kDouble), B, N);
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cpu", [&] {
-    auto p = make_params<scalar_t>(a, D, B, N, has_act);
+    auto p = make_params<scalar_t>(a, D, B, N, has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     const auto in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                          dense.material_id, dense.plastic, dense.Jp);
+                                          dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     const scalar_t* gFo = grad_F.data_ptr<scalar_t>();
     at::Tensor gF_star;
@@ -407,7 +414,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     auto run = D == 2 ? backward_batch<scalar_t, 2> : backward_batch<scalar_t, 3>;
     run(p, a, need, in, grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(), gFo,
         ptr(gx), ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS), ptr(gcol), ptr(gq),
-        ptr(gJp), threading.by_element());
+        ptr(gJp), ptr(geta), threading.by_element());
   });
   threading.done();
   return out;

@@ -39,11 +39,12 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
                             int64_t material, const c10::optional<at::Tensor>& collider_params,
                             const c10::optional<at::Tensor>& collider_data,
                             const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
-                            const c10::optional<at::Tensor>& Jp) {
+                            const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& viscosity) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
-  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
+  check_viscosity(x, viscosity);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp, viscosity);
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
@@ -52,11 +53,11 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
   check_sizes(x.size(0), x.size(1));
   const bool has_act = actuation.has_value() && actuation->defined();
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_forward_cuda", [&] {
-    auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act);
+    auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     ForwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                  dense.material_id, dense.plastic, dense.Jp);
+                                  dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     io.out = StateOut<scalar_t>{ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
                                 ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out))};
@@ -78,7 +79,8 @@ std::vector<at::Tensor> step_backward(
     const c10::optional<at::Tensor>& collider_params, const c10::optional<at::Tensor>& collider_data,
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
-    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad) {
+    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
+    const c10::optional<at::Tensor>& viscosity) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   Backend::check_device(x);
@@ -86,15 +88,15 @@ std::vector<at::Tensor> step_backward(
   const int64_t B = x.size(0), N = x.size(1);
   const bool has_act = actuation.has_value() && actuation->defined();
   const GradMask need = backward_mask(grad_x, grad_v, grad_C, grad_F, x, actuation, material, material_id, plastic,
-                                      Jp, F_trial, grad_Jp, needs_grad);
-  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp);
+                                      Jp, F_trial, grad_Jp, needs_grad, viscosity);
+  const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp, viscosity);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   const bool need_colliders = collider_grad_needed(needs_grad, collider_params);
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
-                       need_colliders, dense.plastic, dense.Jp);
+                       need_colliders, dense.plastic, dense.Jp, dense.viscosity);
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
-             &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11];
+             &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11], &geta = out[12];
   if (N == 0) return out;
   check_sizes(B, N);
   const bool with_grad_Jp = given(grad_Jp) && grad_Jp->numel() > 0;
@@ -102,17 +104,17 @@ std::vector<at::Tensor> step_backward(
   if (!on_material_path && need.Jp && with_grad_Jp) copy_on_calling_thread(gJp, *grad_Jp);  // Jp' = Jp
   at::Tensor gF_star = on_material_path ? at::empty_like(grad_F) : at::Tensor();
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cuda", [&] {
-    auto p = make_params<scalar_t>(a, D, B, N, has_act);
+    auto p = make_params<scalar_t>(a, D, B, N, has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     auto ptr = [](at::Tensor& t) { return t.defined() && t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     BackwardIO<scalar_t> io;
     io.in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
-                                  dense.material_id, dense.plastic, dense.Jp);
+                                  dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     io.gout = Cotangents<scalar_t>{grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                    grad_C.data_ptr<scalar_t>(), grad_F.data_ptr<scalar_t>(),
                                    with_grad_Jp ? grad_Jp->data_ptr<scalar_t>() : nullptr};
     io.grads = GradsOut<scalar_t>{ptr(gx),  ptr(gv),   ptr(gC), ptr(gF),   ptr(gm), ptr(gV),
-                                  ptr(gmu), ptr(glam), ptr(gS), ptr(gcol), ptr(gq), ptr(gJp)};
+                                  ptr(gmu), ptr(glam), ptr(gS), ptr(gcol), ptr(gq), ptr(gJp), ptr(geta)};
     io.need = need;
     io.F_trial = on_material_path ? F_trial->data_ptr<scalar_t>() : nullptr;
     io.gF_star = ptr(gF_star);

@@ -32,7 +32,7 @@ template <typename T>
 struct GradsOut {
   T *x, *v, *C, *F, *mass, *volume, *mu, *lam, *S;
   T* colliders;
-  T *plastic, *Jp;
+  T *plastic, *Jp, *viscosity;
 };
 
 template <typename T>

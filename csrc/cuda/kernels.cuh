@@ -245,7 +245,7 @@ __global__ void __launch_bounds__(kTileThreads)
         const Mat<T, D> C = Mat<T, D>::load(in.C + i * D * D);
         const T m = in.mass[i];
         const Mat<T, D> P = particle_total_pk1<T, D>(p, in, i, F);
-        const Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i]);
+        const Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i], particle_viscosity(in, i));
         T* r = rec + tid * R;
         r[0] = m;
         for (int d = 0; d < D; ++d) r[1 + d] = m * in.v[i * D + d];
@@ -494,6 +494,7 @@ __global__ void __launch_bounds__(kTileThreads)
       if (need.mu) out.mu[i] = g.mu;
       if (need.lam) out.lam[i] = g.lam;
       if (need.actuation) g.S.store(out.S + i * D * D);
+      if (need.viscosity) out.viscosity[i] = g.viscosity;
     }
     __syncthreads();  // before the next tile overwrites the shared halo
   }

@@ -50,9 +50,11 @@ ForwardOutputs mpm_step_forward_cuda(const at::Tensor& x, const at::Tensor& v, c
                                      const c10::optional<at::Tensor>& collider_params,
                                      const c10::optional<at::Tensor>& collider_data,
                                      const c10::optional<at::Tensor>& material_id,
-                                     const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp) {
+                                     const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp,
+                                     const c10::optional<at::Tensor>& viscosity) {
   return step_forward<CudaBackend>(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound,
-                                   friction, material, collider_params, collider_data, material_id, plastic, Jp);
+                                   friction, material, collider_params, collider_data, material_id, plastic, Jp,
+                                   viscosity);
 }
 
 std::vector<at::Tensor> mpm_step_backward_cuda(
@@ -64,10 +66,11 @@ std::vector<at::Tensor> mpm_step_backward_cuda(
     const c10::optional<at::Tensor>& collider_params, const c10::optional<at::Tensor>& collider_data,
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
-    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad) {
+    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
+    const c10::optional<at::Tensor>& viscosity) {
   return step_backward<CudaBackend>(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx,
                                     dt, grid_res, gravity, bound, friction, material, collider_params, collider_data,
-                                    material_id, plastic, Jp, F_trial, grad_Jp, needs_grad);
+                                    material_id, plastic, Jp, F_trial, grad_Jp, needs_grad, viscosity);
 }
 
 }  // namespace

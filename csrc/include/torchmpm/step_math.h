@@ -9,16 +9,34 @@
 #include "materials.h"
 #include "stencil.h"
 #include "step_params.h"
+#include "viscosity.h"
 
 namespace torchmpm {
 
-// G_p = -4 inv_dx^2 dt V_p P_p F_p^T + m_p C_p (step 3). V: the value type
-// (T, or SIMD lanes of T).
+// Particle i's viscosity eta_p (0 where the step has none: then unread).
+template <typename T>
+TMPM_HD T particle_viscosity(const StepInputs<T>& in, int64_t i) {
+  return in.viscosity != nullptr ? in.viscosity[i] : T(0);
+}
+
+// Step 3's stress P F^T, plus the viscous Kirchhoff stress 2 eta J D where the
+// step has viscosity (viscosity.h). V: the value type (T, or SIMD lanes of T).
+template <typename T, typename V, int D>
+TMPM_HD Mat<V, D> step_kirchhoff(const StepParams<T>& p, const Mat<V, D>& P, const Mat<V, D>& F,
+                                 const Mat<V, D>& C, V eta) {
+  const Mat<V, D> PFt = matmul_nt(P, F);
+  if (!p.has_viscosity) return PFt;
+  return PFt + viscous_kirchhoff<V, D>(F, C, eta);
+}
+
+// G_p = -4 inv_dx^2 dt V_p (P_p F_p^T + 2 eta_p J_p D_p) + m_p C_p (step 3; the
+// viscous term where the step has viscosity). V: the value type (T, or SIMD
+// lanes of T).
 template <typename T, typename V, int D>
 TMPM_HD Mat<V, D> affine_momentum(const StepParams<T>& p, const Mat<V, D>& P, const Mat<V, D>& F,
-                                  const Mat<V, D>& C, V m, V vol) {
+                                  const Mat<V, D>& C, V m, V vol, V eta) {
   const V k = V(T(-4) * p.inv_dx * p.inv_dx * p.dt) * vol;
-  const Mat<V, D> PFt = matmul_nt(P, F);
+  const Mat<V, D> PFt = step_kirchhoff<T, V, D>(p, P, F, C, eta);
   Mat<V, D> G;
   for (int i = 0; i < D; ++i)
     for (int j = 0; j < D; ++j) G(i, j) = k * PFt(i, j) + m * C(i, j);
@@ -27,8 +45,8 @@ TMPM_HD Mat<V, D> affine_momentum(const StepParams<T>& p, const Mat<V, D>& P, co
 
 template <typename T, int D>
 TMPM_HD Mat<T, D> affine_momentum(const StepParams<T>& p, const Mat<T, D>& P, const Mat<T, D>& F,
-                                  const Mat<T, D>& C, T m, T vol) {
-  return affine_momentum<T, T, D>(p, P, F, C, m, vol);
+                                  const Mat<T, D>& C, T m, T vol, T eta) {
+  return affine_momentum<T, T, D>(p, P, F, C, m, vol, eta);
 }
 
 // N_ip (a + M dpos): the momentum a particle gives a node in P2G (a = m v, M = G),
@@ -149,7 +167,7 @@ template <typename V, int D>
 struct ParticleGrads {
   Vec<V, D> x, v;
   Mat<V, D> C, F, S;
-  V mass, volume, mu, lam;
+  V mass, volume, mu, lam, viscosity;
 };
 
 // One particle's inputs and the cotangents of its outputs, V-valued.
@@ -158,6 +176,7 @@ struct ParticleTape {
   Vec<V, D> v;
   Mat<V, D> C, F;
   V m, vol;
+  V eta;         // viscosity; read only when p.has_viscosity
   Mat<V, D> P;   // total stress P_mat(F) + F S (particle_total_pk1)
   Mat<V, D> S;   // actuation; read only when p.has_actuation
   Vec<V, D> gx, gv;
@@ -183,8 +202,8 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
   g2p_output_cotangents<T, V, D>(p, t.F, t.gx, t.gv, t.gC, t.gF, gv_tot, gC_tot);
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
   const T kdt = T(-4) * p.inv_dx * p.inv_dx * p.dt;
-  const Mat<V, D> PFt = matmul_nt(t.P, t.F);
-  const Mat<V, D> G = affine_momentum<T, V, D>(p, t.P, t.F, t.C, t.m, t.vol);
+  const Mat<V, D> PFt = step_kirchhoff<T, V, D>(p, t.P, t.F, t.C, t.eta);
+  const Mat<V, D> G = affine_momentum<T, V, D>(p, t.P, t.F, t.C, t.m, t.vol, t.eta);
   Mat<V, D> Gdx, Kdx;  // G and c4 gC_tot, scaled by dx
   for (int a = 0; a < D; ++a)
     for (int b = 0; b < D; ++b) {
@@ -309,11 +328,14 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
   }
   if (need.volume) g.volume = V(kdt) * ddot(sum_gp_dpos, PFt);
   const bool need_stress = need.F || need.mu || need.lam || need.actuation || need.plastic || need.Jp;
-  if (need_stress) {
-    // G = kdt V P F^T + m C: cotangent of M = P F^T, then of P and F.
-    Mat<V, D> gM;
+  const bool need_viscous = p.has_viscosity && (need.F || need.C || need.viscosity);
+  g.viscosity = V(T(0));
+  Mat<V, D> gM;  // G = kdt V M + m C with M = P F^T (+ tau_v): the cotangent of M
+  if (need_stress || need_viscous)
     for (int c = 0; c < D; ++c)
       for (int e = 0; e < D; ++e) gM(c, e) = (V(kdt) * t.vol) * sum_gp_dpos(c, e);
+  if (need_stress) {
+    // Then of P and F through P F^T.
     gP = matmul(gM, t.F);
     if (need.F) {
       // F' = (I + dt C') F with C' = c4 sum N v* dpos^T.
@@ -328,6 +350,8 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
     }
     if (need.actuation) g.S = matmul_tn(t.F, gP);
   }
+  if (need_viscous)  // tau_v = 2 eta J D: into g.F (through J), g.C (through D) and eta
+    g.viscosity = viscous_kirchhoff_vjp<V, D>(t.F, t.C, t.eta, gM, need.F, need.C, g.F, g.C);
   g.mu = V(T(0));
   g.lam = V(T(0));
 }
@@ -348,6 +372,7 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
   t.F = F;
   t.m = in.mass[i];
   t.vol = in.volume[i];
+  t.eta = particle_viscosity(in, i);
   t.P = particle_total_pk1(p, in, i, F);
   t.S = in.S != nullptr ? Mat<T, D>::load(in.S + i * D * D) : Mat<T, D>::zero();
   t.gx = Vec<T, D>::load(gx_out);
