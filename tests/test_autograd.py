@@ -85,7 +85,7 @@ def test_backward_op_called_directly_with_grad_raises_on_differentiation():
     args = _op_args(inp, step_kwargs(2, grid=12))
     cot = [torch.randn_like(t).requires_grad_() for t in args[:4]]
     out = torch.ops.torchmpm.mpm_step_backward(*cot, *args, None, None, None, None, None, None, None,
-                                               [True] * 9 + [False] * 3)
+                                               [True] * 9 + [False] * 4)
     with pytest.raises(RuntimeError, match="no second derivative"):
         out[0].sum().backward()
 

@@ -44,10 +44,10 @@ def test_opcheck(device, dim, mixed):
     args = _mixed_op_args(inp, kw) if mixed else _op_args(inp, kw)
     torch.library.opcheck(torch.ops.torchmpm.mpm_step_forward.default, args)
     grads = [torch.randn_like(t) for t in args[:4]]
-    torch.library.opcheck(torch.ops.torchmpm.mpm_step_backward.default, _backward_args(args, grads, [True] * 12))
+    torch.library.opcheck(torch.ops.torchmpm.mpm_step_backward.default, _backward_args(args, grads, [True] * 13))
     torch.library.opcheck(torch.ops.torchmpm.mpm_step_backward.default,
                           _backward_args(args, grads, [True, False, False, True, False, False, True, False, True,
-                                                       False, False, True]))
+                                                       False, False, True, False]))
 
 
 @pytest.mark.parametrize("mixed", [False, True])
@@ -56,10 +56,10 @@ def test_backward_computes_only_what_is_asked(mixed):
     kw = step_kwargs(3, grid=12)
     args = _mixed_op_args(inp, kw) if mixed else _op_args(inp, kw)
     grads = [torch.randn_like(t) for t in args[:4]]
-    need = [False, True, False, False, False, False, True, False, False, False, mixed, False]
+    need = [False, True, False, False, False, False, True, False, False, False, mixed, False, False]
     out = torch.ops.torchmpm.mpm_step_backward(*_backward_args(args, grads, need))
     assert [t.numel() > 0 for t in out] == need
-    full = torch.ops.torchmpm.mpm_step_backward(*_backward_args(args, grads, [True] * 9 + [False, True, True]))
+    full = torch.ops.torchmpm.mpm_step_backward(*_backward_args(args, grads, [True] * 9 + [False, True, True, False]))
     assert torch.equal(out[1], full[1]) and torch.equal(out[6], full[6])
     if mixed:
         assert torch.equal(out[10], full[10])
@@ -147,8 +147,8 @@ def test_per_particle_parameters_of_any_strides_are_the_dense_ones(device, dim, 
         for a, b in zip(out_s, out_p):
             assert torch.equal(a, b), name
         grads = [torch.randn_like(t) for t in strided[:4]]
-        g_s = torch.ops.torchmpm.mpm_step_backward(*_backward_args(strided, grads, [True] * 12))
-        g_p = torch.ops.torchmpm.mpm_step_backward(*_backward_args(plain, grads, [True] * 12))
+        g_s = torch.ops.torchmpm.mpm_step_backward(*_backward_args(strided, grads, [True] * 13))
+        g_p = torch.ops.torchmpm.mpm_step_backward(*_backward_args(plain, grads, [True] * 13))
         for a, b in zip(g_s, g_p):
             assert a.is_contiguous() and torch.equal(a, b), name
 
@@ -176,8 +176,8 @@ def test_material_inputs_of_any_strides_are_the_dense_ones(device):
         for a, b in zip(torch.ops.torchmpm.mpm_step_forward(*strided), torch.ops.torchmpm.mpm_step_forward(*plain)):
             assert torch.equal(a, b), name
         grads = [torch.randn_like(t) for t in strided[:4]]
-        g_s = torch.ops.torchmpm.mpm_step_backward(*_backward_args(strided, grads, [True] * 12))
-        g_p = torch.ops.torchmpm.mpm_step_backward(*_backward_args(plain, grads, [True] * 12))
+        g_s = torch.ops.torchmpm.mpm_step_backward(*_backward_args(strided, grads, [True] * 13))
+        g_p = torch.ops.torchmpm.mpm_step_backward(*_backward_args(plain, grads, [True] * 13))
         for a, b in zip(g_s, g_p):
             assert torch.equal(a, b), name
 

@@ -33,8 +33,11 @@ COLLIDER_INPUTS = ("collider_params", "collider_data")
 #: int32 (with ``material = -1``), ``plastic`` ``[B, N, 5]``, ``Jp`` ``[B, N]``. The backward returns
 #: the gradients of plastic and Jp after collider_params'.
 MATERIAL_INPUTS = ("material_id", "plastic", "Jp")
+#: Last, the Kelvin-Voigt viscosity ``[B, N]`` (PHYSICS.md part 3; None: none); the backward takes it
+#: after needs_grad and returns its gradient last.
+VISCOSITY_INPUTS = ("viscosity",)
 #: The backward's outputs, in order (what its needs_grad flags).
-GRAD_OUTPUTS = GRAD_INPUTS + ("collider_params", "plastic", "Jp")
+GRAD_OUTPUTS = GRAD_INPUTS + ("collider_params", "plastic", "Jp", "viscosity")
 
 
 def has_trial(material: int) -> bool:
@@ -44,7 +47,8 @@ def has_trial(material: int) -> bool:
 
 def _check_step_shapes(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor,
                        per_particle: Sequence[torch.Tensor], actuation: Optional[torch.Tensor],
-                       grid_res: Sequence[int], gravity: Sequence[float]) -> None:
+                       grid_res: Sequence[int], gravity: Sequence[float],
+                       viscosity: Optional[torch.Tensor] = None) -> None:
     # The kernels check the same (csrc/step_host.h); tracing only sees these.
     torch._check(x.dim() == 3, lambda: f"torchmpm: x must have shape [B, N, dim], got {list(x.shape)}")
     B, N, D = x.shape
@@ -54,6 +58,8 @@ def _check_step_shapes(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: tor
     named += [(n, t, (B, N)) for n, t in zip(("mass", "volume", "mu", "lam"), per_particle)]
     if actuation is not None:
         named.append(("actuation", actuation, (B, N, D, D)))
+    if viscosity is not None:
+        named.append(("viscosity", viscosity, (B, N)))
     for name, t, shape in named:
         torch._check(tuple(t.shape) == shape, lambda: f"torchmpm: {name} must have shape {list(shape)}, "
                                                       f"got {list(t.shape)}")
@@ -63,8 +69,9 @@ def _check_step_shapes(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: tor
 
 
 def _forward_fake(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound, friction,
-                  material, collider_params=None, collider_data=None, material_id=None, plastic=None, Jp=None):
-    _check_step_shapes(x, v, C, F, (mass, volume, mu, lam), actuation, grid_res, gravity)
+                  material, collider_params=None, collider_data=None, material_id=None, plastic=None, Jp=None,
+                  viscosity=None):
+    _check_step_shapes(x, v, C, F, (mass, volume, mu, lam), actuation, grid_res, gravity, viscosity)
     return (torch.empty_like(x), torch.empty_like(v), torch.empty_like(C), torch.empty_like(F),
             x.new_empty((0,)) if Jp is None else torch.empty_like(Jp),
             torch.empty_like(F) if has_trial(material) else x.new_empty((0,)))
@@ -72,23 +79,26 @@ def _forward_fake(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res
 
 def _backward_fake(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res,
                    gravity, bound, friction, material, collider_params, collider_data, material_id, plastic, Jp,
-                   F_trial, grad_Jp, needs_grad):
-    _check_step_shapes(x, v, C, F, (mass, volume, mu, lam), actuation, grid_res, gravity)
+                   F_trial, grad_Jp, needs_grad, viscosity=None):
+    _check_step_shapes(x, v, C, F, (mass, volume, mu, lam), actuation, grid_res, gravity, viscosity)
     for name, g, like in (("grad_x", grad_x, x), ("grad_v", grad_v, v), ("grad_C", grad_C, C),
                           ("grad_F", grad_F, F)):
         torch._check(g.shape == like.shape, lambda: f"torchmpm: {name} must have shape {list(like.shape)}, "
                                                    f"got {list(g.shape)}")
     torch._check(len(needs_grad) == len(GRAD_OUTPUTS),
                  lambda: f"torchmpm: needs_grad must have {len(GRAD_OUTPUTS)} entries, got {len(needs_grad)}")
-    likes = (x, v, C, F, mass, volume, mu, lam, actuation, collider_params, plastic, Jp)
+    likes = (x, v, C, F, mass, volume, mu, lam, actuation, collider_params, plastic, Jp, viscosity)
     return [torch.empty_like(like) if want and like is not None else x.new_empty((0,))
             for want, like in zip(needs_grad, likes)]
 
 
 _N_GRAD, _N_SCALAR = len(GRAD_INPUTS), len(SCALAR_INPUTS)
-_N_OPTIONAL = len(COLLIDER_INPUTS) + len(MATERIAL_INPUTS)  # the forward's trailing arguments, default None
+# The forward's trailing arguments, default None.
+_N_OPTIONAL = len(COLLIDER_INPUTS) + len(MATERIAL_INPUTS) + len(VISCOSITY_INPUTS)
 _COLLIDER_AT = _N_GRAD + _N_SCALAR  # index of collider_params among the forward's inputs
 _PLASTIC_AT = _COLLIDER_AT + len(COLLIDER_INPUTS) + 1
+_JP_AT = _PLASTIC_AT + 1
+_VISCOSITY_AT = _COLLIDER_AT + len(COLLIDER_INPUTS) + len(MATERIAL_INPUTS)
 
 
 def _setup_context(ctx, inputs, output) -> None:
@@ -99,7 +109,7 @@ def _setup_context(ctx, inputs, output) -> None:
     ctx.save_for_backward(*inputs[:_N_GRAD], *optional, output[5])
     ctx.scalars = inputs[_N_GRAD:_COLLIDER_AT]
     ctx.mark_non_differentiable(output[5])  # F_trial: the backward's input, not a result
-    if optional[-1] is None:
+    if optional[_JP_AT - _COLLIDER_AT] is None:
         ctx.mark_non_differentiable(output[4])  # no Jp: an empty output
 
 
@@ -111,27 +121,27 @@ def _wants(ctx, at: int, t) -> bool:
 def _step_backward(ctx, gx, gv, gC, gF, gJp=None, gF_trial=None):
     everything = ctx.saved_tensors  # once: a checkpointed segment unpacks each saved tensor only once
     saved = everything[:_N_GRAD]
-    collider_params, collider_data, material_id, plastic, Jp, F_trial = everything[_N_GRAD:]
-    # False for a None actuation / no colliders / no plastic parameters or Jp.
+    collider_params, collider_data, material_id, plastic, Jp, viscosity, F_trial = everything[_N_GRAD:]
+    # False for a None actuation / no colliders / no plastic parameters, Jp or viscosity.
     needs: List[bool] = list(ctx.needs_input_grad[:_N_GRAD]) + [
         _wants(ctx, _COLLIDER_AT, collider_params), _wants(ctx, _PLASTIC_AT, plastic),
-        _wants(ctx, _PLASTIC_AT + 1, Jp)]
+        _wants(ctx, _JP_AT, Jp), _wants(ctx, _VISCOSITY_AT, viscosity)]
     grads = [None] * len(GRAD_OUTPUTS)
     if any(needs):
         # Cotangents of unused outputs arrive as None: they are zeros.
         cot = [torch.zeros_like(t) if g is None else g.contiguous() for g, t in zip((gx, gv, gC, gF), saved[:4])]
         grad_Jp = None if Jp is None or gJp is None else gJp.contiguous()
         args = (*cot, *saved, *ctx.scalars, collider_params, collider_data, material_id, plastic, Jp,
-                F_trial if F_trial.numel() else None, grad_Jp, needs)
+                F_trial if F_trial.numel() else None, grad_Jp, needs, viscosity)
         if torch.is_grad_enabled():  # create_graph: the op's own autograd makes a double backward raise
             out = torch.ops.torchmpm.mpm_step_backward(*args)
         else:
             with torch._C._AutoDispatchBelowAutograd():
                 out = torch.ops.torchmpm.mpm_step_backward(*args)
         grads = [g if want else None for g, want in zip(out, needs)]
-    collider_grad, plastic_grad, Jp_grad = grads[_N_GRAD:]
+    collider_grad, plastic_grad, Jp_grad, viscosity_grad = grads[_N_GRAD:]
     return (*grads[:_N_GRAD], *([None] * _N_SCALAR), collider_grad, None, None, plastic_grad,
-            Jp_grad)[:len(ctx.needs_input_grad)]
+            Jp_grad, viscosity_grad)[:len(ctx.needs_input_grad)]
 
 
 class _StepFunction(torch.autograd.Function):
@@ -156,7 +166,8 @@ def step_forward(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
                  dx: float, dt: float, grid_res: List[int], gravity: List[float], bound: int, friction: float,
                  material: int, collider_params: Optional[torch.Tensor] = None,
                  collider_data: Optional[torch.Tensor] = None, material_id: Optional[torch.Tensor] = None,
-                 plastic: Optional[torch.Tensor] = None, Jp: Optional[torch.Tensor] = None) -> tuple:
+                 plastic: Optional[torch.Tensor] = None, Jp: Optional[torch.Tensor] = None,
+                 viscosity: Optional[torch.Tensor] = None) -> tuple:
     """``torch.ops.torchmpm.mpm_step_forward`` (the schema's arguments, shapes checked by the kernels), differentiable.
 
     Returns the op's ``(x, v, C, F, Jp, F_trial)`` after the step (Jp: empty
@@ -165,10 +176,11 @@ def step_forward(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
     registered op, bitwise (same kernels, same :func:`_step_backward`).
     """
     inputs = (x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound, friction, material,
-              collider_params, collider_data, material_id, plastic, Jp)
+              collider_params, collider_data, material_id, plastic, Jp, viscosity)
     if torch.compiler.is_compiling() or torch._C._are_functorch_transforms_active():
         return torch.ops.torchmpm.mpm_step_forward(*inputs)
-    if torch.is_grad_enabled() and torch._C._any_requires_grad(*inputs[:_N_GRAD], collider_params, plastic, Jp):
+    if torch.is_grad_enabled() and torch._C._any_requires_grad(*inputs[:_N_GRAD], collider_params, plastic, Jp,
+                                                               viscosity):
         return _StepFunction.apply(*inputs)
     with torch._C._AutoDispatchBelowAutograd():
         return torch.ops.torchmpm.mpm_step_forward(*inputs)

@@ -130,9 +130,39 @@ def _fastest_signal(mass, volume, mu, lam, velocity, c=None) -> Tuple[float, flo
         return float(total[i]), float(c.reshape(-1)[i]), float(speed.reshape(-1)[i])
 
 
+def _viscous_dim(dim: Optional[int], velocity: Optional[torch.Tensor]) -> int:
+    # The space dimension of the viscous term: given, or the velocity's last axis.
+    if dim is None and velocity is not None:
+        dim = velocity.shape[-1]
+    if isinstance(dim, bool) or dim not in (2, 3):
+        raise ValueError(f"dim must be 2 or 3 where a viscosity is given (its term is 4 dim dt eta / (rho dx^2)); "
+                         f"give dim= or velocity [N, dim], got dim={dim!r}")
+    return int(dim)
+
+
+def _worst_rate(dx: float, mass, volume, mu, lam, velocity, viscosity, dim: int,
+                c=None) -> Tuple[float, float, float, float]:
+    # With a viscosity: the particle's cells per unit time, (c_p + |v_p|) / dx + 4 dim eta_p / (rho_p dx^2),
+    # where it is largest (a NaN counts as largest); returns (that rate, c_p, |v_p|, the viscous part).
+    with torch.no_grad():
+        if c is None:
+            c = wave_speed(mass=mass.detach(), volume=volume.detach(), mu=mu.detach(), lam=lam.detach())
+        speed = torch.zeros_like(c) if velocity is None else velocity.detach().to(c.dtype).norm(dim=-1)
+        rho = mass.detach().to(c.dtype) / volume.detach().to(c.dtype)
+        eta = torch.as_tensor(viscosity).detach().to(dtype=c.dtype, device=c.device)
+        diffusion = (4.0 * dim) * eta / (rho * dx * dx)
+        c, speed, diffusion = torch.broadcast_tensors(c, speed, diffusion)
+        rate = ((c + speed) / dx + diffusion).reshape(-1)
+        if rate.numel() == 0:
+            return 0.0, 0.0, 0.0, 0.0
+        i = int(torch.argmax(torch.nan_to_num(rate, nan=math.inf)))
+        return (float(rate[i]), float(c.reshape(-1)[i]), float(speed.reshape(-1)[i]),
+                float(diffusion.reshape(-1)[i]))
+
+
 def max_stable_dt(*, dx: float, mass: torch.Tensor, volume: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor,
                   velocity: Optional[torch.Tensor] = None, cfl_limit: float = DEFAULT_CFL_LIMIT,
-                  **_ignored) -> float:
+                  viscosity: Optional[Number] = None, dim: Optional[int] = None, **_ignored) -> float:
     """The largest ``dt`` that :func:`check_stability` accepts.
 
     Args:
@@ -140,10 +170,18 @@ def max_stable_dt(*, dx: float, mass: torch.Tensor, volume: torch.Tensor, mu: to
         mass, volume, mu, lam: ``[N]`` or ``[B, N]`` per-particle step arguments.
         velocity: optional ``[N, dim]`` or ``[B, N, dim]`` particle velocities.
         cfl_limit: cells per step.
+        viscosity: optional ``[N]``, ``[B, N]`` or a number: the step's Kelvin-Voigt
+            viscosity (see :func:`check_stability`).
+        dim: 2 or 3, needed with a viscosity unless ``velocity`` gives it.
         **_ignored: other step arguments, so ``max_stable_dt(dx=dx, **robot.step_kwargs())`` works.
     Returns:
-        ``cfl_limit * dx / max_p(c_p + |v_p|)``; ``inf`` when nothing moves or propagates.
+        ``cfl_limit * dx / max_p(c_p + |v_p|)``, with a viscosity
+        ``cfl_limit / max_p((c_p + |v_p|) / dx + 4 dim eta_p / (rho_p dx^2))`` (the
+        criterion is linear in ``dt``); ``inf`` when nothing moves, propagates or diffuses.
     """
+    if viscosity is not None:
+        rate, _, _, _ = _worst_rate(dx, mass, volume, mu, lam, velocity, viscosity, _viscous_dim(dim, velocity))
+        return math.inf if rate == 0 else cfl_limit / rate
     total, _, _ = _fastest_signal(mass, volume, mu, lam, velocity)
     return math.inf if total == 0 else cfl_limit * dx / total
 
@@ -151,7 +189,7 @@ def max_stable_dt(*, dx: float, mass: torch.Tensor, volume: torch.Tensor, mu: to
 def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.Tensor, mu: torch.Tensor,
                     lam: torch.Tensor, velocity: Optional[torch.Tensor] = None,
                     cfl_limit: Optional[float] = DEFAULT_CFL_LIMIT, particle_wave_speed: Optional[torch.Tensor] = None,
-                    **_ignored) -> None:
+                    viscosity: Optional[Number] = None, dim: Optional[int] = None, **_ignored) -> None:
     """Raise ``ValueError`` if ``dt`` is too large for the material and grid (the CFL condition).
 
     The criterion: for every particle ``p``,
@@ -169,6 +207,13 @@ def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.T
     deformations stiffen Neo-Hookean material, so a rollout near the limit can
     still blow up: the check is necessary, not sufficient.
 
+    With a Kelvin-Voigt viscosity ``eta_p`` (PHYSICS.md part 3) the explicit
+    viscous term diffuses momentum too, and the criterion is one combined number
+    per particle, ``dt (c_p + |v_p|) / dx + 4 dim dt eta_p / (rho_p dx^2) <=
+    cfl_limit`` (``rho_p = m_p / V_p``): the elastic check above when
+    ``eta_p = 0``. Its viscous part grows like ``1 / dx^2``, so refining the grid
+    tightens the step fastest where the viscosity dominates.
+
     The check syncs with the device once: call it before a rollout, not per step.
 
     Args:
@@ -180,6 +225,9 @@ def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.T
         particle_wave_speed: optional :func:`wave_speed` of these arguments (``[N]`` or
             ``[B, N]``), where the caller keeps it from an earlier check (a simulator
             whose material did not change); default: computed here.
+        viscosity: optional ``[N]``, ``[B, N]`` or a number, the step's viscosity
+            ``eta_p`` (Pa s); None: none (the elastic criterion alone).
+        dim: 2 or 3, needed with a viscosity unless ``velocity`` gives it.
         **_ignored: other step arguments, so ``check_stability(dt=dt, dx=dx, **robot.step_kwargs())`` works.
     Raises:
         ValueError: naming the speeds, the cells per step, the largest stable
@@ -189,6 +237,9 @@ def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.T
         return
     if isinstance(cfl_limit, bool) or not (isinstance(cfl_limit, (int, float)) and 0 < cfl_limit < math.inf):
         raise ValueError(f"cfl_limit must be a finite number > 0 or None, got {cfl_limit!r}")
+    if viscosity is not None:
+        return _check_viscous_stability(dt, dx, mass, volume, mu, lam, velocity, cfl_limit, particle_wave_speed,
+                                        viscosity, _viscous_dim(dim, velocity))
     total, c, speed = _fastest_signal(mass, volume, mu, lam, velocity, particle_wave_speed)
     cells = total * dt / dx
     if not math.isfinite(total):
@@ -203,3 +254,32 @@ def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.T
             f"= {c:.4g} plus the initial particle speed {speed:.4g} crosses {cells:.4g} cells per step, more "
             f"than cfl_limit={cfl_limit}; use dt <= {cfl_limit * dx / total:.3g} (mostly the {mostly}), or "
             f"pass cfl_limit=None to skip the check")
+
+
+def _check_viscous_stability(dt: float, dx: float, mass, volume, mu, lam, velocity, cfl_limit: float,
+                             particle_wave_speed, viscosity, dim: int) -> None:
+    # check_stability's combined criterion with a viscosity; the message names the larger term.
+    rate, c, speed, diffusion = _worst_rate(dx, mass, volume, mu, lam, velocity, viscosity, dim,
+                                            particle_wave_speed)
+    if not math.isfinite(rate):
+        raise ValueError(f"the elastic wave speed plus the initial particle speed, or the viscous term "
+                         f"4 dim eta / (rho dx^2), is {rate} per unit time for some particle (an infinite lam "
+                         f"from nu = 0.5, a zero density, a non-finite velocity or viscosity?); no dt is stable")
+    cells = rate * dt
+    # A few ulps of slack, so that dt = max_stable_dt(...) passes its own check.
+    if cells <= cfl_limit * (1.0 + 4.0 * 2.0 ** -52):
+        return
+    elastic, viscous = (c + speed) * dt / dx, diffusion * dt
+    if viscous > elastic:
+        mostly = ("viscosity: its term 4 dim dt eta / (rho dx^2) is the larger one; a smaller viscosity, a "
+                  "denser material or a larger dx helps (it scales as 1 / dx^2)")
+    elif c >= speed:
+        mostly = "wave speed: a larger dx or a softer or denser material helps"
+    else:
+        mostly = "particle speed: a slower initial velocity helps"
+    raise ValueError(
+        f"dt={dt} is too large for this material, viscosity and grid: the elastic wave speed "
+        f"sqrt((lam + 2 mu) / rho) = {c:.4g} plus the initial particle speed {speed:.4g} crosses {elastic:.4g} "
+        f"cells per step and the viscosity adds 4 dim dt eta / (rho dx^2) = {viscous:.4g}, together {cells:.4g}, "
+        f"more than cfl_limit={cfl_limit}; use dt <= {cfl_limit / rate:.3g} (mostly the {mostly}), or pass "
+        f"cfl_limit=None to skip the check")

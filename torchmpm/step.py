@@ -8,6 +8,7 @@ import torch
 from . import _ext, _ops, _validate  # noqa: F401 (_ops registers the op's autograd and fake kernels)
 from . import colliders as _colliders
 from ._material_args import MaterialArgs, needs_positive_det, normalize_materials
+from ._viscosity import normalize_viscosity
 from .materials import MATERIALS
 
 _check_finite = False
@@ -81,6 +82,7 @@ def mpm_step(
     theta_s: Union[torch.Tensor, float, None] = None,
     xi: Union[torch.Tensor, float, None] = None,
     Jp: Optional[torch.Tensor] = None,
+    viscosity: Union[torch.Tensor, float, None] = None,
 ) -> Tuple[torch.Tensor, ...]:
     """One differentiable MLS-MPM step (shared/PHYSICS.md), on the CPU or CUDA.
 
@@ -118,6 +120,15 @@ def mpm_step(
         Jp: ``[N]`` or ``[B, N]``: snow's plastic volume ratio at the start of the
             step (1 at rest), the state snow carries. Required where snow is used;
             other models leave it unchanged.
+        viscosity: ``[N]``, ``[B, N]``, a number or None: a Kelvin-Voigt viscosity
+            ``eta_p >= 0`` (Pa s) per particle, for every model (with the fluid: a
+            Newtonian liquid). It adds the viscous Kirchhoff stress
+            ``2 eta_p J_p D_p`` (``D_p = (C_p + C_p^T) / 2`` from the step's input
+            ``C``, ``J_p = det F_p``) to the particle's ``P_p F_p^T`` in the affine
+            momentum, damping deformation rates; its shear viscosity is ``eta_p``,
+            its bulk viscosity ``2 eta_p / dim``. It gets gradients like ``mu``.
+            None (the default) is no viscous term; explicit viscosity tightens the
+            time step (:func:`torchmpm.physics.check_stability` takes it).
 
     Returns:
         ``(x, v, C, F)`` after the step, same shapes, and when ``Jp`` is given also
@@ -145,13 +156,14 @@ def mpm_step(
         x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
+    eta = normalize_viscosity(viscosity, x, _validate.per_particle)
     c = lambda t: None if t is None else t.contiguous()  # noqa: E731
     collider_params, collider_data = _colliders.pack_colliders(colliders, x)
     # The parameters go as they are (often [N] expanded over the batch): the op makes them dense on its own
     # thread (csrc/step_host.h, dense_per_particle) where torch's copy would wake its OpenMP team.
     out = _results(_ops.step_forward(c(x), c(v), c(C), c(F), mass, volume, mu, lam, c(actuation),
                                      *_op_scalars(cfg), collider_params, collider_data,
-                                     *_material_inputs(mats, x)), mats)
+                                     *_material_inputs(mats, x), eta), mats)
     if _check_finite:
         _finite_check(mats, *out)
     return out
@@ -181,7 +193,7 @@ class PreparedStep:
 
     def __init__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, *, mass, volume, mu,
                  lam, material="neo_hookean", yield_stress=None, friction_angle=None, theta_c=None, theta_s=None,
-                 xi=None, Jp=None, **scene) -> None:
+                 xi=None, Jp=None, viscosity=None, **scene) -> None:
         if not _ext.available():
             _ext.require("torchmpm.mpm_step")
         B, N, dim = _validate.check_state(x, v, C, F)
@@ -207,18 +219,27 @@ class PreparedStep:
             None if plastic is None else plastic.contiguous())
         self._restack = plastic is not None and plastic.requires_grad
         self.carries_Jp = self.materials.Jp is not None
+        # The viscosity: [B, N] once (as the parameters above), or None with a fresh broadcast per step.
+        self._viscosity_arg = viscosity
+        eta = normalize_viscosity(viscosity, x, _validate.per_particle)
+        self.has_viscosity = eta is not None
+        self._viscosity = None if eta is None or not (B == 1 or not eta.requires_grad or eta is viscosity) \
+            else eta.contiguous()
+        self._viscosity_per_step = eta is not None and self._viscosity is None
 
     def open_loop_args(self) -> Optional[Tuple[List[torch.Tensor], tuple]]:
         """``([mass, volume, mu, lam] as [B, N], the op's scalars)`` for a fused rollout, or None.
 
         None unless every step would get the same tensors and nothing but the
         elastic step: no Jp, no plastic parameters, no material ids or F* (one
-        elastic model), no parameter broadcast anew per step, ``set_check_finite``
-        off (torchmpm/simulator/open_loop.py).
+        elastic model), no viscosity (the fused op takes none), no parameter
+        broadcast anew per step, ``set_check_finite`` off
+        (torchmpm/simulator/open_loop.py).
         """
         params = [once for _, _, once in self._per_particle]
         if (any(p is None for p in params) or self.carries_Jp or self._plastic is not None or self._restack
-                or self.materials.ids is not None or _ops.has_trial(self._scalars[-1]) or _check_finite):
+                or self.materials.ids is not None or _ops.has_trial(self._scalars[-1]) or _check_finite
+                or self.has_viscosity):
             return None
         return params, self._scalars
 
@@ -241,9 +262,12 @@ class PreparedStep:
             plastic = mats.plastic(x)
         if Jp is not None:
             Jp = _validate.per_particle("Jp", Jp, x)
+        eta = self._viscosity
+        if self._viscosity_per_step:
+            eta = normalize_viscosity(self._viscosity_arg, self._x, _validate.per_particle)
         collider_params, collider_data = _colliders.pack_colliders(colliders, x)
         out = _results(_ops.step_forward(x, v, C, F, *params, actuation, *self._scalars, collider_params,
-                                         collider_data, mats.ids, plastic, Jp), mats)
+                                         collider_data, mats.ids, plastic, Jp, eta), mats)
         if _check_finite:
             _finite_check(mats, *out)
         return out
@@ -257,13 +281,14 @@ def prepare_step(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
                  yield_stress: Union[torch.Tensor, float, None] = None,
                  friction_angle: Union[torch.Tensor, float, None] = None,
                  theta_c: Union[torch.Tensor, float, None] = None, theta_s: Union[torch.Tensor, float, None] = None,
-                 xi: Union[torch.Tensor, float, None] = None, Jp: Optional[torch.Tensor] = None) -> PreparedStep:
+                 xi: Union[torch.Tensor, float, None] = None, Jp: Optional[torch.Tensor] = None,
+                 viscosity: Union[torch.Tensor, float, None] = None) -> PreparedStep:
     """Check :func:`mpm_step`'s arguments once, for a rollout from ``(x, v, C, F)`` (and ``Jp``); returns its step.
 
     Args:
         x, v, C, F: the rollout's initial state (fixes ``B``, ``N``, dim, dtype, device).
         mass, volume, mu, lam, dx, dt, grid_res, gravity, bound, friction, material,
-        yield_stress, friction_angle, theta_c, theta_s, xi: as :func:`mpm_step`.
+        yield_stress, friction_angle, theta_c, theta_s, xi, viscosity: as :func:`mpm_step`.
         Jp: the initial plastic volume ratio ``[N]`` or ``[B, N]`` (as :func:`mpm_step`;
             required where snow is used); given, every step takes and returns one.
     Returns:
@@ -275,4 +300,4 @@ def prepare_step(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
     return PreparedStep(x, v, C, F, mass=mass, volume=volume, mu=mu, lam=lam, dx=dx, dt=dt, grid_res=grid_res,
                         gravity=gravity, bound=bound, friction=friction, material=material,
                         yield_stress=yield_stress, friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s,
-                        xi=xi, Jp=Jp)
+                        xi=xi, Jp=Jp, viscosity=viscosity)

@@ -9,7 +9,8 @@ What it covers: the binning (counting sort, tiles, occupied-tile list), the
 shared-memory P2G and its halo flush, G2P and the backward from the halos, the
 out-of-grid error and its message, the skip-check NaN path, N = 0, batches,
 every material (and a mixed scene with a material per particle, the plastic
-parameters and snow's Jp, alone and against colliders), dim 2 and 3, float32 and float64, needs_grad subsets, every
+parameters and snow's Jp, alone and against colliders), the Kelvin-Voigt viscosity and its gradient, dim 2 and 3,
+float32 and float64, needs_grad subsets, every
 collider shape and their gradients (owned-node tile sums, the tile-order reduce). What it
 cannot cover: warp intrinsics (the emulation takes the plain-atomic branch),
 launch configuration limits, real GPU memory, performance.
@@ -47,8 +48,10 @@ def build(asan: bool = False):
     print(f"built torchmpm_emu{' (ASan)' if asan else ''} in {time.time() - t:.0f} s")
 
 
-def inputs(dim, B, N, dtype, *, lo=0.3, hi=0.7, act=True, seed=0, deform=0.1, material="neo_hookean"):
-    """Op inputs; plastic parameters [B, N, 5], Jp and (material "mixed") material_id when the model reads them."""
+def inputs(dim, B, N, dtype, *, lo=0.3, hi=0.7, act=True, seed=0, deform=0.1, material="neo_hookean",
+           viscous=False):
+    """Op inputs; plastic parameters [B, N, 5], Jp and (material "mixed") material_id when the model reads them;
+    with viscous, a viscosity [B, N] (some particles at 0)."""
     g = torch.Generator().manual_seed(seed)
     r = lambda *s: torch.rand(*s, generator=g, dtype=torch.float64)  # noqa: E731
     n = lambda *s: torch.randn(*s, generator=g, dtype=torch.float64)  # noqa: E731
@@ -66,6 +69,11 @@ def inputs(dim, B, N, dtype, *, lo=0.3, hi=0.7, act=True, seed=0, deform=0.1, ma
     out["material_id"] = None
     if material == "mixed":
         out["material_id"] = torch.randint(0, len(MATERIALS), (B, N), generator=g, dtype=torch.int32)
+    out["viscosity"] = None
+    if viscous:
+        eta = 0.05 * r(B, N)
+        eta[:, ::5] = 0.0
+        out["viscosity"] = eta.to(dtype).contiguous()
     return out
 
 
@@ -78,26 +86,26 @@ def cfg(dim, *, grid=12, dt=1e-3, bound=2, friction=0.0, material="neo_hookean")
 STATE = ("x", "v", "C", "F")
 PARAMS = ("mass", "volume", "mu", "lam", "actuation")
 MATERIAL_INPUTS = ("material_id", "plastic", "Jp")
-NEEDS = 12  # x, v, C, F, mass, volume, mu, lam, actuation, collider_params, plastic, Jp
+NEEDS = 13  # x, v, C, F, mass, volume, mu, lam, actuation, collider_params, plastic, Jp, viscosity
 
 
 def fwd(ns, s, c):
     """(x, v, C, F, Jp, F_trial)."""
     return ns.mpm_step_forward(*(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"], c["gravity"],
                                c["bound"], c["friction"], c["material"], c.get("collider_params"),
-                               c.get("collider_data"), *(s.get(k) for k in MATERIAL_INPUTS))
+                               c.get("collider_data"), *(s.get(k) for k in MATERIAL_INPUTS), s.get("viscosity"))
 
 
 def bwd(ns, cot, s, c, needs):
     """cot: cotangents of (x, v, C, F) and optionally of Jp; F_trial comes from ns's own forward.
-    needs: 9 flags (x .. actuation), 10 with collider_params or all 12."""
+    needs: 9 flags (x .. actuation), 10 with collider_params, or more up to all 13."""
     needs = list(needs) + [False] * (NEEDS - len(needs))
     F_trial = fwd(ns, s, c)[5]
     grad_Jp = cot[4] if len(cot) > 4 else None
     return ns.mpm_step_backward(*cot[:4], *(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"],
                                 c["gravity"], c["bound"], c["friction"], c["material"], c.get("collider_params"),
                                 c.get("collider_data"), *(s.get(k) for k in MATERIAL_INPUTS),
-                                F_trial if F_trial.numel() else None, grad_Jp, needs)
+                                F_trial if F_trial.numel() else None, grad_Jp, needs, s.get("viscosity"))
 
 
 def rel(a, b):
@@ -123,8 +131,8 @@ def expect(ok, what):
 
 def compare(tag, got, want, tol, floor=0.0):
     """Max abs difference relative to max |want| (at least `floor`), per output."""
-    for name, a, b in zip(("x", "v", "C", "F", "mass", "volume", "mu", "lam", "S", "colliders", "plastic", "Jp"),
-                          got, want):
+    for name, a, b in zip(("x", "v", "C", "F", "mass", "volume", "mu", "lam", "S", "colliders", "plastic", "Jp",
+                           "viscosity"), got, want):
         if a.shape != b.shape:
             expect(False, f"{tag} {name}: shape {tuple(a.shape)} vs {tuple(b.shape)}")
             continue
@@ -152,18 +160,21 @@ def compare_steps(tag, s, c, steps, tol):
 
 
 def check_step(dim, material, dtype, *, act, B=2, N=200, grid=12, friction=0.0, seed=0, lo=0.2, hi=0.8,
-               steps=1, needs=None, bound=2):
+               steps=1, needs=None, bound=2, viscous=False):
     emu, cpu = EMU(), torch.ops.torchmpm
-    s = inputs(dim, B, N, dtype, act=act, seed=seed, lo=lo, hi=hi, material=material)
+    s = inputs(dim, B, N, dtype, act=act, seed=seed, lo=lo, hi=hi, material=material, viscous=viscous)
     c = cfg(dim, grid=grid, material=material, friction=friction, bound=bound)
     tol = 1e-11 if dtype == torch.float64 else 2e-4
-    tag = f"dim={dim} {material} {str(dtype)[6:]} act={act} B={B} N={N} grid={grid} friction={friction}"
+    tag = (f"dim={dim} {material} {str(dtype)[6:]} act={act} B={B} N={N} grid={grid} friction={friction}"
+           + (" viscous" if viscous else ""))
     compare_steps(tag, s, c, steps, tol)
     g = torch.Generator().manual_seed(seed + 1)
     cot = [torch.randn(s[k].shape, generator=g, dtype=torch.float64).to(dtype) for k in STATE + ("Jp",)
            if s[k] is not None]
-    needs = needs or [True] * 8 + [act, False, s["plastic"] is not None, s["Jp"] is not None]
+    needs = needs or [True] * 8 + [act, False, s["plastic"] is not None, s["Jp"] is not None, viscous]
     ge, gc = bwd(emu, cot, s, c, needs), bwd(cpu, cot, s, c, needs)
+    if viscous and len(needs) > 12 and needs[12]:
+        expect(float(gc[12].abs().max()) > 0, f"{tag}: no viscosity gradient")
     compare(f"{tag} backward needs={''.join('1' if n else '0' for n in needs)}", ge, gc, tol * 10)
 
 
@@ -355,6 +366,12 @@ def main():
         check_step(dim, "mixed", torch.float64, act=False, needs=[False] * 10 + [True, False])
         check_step(dim, "mixed", torch.float64, act=True, needs=[False, True, False, False, False, False, True, False,
                                                                  False, False, False, True])
+        # Kelvin-Voigt viscosity: elastic (SIMD path on the CPU), fluid, a mixed scene; gradient subsets.
+        for material in ("neo_hookean", "fluid", "mixed"):
+            check_step(dim, material, torch.float64, act=True, steps=1 if args.quick else 3, viscous=True)
+        check_step(dim, "fixed_corotated", torch.float32, act=True, viscous=True)
+        check_step(dim, "sand", torch.float64, act=False, viscous=True,
+                   needs=[False, False, True, False, False, False, False, False, False, False, False, False, True])
         check_colliders(dim, torch.float64, steps=1 if args.quick else 3)
         check_colliders(dim, torch.float64, steps=1, batched=True)
         check_colliders(dim, torch.float32, steps=1)

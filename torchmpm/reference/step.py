@@ -11,6 +11,7 @@ import torch
 
 from .. import _validate
 from .._material_args import MaterialArgs
+from .._viscosity import normalize_viscosity
 from ..domain import outside_box
 from ..materials import MATERIALS, PLASTIC
 from .materials import pk1
@@ -119,6 +120,7 @@ def mpm_step(
     theta_s: Union[torch.Tensor, float, None] = None,
     xi: Union[torch.Tensor, float, None] = None,
     Jp: Optional[torch.Tensor] = None,
+    viscosity: Union[torch.Tensor, float, None] = None,
 ):
     """Reference MLS-MPM step; same contract as :func:`torchmpm.mpm_step`.
 
@@ -131,6 +133,8 @@ def mpm_step(
             order after the grid update, before the walls), or None.
         material, yield_stress, friction_angle, theta_c, theta_s, xi, Jp: as
             :func:`torchmpm.mpm_step`.
+        viscosity: ``[N]``, ``[B, N]``, a number or None: the Kelvin-Voigt viscosity
+            ``eta_p >= 0`` (as :func:`torchmpm.mpm_step`).
     Returns:
         ``(x, v, C, F)`` after one step, same shapes; ``(x, v, C, F, Jp)`` when Jp is given.
     """
@@ -138,6 +142,7 @@ def mpm_step(
         x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
+    eta = normalize_viscosity(viscosity, x, _validate.per_particle)
     from .. import colliders as _colliders  # here: reference.colliders imports this module
     collider_list = _colliders.check_colliders(colliders, x)
     B, N, dim = x.shape
@@ -172,7 +177,12 @@ def mpm_step(
     P = stress(mats, F, mu, lam)
     if actuation is not None:
         P = P + F @ actuation
-    G = (-4.0 * inv_dx * inv_dx * dt) * volume[..., None, None] * (P @ F.mT) + mass[..., None, None] * C
+    kirchhoff = P @ F.mT
+    if eta is not None:
+        # Kelvin-Voigt (PHYSICS.md part 3): 2 eta J D, D = (C + C^T) / 2 from the step's input C.
+        D_rate = 0.5 * (C + C.mT)
+        kirchhoff = kirchhoff + (2.0 * eta * torch.linalg.det(F))[..., None, None] * D_rate
+    G = (-4.0 * inv_dx * inv_dx * dt) * volume[..., None, None] * kirchhoff + mass[..., None, None] * C
 
     # 4. P2G
     mv = mass.unsqueeze(-1) * v

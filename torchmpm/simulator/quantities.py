@@ -16,6 +16,10 @@ model reads them: ``yield_stress`` (von Mises, log: > 0), ``friction_angle``
 (sand, degrees, stored as the logit of ``phi / 90``: always in ``(0, 90)``),
 ``theta_c`` (snow, logit: in ``(0, 1)``), ``theta_s`` and ``xi`` (snow, the value,
 clamped at 0), and snow's initial plastic volume ratio ``Jp`` (log: > 0).
+
+The Kelvin-Voigt ``viscosity`` (PHYSICS.md part 3) is stored only where given:
+the value, clamped at 0 in the forward pass, so that it may be 0 and still be
+learnt (the clamp passes the gradient at 0).
 """
 from __future__ import annotations
 
@@ -51,6 +55,7 @@ QUANTITIES = {
     "theta_s": "identity",
     "xi": "identity",
     "Jp": "log",
+    "viscosity": "identity",
 }
 
 #: The open interval ``(lo, hi)`` of each "interval" quantity: raw = logit((value - lo) / (hi - lo)).
@@ -125,6 +130,7 @@ class ParticleQuantities(nn.Module):
         readers: ``name -> [N]`` bool, the particles whose model reads each of them
             (what a shared parameter averages over).
         Jp: ``[N]`` snow's initial plastic volume ratio (> 0), or None.
+        viscosity: ``[N]`` or a number, the Kelvin-Voigt viscosity ``eta_p >= 0`` (Pa s), or None.
         dtype, device: of the stored tensors (default: torch's default dtype).
     """
 
@@ -135,7 +141,7 @@ class ParticleQuantities(nn.Module):
                  velocity: Optional[TensorLike] = None, E_bounds: Bounds = None,
                  nu_bounds: Bounds = (-0.999, 0.499), density_bounds: Bounds = None,
                  plastic: Optional[Dict[str, torch.Tensor]] = None, readers: Optional[Dict[str, torch.Tensor]] = None,
-                 Jp: Optional[TensorLike] = None,
+                 Jp: Optional[TensorLike] = None, viscosity: Optional[TensorLike] = None,
                  dtype: Optional[torch.dtype] = None, device: Optional[Union[str, torch.device]] = None) -> None:
         super().__init__()
         dtype = dtype or torch.get_default_dtype()
@@ -168,6 +174,7 @@ class ParticleQuantities(nn.Module):
             "lam": (0.0, None),
             "theta_s": (0.0, None),
             "xi": (0.0, None),
+            "viscosity": (0.0, None),
         }
         self._readers: Dict[str, torch.Tensor] = {k: v.to(device) for k, v in (readers or {}).items()}
         self._shared: Dict[str, bool] = {}
@@ -188,6 +195,8 @@ class ParticleQuantities(nn.Module):
             values[name] = (value, vec)
         if Jp is not None:
             values["Jp"] = (Jp, vec)
+        if viscosity is not None:
+            values["viscosity"] = (viscosity, vec)
         for name, (value, shape) in values.items():
             t = _as_tensor(name, value, shape, dtype, device)
             self._check_value(name, t)
@@ -247,7 +256,8 @@ class ParticleQuantities(nn.Module):
             hint = {"E": "mu/lam were given directly", "nu": "mu/lam were given directly",
                     "mu": "E/nu were given", "lam": "E/nu were given",
                     "density": "masses were given directly", "mass": "a density was given",
-                    "Jp": "no particle is snow"}.get(name, "no particle's model reads it")
+                    "Jp": "no particle is snow",
+                    "viscosity": "no viscosity was given"}.get(name, "no particle's model reads it")
             raise ValueError(f"this simulator does not store {name!r} ({hint})")
         return raw
 
@@ -312,6 +322,10 @@ class ParticleQuantities(nn.Module):
         return {name: self.quantity(name) for name in PLASTIC_QUANTITIES
                 if getattr(self, "raw_" + name, None) is not None}
 
+    def viscosity_kwargs(self) -> Dict[str, torch.Tensor]:
+        """``{"viscosity": [N]}``, differentiable, where a viscosity is stored; else empty."""
+        return {} if getattr(self, "raw_viscosity", None) is None else {"viscosity": self.quantity("viscosity")}
+
     def make_parameter(self, name: str, *, shared: bool = False, bounds: Bounds = None) -> nn.Parameter:
         """Turn a stored quantity into a trainable ``nn.Parameter`` and return it.
 
@@ -319,8 +333,9 @@ class ParticleQuantities(nn.Module):
             name: ``"positions"``, ``"velocity"``, ``"E"``, ``"nu"``, ``"density"``,
                 ``"mu"``, ``"lam"``, ``"mass"``, ``"volume"``, a plastic parameter
                 (``"yield_stress"``, ``"friction_angle"``, ``"theta_c"``, ``"theta_s"``,
-                ``"xi"``, where a particle's model reads it) or ``"Jp"`` (snow's initial
-                plastic volume ratio).
+                ``"xi"``, where a particle's model reads it), ``"Jp"`` (snow's initial
+                plastic volume ratio) or ``"viscosity"`` (where one was given; it may
+                start at 0: the value is clamped at 0, whose gradient passes there).
             shared: one value for the whole body (a scalar; a ``[dim]`` vector for
                 ``velocity``) initialised to the mean (of a plastic parameter: over the
                 particles that read it), instead of one per particle -- what system

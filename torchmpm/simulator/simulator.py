@@ -133,6 +133,10 @@ class Simulator(ParticleQuantities):
         Jp: snow's initial plastic volume ratio, a number or ``[N]`` (default 1).
             With a snow particle, :class:`State` carries ``Jp [B, N]`` from step to
             step (checkpointed rollouts included); without, ``State.Jp`` is None.
+        viscosity: a Kelvin-Voigt viscosity ``eta_p >= 0`` (Pa s), a number or ``[N]``, for
+            every model (PHYSICS.md part 3; :func:`torchmpm.mpm_step`); default None: none.
+            Learnable with ``make_parameter("viscosity")``; the stability check adds its
+            term ``4 dim dt eta / (rho dx^2)``.
         volume: per-particle initial volume ``[N]`` or a number; default
             ``(dx/2)^dim`` (2^dim particles per cell, as in BENCHMARKS.md).
         E, nu: Young's modulus and Poisson ratio (``[N]`` or numbers); Lamé
@@ -163,8 +167,9 @@ class Simulator(ParticleQuantities):
             ``(-0.999, 0.499)`` so that ``lam`` stays finite.
         cfl_limit: refuse (ValueError) a ``dt`` for which the elastic wave speed
             ``sqrt((lam + 2 mu) / rho)`` plus the initial particle speed crosses more
-            than this many cells per step (:func:`torchmpm.physics.check_stability`),
-            checked here and at the start of every rollout; None disables the check.
+            than this many cells per step (:func:`torchmpm.physics.check_stability`; with a
+            viscosity, the combined number with its term), checked here and at the start
+            of every rollout; None disables the check.
         step_fn: the step function, ``torchmpm.mpm_step`` by default; tests pass
             ``torchmpm.reference.mpm_step``.
         colliders: rigid colliders (:mod:`torchmpm.colliders`) for every step: a Collider or a
@@ -184,7 +189,7 @@ class Simulator(ParticleQuantities):
                  yield_stress: Optional[TensorLike] = None, friction_angle: Optional[TensorLike] = None,
                  theta_c: Optional[TensorLike] = None, theta_s: Optional[TensorLike] = None,
                  xi: Optional[TensorLike] = None, Jp: Optional[TensorLike] = None,
-                 volume: Optional[TensorLike] = None,
+                 viscosity: Optional[TensorLike] = None, volume: Optional[TensorLike] = None,
                  E: Optional[TensorLike] = None, nu: Optional[TensorLike] = None,
                  mu: Optional[TensorLike] = None, lam: Optional[TensorLike] = None,
                  density: Optional[TensorLike] = None, mass: Optional[TensorLike] = None,
@@ -237,7 +242,7 @@ class Simulator(ParticleQuantities):
         super().__init__(positions, volume=(0.5 * cfg.dx) ** dim if volume is None else volume, E=E, nu=nu,
                          mu=mu, lam=lam, density=density, mass=mass, velocity=velocity, E_bounds=E_bounds,
                          nu_bounds=nu_bounds, density_bounds=density_bounds, plastic=plastic, readers=readers,
-                         Jp=jp0, dtype=dtype, device=device)
+                         Jp=jp0, viscosity=viscosity, dtype=dtype, device=device)
         dtype = dtype or torch.get_default_dtype()
         self.dx, self.dt, self.grid_res, self.gravity = cfg.dx, cfg.dt, cfg.grid_res, cfg.gravity
         self.bound, self.friction = cfg.bound, cfg.friction
@@ -331,7 +336,7 @@ class Simulator(ParticleQuantities):
         material = robot.material_id if material is None else material
         channel, basis, n_act = act.probe_actuation(robot, torch.float64)
         kwargs.setdefault("fixed", getattr(robot, "fixed", None))
-        for name in PLASTIC_QUANTITIES + ("Jp",):
+        for name in PLASTIC_QUANTITIES + ("Jp", "viscosity"):
             if hasattr(robot, name):
                 kwargs.setdefault(name, getattr(robot, name))
         return cls(positions, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity, bound=bound, friction=friction,
@@ -411,8 +416,11 @@ class Simulator(ParticleQuantities):
         if self.cfl_limit is None:
             return
         p = params if params is not None else self.step_kwargs()
+        viscous = self.viscosity_kwargs()
+        if viscous:
+            viscous["dim"] = self.dim
         check_stability(dt=self.dt, dx=self.dx, **p, velocity=self.velocity if velocity is None else velocity,
-                        cfl_limit=self.cfl_limit, particle_wave_speed=self._kept_wave_speed(p))
+                        cfl_limit=self.cfl_limit, particle_wave_speed=self._kept_wave_speed(p), **viscous)
 
     # ------------------------------------------------------------------ state and observation
 
@@ -490,12 +498,13 @@ class Simulator(ParticleQuantities):
         the step arguments are checked once here (:func:`torchmpm.step.prepare_step`:
         bitwise the same results, less host time per step); otherwise ``step_fn`` gets
         every argument at every step. Either way the plastic parameters
-        (:meth:`plastic_kwargs`) are computed once per call of this method.
+        (:meth:`plastic_kwargs`) and the viscosity (:meth:`viscosity_kwargs`) are
+        computed once per call of this method.
         """
         from ..step import mpm_step, prepare_step  # at call time: torchmpm imports this module
 
         scene = self.scene_kwargs()
-        plastic = self.plastic_kwargs()
+        plastic = {**self.plastic_kwargs(), **self.viscosity_kwargs()}
         if once and self.step_fn is mpm_step:
             return prepare_step(*state[:4], **params, **plastic, **scene, Jp=state.Jp)
         step_fn = self.step_fn
@@ -603,7 +612,7 @@ class Simulator(ParticleQuantities):
 
         An open-loop controller (``activation_table``) on the CPU, without ``record``,
         ``callback``, ``progress``, checkpoints, colliders or pinned particles, in an
-        elastic one-material scene, runs the whole rollout as one autograd node
+        elastic one-material scene without viscosity, runs the whole rollout as one autograd node
         (:mod:`torchmpm.simulator.open_loop`): bitwise the same state and gradients,
         less host time per step.
         """
