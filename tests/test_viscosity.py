@@ -309,6 +309,11 @@ def test_open_loop_rollout_is_fused_only_without_a_viscosity(viscosity, monkeypa
             S = sim.actuation_stress(ctrl(t, torch.zeros(1, 0, dtype=f64)))
             s = torchmpm.mpm_step(*s, **kw, actuation=S)
     assert all(torch.equal(a, b) for a, b in zip(final.fields()[:4], s))
+    if viscosity is not None:  # asked directly, the fused rollout refuses
+        prepared = torchmpm.step.prepare_step(*s, **kw)
+        with pytest.raises(ValueError, match="takes no viscosity"):
+            open_loop.fused_rollout(prepared, sim.initial_state(1), lambda: None, sim.act_channel, sim.act_basis,
+                                    1.0)
 
 
 def _shear_wave_module():

@@ -134,7 +134,8 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
     that needs no gradient, an elastic scene of one material (``prepared.open_loop_args()``: no Jp, no plastic parameters, each
     per-particle parameter the same tensor at every step, ``set_check_finite`` off)
     and a number ``strength``. The caller owns the rest of the decision: no
-    colliders, pinned particles, recording, callback, checkpoints or progress bar.
+    colliders, pinned particles, recording, callback, checkpoints or progress bar,
+    and no viscosity (the op takes none: a step prepared with one is refused).
 
     Args:
         prepared: the rollout's :class:`torchmpm.step.PreparedStep`.
@@ -147,8 +148,14 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
         t0: the rollout's index of its first step (a step's error names ``t0 + i``).
     Returns:
         The final :class:`State`, or None.
+    Raises:
+        ValueError: ``prepared`` has a viscosity.
     """
     from .. import _actuation_op  # noqa: PLC0415 (loads the extension)
+
+    if prepared.has_viscosity:
+        raise ValueError("fused_rollout: the fused open-loop rollout op takes no viscosity; step a viscous scene "
+                         "one step at a time (Simulator.rollout does)")
 
     args = prepared.open_loop_args()
     x = state.x

@@ -643,7 +643,7 @@ class Simulator(ParticleQuantities):
         from ..step import PreparedStep  # at call time, as in _step_function
 
         if (controller is not None and not record and callback is None and not progress and self.colliders is None
-                and not self.n_fixed and isinstance(step_fn, PreparedStep)
+                and not self.n_fixed and isinstance(step_fn, PreparedStep) and not step_fn.has_viscosity
                 and (checkpoint_every is None or not torch.is_grad_enabled())):
             # An open-loop controller's table drives the whole rollout as one autograd node.
             check_rollout_args(steps, checkpoint_every, record, controller, None)
