@@ -15,8 +15,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 CSRC = ROOT / "csrc"
 
-CPU_SOURCES = ["csrc/ops.cpp", "csrc/cpu/step_cpu.cpp", "csrc/cpu/actuation_cpu.cpp",
-               "csrc/cpu/open_loop_cpu.cpp"]
+CPU_SOURCES = ["csrc/ops.cpp", "csrc/cpu/step_cpu.cpp", "csrc/cpu/step_cpu_viscous.cpp",
+               "csrc/cpu/actuation_cpu.cpp", "csrc/cpu/open_loop_cpu.cpp"]
 # step_cuda.cu: op glue and registration; the kernels, one file per dtype so
 # that nvcc compiles them in parallel (csrc/cuda/step_cuda.h).
 CUDA_SOURCES = ["csrc/cuda/step_cuda.cu", "csrc/cuda/step_cuda_float.cu", "csrc/cuda/step_cuda_double.cu"]

@@ -245,7 +245,8 @@ __global__ void __launch_bounds__(kTileThreads)
         const Mat<T, D> C = Mat<T, D>::load(in.C + i * D * D);
         const T m = in.mass[i];
         const Mat<T, D> P = particle_total_pk1<T, D>(p, in, i, F);
-        const Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i], particle_viscosity(in, i));
+        Mat<T, D> G = affine_momentum<T, D>(p, P, F, C, m, in.volume[i]);
+        if (p.has_viscosity) add_viscous_momentum<T, T, D>(p, F, C, in.volume[i], in.viscosity[i], G);
         T* r = rec + tid * R;
         r[0] = m;
         for (int d = 0; d < D; ++d) r[1 + d] = m * in.v[i * D + d];
@@ -482,9 +483,14 @@ __global__ void __launch_bounds__(kTileThreads)
       make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
       for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
       ParticleGrads<T, D> g;
-      particle_backward<T, D>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D, gout.v + i * D,
-                              gout.C + i * D * D, gout.F + i * D * D,
-                              MaterialGradArrays<T>{out.mu, out.lam, out.plastic, out.Jp}, g);
+      T g_eta = T(0);
+      const MaterialGradArrays<T> ga{out.mu, out.lam, out.plastic, out.Jp};
+      if (p.has_viscosity)
+        particle_backward<T, D, true>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D,
+                                      gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D, ga, g, g_eta);
+      else
+        particle_backward<T, D, false>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D,
+                                       gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D, ga, g, g_eta);
       if (need.x) g.x.store(out.x + i * D);
       if (need.v) g.v.store(out.v + i * D);
       if (need.C) g.C.store(out.C + i * D * D);
@@ -494,7 +500,7 @@ __global__ void __launch_bounds__(kTileThreads)
       if (need.mu) out.mu[i] = g.mu;
       if (need.lam) out.lam[i] = g.lam;
       if (need.actuation) g.S.store(out.S + i * D * D);
-      if (need.viscosity) out.viscosity[i] = g.viscosity;
+      if (need.viscosity) out.viscosity[i] = g_eta;
     }
     __syncthreads();  // before the next tile overwrites the shared halo
   }

@@ -13,30 +13,19 @@
 
 namespace torchmpm {
 
-// Particle i's viscosity eta_p (0 where the step has none: then unread).
+// Particle i's viscosity eta_p (0 where the step has none).
 template <typename T>
 TMPM_HD T particle_viscosity(const StepInputs<T>& in, int64_t i) {
   return in.viscosity != nullptr ? in.viscosity[i] : T(0);
 }
 
-// Step 3's stress P F^T, plus the viscous Kirchhoff stress 2 eta J D where the
-// step has viscosity (viscosity.h). V: the value type (T, or SIMD lanes of T).
-template <typename T, typename V, int D>
-TMPM_HD Mat<V, D> step_kirchhoff(const StepParams<T>& p, const Mat<V, D>& P, const Mat<V, D>& F,
-                                 const Mat<V, D>& C, V eta) {
-  const Mat<V, D> PFt = matmul_nt(P, F);
-  if (!p.has_viscosity) return PFt;
-  return PFt + viscous_kirchhoff<V, D>(F, C, eta);
-}
-
-// G_p = -4 inv_dx^2 dt V_p (P_p F_p^T + 2 eta_p J_p D_p) + m_p C_p (step 3; the
-// viscous term where the step has viscosity). V: the value type (T, or SIMD
-// lanes of T).
+// G_p = -4 inv_dx^2 dt V_p P_p F_p^T + m_p C_p (step 3). V: the value type
+// (T, or SIMD lanes of T).
 template <typename T, typename V, int D>
 TMPM_HD Mat<V, D> affine_momentum(const StepParams<T>& p, const Mat<V, D>& P, const Mat<V, D>& F,
-                                  const Mat<V, D>& C, V m, V vol, V eta) {
+                                  const Mat<V, D>& C, V m, V vol) {
   const V k = V(T(-4) * p.inv_dx * p.inv_dx * p.dt) * vol;
-  const Mat<V, D> PFt = step_kirchhoff<T, V, D>(p, P, F, C, eta);
+  const Mat<V, D> PFt = matmul_nt(P, F);
   Mat<V, D> G;
   for (int i = 0; i < D; ++i)
     for (int j = 0; j < D; ++j) G(i, j) = k * PFt(i, j) + m * C(i, j);
@@ -45,8 +34,21 @@ TMPM_HD Mat<V, D> affine_momentum(const StepParams<T>& p, const Mat<V, D>& P, co
 
 template <typename T, int D>
 TMPM_HD Mat<T, D> affine_momentum(const StepParams<T>& p, const Mat<T, D>& P, const Mat<T, D>& F,
-                                  const Mat<T, D>& C, T m, T vol, T eta) {
-  return affine_momentum<T, T, D>(p, P, F, C, m, vol, eta);
+                                  const Mat<T, D>& C, T m, T vol) {
+  return affine_momentum<T, T, D>(p, P, F, C, m, vol);
+}
+
+// Adds the viscous term of PHYSICS.md part 3 to G = affine_momentum(...):
+// G += -4 inv_dx^2 dt V_p tau_v, tau_v = 2 eta_p J_p D_p (viscosity.h). A step
+// without viscosity never calls it, so its code (and its bits) stay those of
+// the elastic step.
+template <typename T, typename V, int D>
+TMPM_HD void add_viscous_momentum(const StepParams<T>& p, const Mat<V, D>& F, const Mat<V, D>& C, V vol, V eta,
+                                  Mat<V, D>& G) {
+  const V k = V(T(-4) * p.inv_dx * p.inv_dx * p.dt) * vol;
+  const Mat<V, D> tau = viscous_kirchhoff<V, D>(F, C, eta);
+  for (int i = 0; i < D; ++i)
+    for (int j = 0; j < D; ++j) G(i, j) += k * tau(i, j);
 }
 
 // N_ip (a + M dpos): the momentum a particle gives a node in P2G (a = m v, M = G),
@@ -167,7 +169,7 @@ template <typename V, int D>
 struct ParticleGrads {
   Vec<V, D> x, v;
   Mat<V, D> C, F, S;
-  V mass, volume, mu, lam, viscosity;
+  V mass, volume, mu, lam;
 };
 
 // One particle's inputs and the cotangents of its outputs, V-valued.
@@ -176,7 +178,6 @@ struct ParticleTape {
   Vec<V, D> v;
   Mat<V, D> C, F;
   V m, vol;
-  V eta;         // viscosity; read only when p.has_viscosity
   Mat<V, D> P;   // total stress P_mat(F) + F S (particle_total_pk1)
   Mat<V, D> S;   // actuation; read only when p.has_actuation
   Vec<V, D> gx, gv;
@@ -193,17 +194,22 @@ struct ParticleTape {
 // code branches (polar decomposition) and so runs per particle.
 // load_node(off, v, gp, gm) reads node `off` past the base: v* [D], g_p [D] and g_m
 // (one call per node, so a SIMD caller can load each lane's node record at once).
-template <typename T, typename V, int D, typename S, typename LoadNode>
+// kViscous: the step has a viscosity (PHYSICS.md part 3), eta; its cotangent goes
+// to g_eta, the viscous stress's share of dL/dC and dL/dF into g.C and g.F
+// (without, eta and g_eta are untouched: the elastic step's code as it was).
+template <typename T, typename V, int D, bool kViscous, typename S, typename LoadNode>
 TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& need, const S& s,
                                        LoadNode&& load_node,
-                                       const ParticleTape<V, D>& t, ParticleGrads<V, D>& g, Mat<V, D>& gP) {
+                                       const ParticleTape<V, D>& t, ParticleGrads<V, D>& g, Mat<V, D>& gP,
+                                       V eta, V& g_eta) {
   Vec<V, D> gv_tot;
   Mat<V, D> gC_tot;
   g2p_output_cotangents<T, V, D>(p, t.F, t.gx, t.gv, t.gC, t.gF, gv_tot, gC_tot);
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
   const T kdt = T(-4) * p.inv_dx * p.inv_dx * p.dt;
-  const Mat<V, D> PFt = step_kirchhoff<T, V, D>(p, t.P, t.F, t.C, t.eta);
-  const Mat<V, D> G = affine_momentum<T, V, D>(p, t.P, t.F, t.C, t.m, t.vol, t.eta);
+  const Mat<V, D> PFt = matmul_nt(t.P, t.F);
+  Mat<V, D> G = affine_momentum<T, V, D>(p, t.P, t.F, t.C, t.m, t.vol);
+  if constexpr (kViscous) add_viscous_momentum<T, V, D>(p, t.F, t.C, t.vol, eta, G);
   Mat<V, D> Gdx, Kdx;  // G and c4 gC_tot, scaled by dx
   for (int a = 0; a < D; ++a)
     for (int b = 0; b < D; ++b) {
@@ -326,16 +332,19 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
     for (int c = 0; c < D; ++c) gm += sum_gp[c] * t.v[c];
     g.mass = gm + ddot(sum_gp_dpos, t.C);
   }
-  if (need.volume) g.volume = V(kdt) * ddot(sum_gp_dpos, PFt);
+  if (need.volume) {
+    if constexpr (kViscous) {
+      g.volume = V(kdt) * ddot(sum_gp_dpos, PFt + viscous_kirchhoff<V, D>(t.F, t.C, eta));
+    } else {
+      g.volume = V(kdt) * ddot(sum_gp_dpos, PFt);
+    }
+  }
   const bool need_stress = need.F || need.mu || need.lam || need.actuation || need.plastic || need.Jp;
-  const bool need_viscous = p.has_viscosity && (need.F || need.C || need.viscosity);
-  g.viscosity = V(T(0));
-  Mat<V, D> gM;  // G = kdt V M + m C with M = P F^T (+ tau_v): the cotangent of M
-  if (need_stress || need_viscous)
+  if (need_stress) {
+    // G = kdt V P F^T + m C: cotangent of M = P F^T, then of P and F.
+    Mat<V, D> gM;
     for (int c = 0; c < D; ++c)
       for (int e = 0; e < D; ++e) gM(c, e) = (V(kdt) * t.vol) * sum_gp_dpos(c, e);
-  if (need_stress) {
-    // Then of P and F through P F^T.
     gP = matmul(gM, t.F);
     if (need.F) {
       // F' = (I + dt C') F with C' = c4 sum N v* dpos^T.
@@ -350,8 +359,17 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
     }
     if (need.actuation) g.S = matmul_tn(t.F, gP);
   }
-  if (need_viscous)  // tau_v = 2 eta J D: into g.F (through J), g.C (through D) and eta
-    g.viscosity = viscous_kirchhoff_vjp<V, D>(t.F, t.C, t.eta, gM, need.F, need.C, g.F, g.C);
+  if constexpr (kViscous) {
+    // tau_v = 2 eta J D: its cotangent is gM as above (G = kdt V (P F^T + tau_v) + m C),
+    // into g.F (through J), g.C (through D) and eta.
+    g_eta = V(T(0));
+    if (need.F || need.C || need.viscosity) {
+      Mat<V, D> gM;
+      for (int c = 0; c < D; ++c)
+        for (int e = 0; e < D; ++e) gM(c, e) = (V(kdt) * t.vol) * sum_gp_dpos(c, e);
+      g_eta = viscous_kirchhoff_vjp<V, D>(t.F, t.C, eta, gM, need.F, need.C, g.F, g.C);
+    }
+  }
   g.mu = V(T(0));
   g.lam = V(T(0));
 }
@@ -359,12 +377,13 @@ TMPM_HD void particle_backward_stencil(const StepParams<T>& p, const GradMask& n
 // All gradients of one particle i (the scalar path: CUDA). grid_*: the
 // particle's batch element ([n_nodes, D], [n_nodes, D], [n_nodes]); g*_out: the
 // cotangents of its outputs (gF_out: of F*, after the return map's VJP, on the
-// material path); a: the material path's cotangent arrays (material_step.h).
-template <typename T, int D>
+// material path); a: the material path's cotangent arrays (material_step.h);
+// g_eta: the viscosity's cotangent (with kViscous: the step has one).
+template <typename T, int D, bool kViscous>
 TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, const Stencil<T, D>& s,
                                const T* grid_v, const T* grid_gp, const T* grid_gm, const StepInputs<T>& in,
                                int64_t i, const T* gx_out, const T* gv_out, const T* gC_out, const T* gF_out,
-                               const MaterialGradArrays<T>& a, ParticleGrads<T, D>& g) {
+                               const MaterialGradArrays<T>& a, ParticleGrads<T, D>& g, T& g_eta) {
   const Mat<T, D> F = Mat<T, D>::load(in.F + i * D * D);
   ParticleTape<T, D> t;
   t.v = Vec<T, D>::load(in.v + i * D);
@@ -372,7 +391,6 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
   t.F = F;
   t.m = in.mass[i];
   t.vol = in.volume[i];
-  t.eta = particle_viscosity(in, i);
   t.P = particle_total_pk1(p, in, i, F);
   t.S = in.S != nullptr ? Mat<T, D>::load(in.S + i * D * D) : Mat<T, D>::zero();
   t.gx = Vec<T, D>::load(gx_out);
@@ -384,7 +402,7 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
   const T* gp0 = grid_gp + base * D;
   const T* gm0 = grid_gm + base;
   Mat<T, D> gP;
-  particle_backward_stencil<T, T, D>(
+  particle_backward_stencil<T, T, D, kViscous>(
       p, need, s,
       [&](int64_t off, T (&v)[D], T (&gp)[D], T& gm) {
         for (int c = 0; c < D; ++c) {
@@ -393,7 +411,7 @@ TMPM_HD void particle_backward(const StepParams<T>& p, const GradMask& need, con
         }
         gm = gm0[off];
       },
-      t, g, gP);
+      t, g, gP, particle_viscosity(in, i), g_eta);
   if (uses_material_path(p)) {
     if (need.F || need.mu || need.lam || need.plastic || need.Jp)
       particle_stress_vjp(p, need, in, i, F, gP, g.F, g.mu, g.lam, a);
