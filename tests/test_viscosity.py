@@ -145,8 +145,9 @@ def test_none_is_bitwise_the_step_without_it_and_zeros_agree_to_rounding(materia
         kw["yield_stress"] = 0.5
     params = {k: d[k] for k in PARAMS[:4]}
     runs = {}
-    for name, extra in (("absent", {}), ("none", {"viscosity": None}), ("zeros", {"viscosity": torch.zeros(40, dtype=f64)}),
-                        ("zero", {"viscosity": 0.0})):
+    cases = (("absent", {}), ("none", {"viscosity": None}), ("zeros", {"viscosity": torch.zeros(40, dtype=f64)}),
+             ("zero", {"viscosity": 0.0}))
+    for name, extra in cases:
         leaves = {k: t.clone().requires_grad_() for k, t in d.items() if k != "viscosity"}
         out = torchmpm.mpm_step(*(leaves[k] for k in STATE), **{k: leaves[k] for k in params}, **kw, **extra)
         loss = sum((o * (1.0 + torch.arange(o.numel(), dtype=f64).reshape(o.shape).sin())).sum() for o in out)
