@@ -264,3 +264,34 @@ def test_every_plastic_parameter_is_learnable_in_its_interval(name):
         prm = sim.make_parameter(p.name)
         assert torch.allclose(sim.quantity(p.name), torch.full_like(sim.quantity(p.name), p.example))
         assert prm.requires_grad
+
+
+@pytest.mark.parametrize("model", MODELS, ids=IDS)
+def test_a_material_value_carries_its_viscosity_into_the_step(model):
+    inp, kw, Jp = _step_inputs(model, 2)
+    extra = {} if Jp is None else {"Jp": Jp}
+    args = (inp["x"], inp["v"], inp["C"], inp["F"])
+    common = dict(mass=inp["mass"], volume=inp["volume"], mu=inp["mu"], lam=inp["lam"], **extra)
+    viscous = model(**_example(model), viscosity=0.05)
+    by_value = torchmpm.mpm_step(*args, **common, **dict(kw, material=viscous))
+    by_keyword = torchmpm.mpm_step(*args, **common, **kw, viscosity=0.05)
+    plain = torchmpm.mpm_step(*args, **common, **kw)
+    assert all(torch.equal(a, b) for a, b in zip(by_value, by_keyword))
+    assert not torch.equal(by_value[1], plain[1])  # the viscosity acts
+    with pytest.raises(ValueError, match="viscosity is given twice"):
+        torchmpm.mpm_step(*args, **common, **dict(kw, material=viscous), viscosity=0.05)
+
+
+def test_a_viscous_value_reaches_the_simulator_and_is_refused_by_a_body():
+    from torchmpm.robot import shapes
+
+    pos = torch.rand(12, 2, dtype=f64) * 0.2 + 0.4
+    sim = torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-4, E=100.0, nu=0.3, density=1.0,
+                             material=Sand(friction_angle=30, viscosity=0.1), dtype=f64)
+    assert torch.allclose(sim.viscosity_kwargs()["viscosity"], torch.full((12,), 0.1, dtype=f64))
+    with pytest.raises(ValueError, match="carries a viscosity, which a body's material ids"):
+        shapes.box([0.3, 0.3], [0.1, 0.1], dx=1 / 32, material=Sand(friction_angle=30, viscosity=0.1))
+    robot = shapes.box([0.3, 0.3], [0.1, 0.1], dx=1 / 32)
+    sim = torchmpm.Simulator.from_robot(robot, grid=torchmpm.Grid(1 / 32, 32), dt=1e-4, dtype=f64,
+                                        material=VonMises(yield_stress=20.0, viscosity=0.1))
+    assert sim.materials == ("von_mises",) and bool((sim.viscosity_kwargs()["viscosity"] > 0.09).all())

@@ -10,6 +10,7 @@ from . import colliders as _colliders
 from .materials.step_args import MaterialArgs, needs_positive_det, normalize_materials
 from ._viscosity import normalize_viscosity
 from .materials import MATERIALS, MaterialLike
+from .materials.values import split_viscosity
 
 _check_finite = False
 
@@ -155,6 +156,7 @@ def mpm_step(
     """
     if not _ext.available():
         _ext.require("torchmpm.mpm_step")
+    material, viscosity = split_viscosity(material, viscosity)  # a material value's own viscosity
     cfg, mass, volume, mu, lam, actuation, mats = _validate.normalize_step(
         x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
@@ -195,11 +197,13 @@ class PreparedStep:
     """
 
     def __init__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, *, mass, volume, mu,
-                 lam, material: Union[MaterialLike, torch.Tensor] = "neo_hookean", yield_stress=None, friction_angle=None, theta_c=None, theta_s=None,
+                 lam, material: Union[MaterialLike, torch.Tensor] = "neo_hookean", yield_stress=None,
+                 friction_angle=None, theta_c=None, theta_s=None,
                  xi=None, Jp=None, viscosity=None, **scene) -> None:
         if not _ext.available():
             _ext.require("torchmpm.mpm_step")
         B, N, dim = _validate.check_state(x, v, C, F)
+        material, viscosity = split_viscosity(material, viscosity)
         self._material_args = dict(yield_stress=yield_stress, friction_angle=friction_angle, theta_c=theta_c,
                                    theta_s=theta_s, xi=xi)
         self._material = material

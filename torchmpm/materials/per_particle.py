@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from .table import MATERIAL_IDS, MATERIALS, PARAM_DEFAULTS, PARAMS, PLASTIC_PARAMS, ParamValue
-from .values import as_material, is_one_material, merge_params
+from .values import as_material, is_one_material, merge_params, split_viscosity  # noqa: F401 (re-exported)
 
 __all__ = ["PLASTIC_PARAMS", "SNOW_DEFAULTS", "MaterialSpec", "material_ids", "material_spec", "present_models",
            "reader", "read_by", "check_plastic", "check_Jp", "fill_unread", "plastic_defaults", "material_fields", "MaterialField"]
@@ -179,6 +179,10 @@ def material_fields(material, n: int, explicit: Dict[str, Optional[ParamValue]]
     """
     if is_one_material(material):
         value = as_material(material)
+        if value.viscosity is not None:
+            raise ValueError(f"the material {value!r} carries a viscosity, which a body's material ids and "
+                             f"plastic parameters do not hold: give it to the Simulator (material=... or "
+                             f"viscosity=...) or to mpm_step instead")
         return material_ids(value.id, n), merge_params(value, explicit)
     return material_ids(material, n), dict(explicit)
 

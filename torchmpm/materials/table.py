@@ -23,7 +23,7 @@ import torch
 
 __all__ = ["Param", "Material", "NeoHookean", "FixedCorotated", "Linear", "Fluid", "Snow", "Sand", "VonMises",
            "MODELS", "MATERIALS", "MATERIAL_IDS", "PLASTIC", "ELASTIC", "HENCKY", "MATERIAL_PATH", "NEEDS_POSITIVE_DET",
-           "PLASTIC_PARAMS", "PARAMS", "PARAM_DEFAULTS", "material_id", "model_of"]
+           "PLASTIC_PARAMS", "PARAMS", "PARAM_DEFAULTS", "VISCOSITY", "material_id", "model_of"]
 
 #: A parameter's value: a number, or per particle (``[N]`` / ``[B, N]`` tensor or array).
 ParamValue = Union[float, int, torch.Tensor]
@@ -61,9 +61,22 @@ def _param(**kw) -> dataclasses.Field:
     return dataclasses.field(default=None, metadata={"param": Param(**kw)})
 
 
+def _nonnegative(t: torch.Tensor) -> torch.Tensor:
+    return (t >= 0) & torch.isfinite(t)
+
+
+#: The Kelvin-Voigt viscosity every model may carry (docs/physics.md "Viscous damping").
+VISCOSITY = Param(meaning="the Kelvin-Voigt viscosity eta in Pa s", expected="finite and >= 0", valid=_nonnegative,
+                  example=0.02, name="viscosity")
+
+
 @dataclass(frozen=True)
 class Material:
     """A material model and the values of its own parameters (None: not given here).
+
+    Every model also takes ``viscosity=`` (keyword only): a Kelvin-Voigt viscosity
+    ``eta >= 0`` (Pa s), a number or per-particle values, which
+    :func:`torchmpm.mpm_step` and :class:`torchmpm.Simulator` read.
 
     Subclasses are the table's records. Class attributes:
         name: the model's name (``"sand"``); id: the kernels' id;
@@ -77,6 +90,9 @@ class Material:
             ``"linear"``, ``"volumetric"``, ``"snow"``, ``"hencky"``).
     """
 
+    viscosity: Optional[Union[float, int, torch.Tensor]] = dataclasses.field(default=None, kw_only=True,
+                                                                          metadata={"common": VISCOSITY})
+
     name: ClassVar[str]
     id: ClassVar[int]
     kind: ClassVar[str]
@@ -88,14 +104,15 @@ class Material:
     @classmethod
     def params(cls) -> Tuple[Param, ...]:
         """The model's parameters, in field order."""
-        return tuple(dataclasses.replace(f.metadata["param"], name=f.name) for f in dataclasses.fields(cls))
+        return tuple(dataclasses.replace(f.metadata["param"], name=f.name) for f in dataclasses.fields(cls)
+                     if "param" in f.metadata)
 
     def given(self) -> Dict[str, ParamValue]:
         """``name -> value`` of the parameters this value sets (None ones left out)."""
         return {p.name: getattr(self, p.name) for p in self.params() if getattr(self, p.name) is not None}
 
     def __post_init__(self) -> None:
-        for p in self.params():
+        for p in self.params() + (VISCOSITY,):
             value = getattr(self, p.name)
             if value is None or isinstance(value, torch.Tensor) or (hasattr(value, "__len__") and
                                                                     not isinstance(value, (str, bytes))):
@@ -107,7 +124,8 @@ class Material:
                 raise ValueError(f"{type(self).__name__}: {p.name} ({p.meaning}) must be {p.expected}, got {value!r}")
 
     def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.given().items())
+        given = dict(self.given(), **({} if self.viscosity is None else {"viscosity": self.viscosity}))
+        args = ", ".join(f"{k}={v!r}" for k, v in given.items())
         return f"{type(self).__name__}({args})"
 
 

@@ -11,7 +11,7 @@ from typing import Dict, Mapping, Optional, Type, Union
 
 from .table import MATERIALS, MODELS, PARAMS, Material, ParamValue
 
-__all__ = ["MaterialLike", "as_material", "is_one_material", "parse_material", "merge_params"]
+__all__ = ["MaterialLike", "as_material", "is_one_material", "parse_material", "merge_params", "split_viscosity"]
 
 #: One model for all particles, in any of the accepted forms.
 MaterialLike = Union[Material, Type[Material], str, int]
@@ -31,7 +31,7 @@ def parse_material(text: str) -> Material:
     if name not in MATERIALS:
         raise ValueError(f"material must be one of {MATERIALS} (optionally 'name:param=value,...'), got {text!r}")
     model = MODELS[MATERIALS.index(name)]
-    known = [p.name for p in model.params()]
+    known = [p.name for p in model.params()] + ["viscosity"]
     values: Dict[str, float] = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, eq, raw = item.partition("=")
@@ -88,3 +88,16 @@ def merge_params(material: Material, explicit: Mapping[str, Optional[ParamValue]
         if name not in PARAMS:
             raise ValueError(f"unknown material parameter {name!r}; they are {tuple(PARAMS)}")
     return out
+
+
+def split_viscosity(material, viscosity):
+    """``(material, viscosity)`` with a material value's own ``viscosity`` taken out as the keyword's.
+
+    Giving it both in the value and as ``viscosity=`` is an error, whatever the values.
+    """
+    if not isinstance(material, Material) or material.viscosity is None:
+        return material, viscosity
+    if viscosity is not None:
+        raise ValueError(f"viscosity is given twice: by the material {material!r} and as the keyword viscosity=; "
+                         f"give it once")
+    return material, material.viscosity

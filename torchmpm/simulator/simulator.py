@@ -242,6 +242,7 @@ class Simulator(ParticleQuantities):
         from .. import _validate  # the kernel and the reference share these checks
 
         grid, walls, legacy = legacy_keywords("Simulator", deprecated, grid, walls)
+        material, viscosity = pm.split_viscosity(material, viscosity)  # a material value's own viscosity
         positions = check_positions(positions)
         N, dim = positions.shape
         if isinstance(grid.res, int):
@@ -379,6 +380,9 @@ class Simulator(ParticleQuantities):
         volume = robot.particle_volume if volume is None else volume
         legacy = {k: kwargs.pop(k) for k in list(kwargs) if k in LEGACY_KEYWORDS}
         grid, walls, plastic = legacy_keywords("Simulator.from_robot", legacy, grid, walls)
+        material, viscosity = pm.split_viscosity(material, kwargs.pop("viscosity", None))
+        if viscosity is not None:
+            kwargs["viscosity"] = viscosity
         _warn_if_built_for_another_grid(robot, grid.dx)
         material = _robot_material(robot, material, plastic)
         channel, basis, n_act = act.probe_actuation(robot, torch.float64)
