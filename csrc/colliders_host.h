@@ -50,20 +50,33 @@ inline void check_colliders(const c10::optional<at::Tensor>& params, const c10::
   for (int64_t i = 0; i < P.size(0) * P.size(1); ++i) {
     const double* r = rows + i * L::kStride;
     const double kind = r[L::kKind], f = r[L::kFriction];
-    TORCH_CHECK(kind >= double(kHalfSpace) && kind <= double(kSdfGrid) && kind == std::floor(kind), "torchmpm: collider row ", i,
-                " has unknown kind ", kind);
+    TORCH_CHECK(kind >= 0 && kind < double(kColliderKindCount) && kind == std::floor(kind), "torchmpm: collider row ",
+                i, " has unknown kind ", kind);
     TORCH_CHECK(f >= 0, "torchmpm: collider row ", i, " has friction ", f, "; expected >= 0 or inf");
     const double* s = r + L::kShape;
+    // The samples a sampled shape reads: [offset, offset + count).
     int64_t offset = -1, count = 1;
-    if (kind == double(kHeightField)) {
-      offset = static_cast<int64_t>(s[6]);
-      for (int d = 0; d < D - 1; ++d) count *= static_cast<int64_t>(s[4 + d]);
-      for (int d = 0; d < D - 1; ++d) TORCH_CHECK(s[4 + d] >= 2, "torchmpm: collider row ", i, " has fewer than 2 samples");
-    } else if (kind == double(kSdfGrid)) {
-      offset = static_cast<int64_t>(s[9]);
-      for (int d = 0; d < D; ++d) count *= static_cast<int64_t>(s[6 + d]);
-      for (int d = 0; d < D; ++d) TORCH_CHECK(s[6 + d] >= 2, "torchmpm: collider row ", i, " has fewer than 2 samples");
+    int axes = 0;
+    const double* counts = nullptr;
+    switch (static_cast<ColliderKind>(static_cast<int>(kind))) {
+      case kHeightField:
+        offset = static_cast<int64_t>(s[ShapeField::kHeightField_sample_offset]);
+        counts = s + ShapeField::kHeightField_count;
+        axes = static_cast<int>(D) - 1;
+        break;
+      case kSdfGrid:
+        offset = static_cast<int64_t>(s[ShapeField::kSdfGrid_sample_offset]);
+        counts = s + ShapeField::kSdfGrid_count;
+        axes = static_cast<int>(D);
+        break;
+      case kHalfSpace:
+      case kSphere:
+      case kBox:
+      case kCapsule:
+        break;
     }
+    for (int d = 0; d < axes; ++d) count *= static_cast<int64_t>(counts[d]);
+    for (int d = 0; d < axes; ++d) TORCH_CHECK(counts[d] >= 2, "torchmpm: collider row ", i, " has fewer than 2 samples");
     if (offset >= 0)
       TORCH_CHECK(offset + count <= n_data, "torchmpm: collider row ", i, " reads samples [", offset, ", ",
                   offset + count, ") but collider_data has ", n_data);

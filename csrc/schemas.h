@@ -8,7 +8,7 @@ namespace schema {
 
 // One step n -> n+1 (shared/PHYSICS.md). Per-particle parameters are [B, N];
 // material: an id of torchmpm/materials.py; friction inf = sticky walls.
-// collider_params: [1 or B, K, 32] packed colliders (torchmpm/colliders.py;
+// collider_params: [1 or B, K, 32] packed colliders (torchmpm/colliders/packing.py;
 // layout: ColliderLayout in include/torchmpm/colliders.h), collider_data: the
 // samples of the sampled ones; both None without colliders. material -1: one
 // per particle, material_id [B, N] int32; plastic: [B, N, 5] (yield stress,

@@ -23,9 +23,11 @@ CUDA_SOURCES = ["csrc/cuda/step_cuda.cu", "csrc/cuda/step_cuda_float.cu", "csrc/
 INCLUDE_DIRS = ["csrc/include"]
 
 # -fopenmp on both compile and link: without it at::parallel_for runs on one thread.
-CXX_FLAGS = ["-O3", "-fopenmp", "-DTORCHMPM_SOURCE_HASH=\"{hash}\""]
+# -Werror=switch: a switch over an enum (the collider kinds) must name every enumerator.
+CXX_FLAGS = ["-O3", "-fopenmp", "-Werror=switch", "-DTORCHMPM_SOURCE_HASH=\"{hash}\""]
 LINK_FLAGS = ["-fopenmp"]
-NVCC_FLAGS = ["-O3", "--expt-relaxed-constexpr", "-lineinfo", "-DTORCHMPM_SOURCE_HASH=\"{hash}\""]
+NVCC_FLAGS = ["-O3", "--expt-relaxed-constexpr", "-lineinfo", "-Xcompiler=-Werror=switch",
+              "-DTORCHMPM_SOURCE_HASH=\"{hash}\""]
 DEFAULT_CUDA_ARCHS = "8.0;9.0"
 
 

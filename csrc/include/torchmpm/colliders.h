@@ -15,25 +15,130 @@
 
 namespace torchmpm {
 
-enum ColliderKind : int { kHalfSpace = 0, kSphere = 1, kBox = 2, kCapsule = 3, kHeightField = 4, kSdfGrid = 5 };
+// The collider layout, one home for the kernels (torchmpm/colliders/ holds the
+// Python side: each shape class names its kind and fields; loading the
+// extension compares the two through torchmpm::collider_layout in ops.cpp).
+//
+// One collider's packed row: X(constant, field, offset, size). 2D uses the
+// leading entries of t, u, w (w[0] is the 2D scalar); Q is 3x3 row-major;
+// friction inf = sticky; then the shape's fields.
+#define TORCHMPM_COLLIDER_ROW(X) \
+  X(kKind, kind, 0, 1)           \
+  X(kFriction, friction, 1, 1)   \
+  X(kT, t, 2, 3)                 \
+  X(kQ, Q, 5, 9)                 \
+  X(kU, u, 14, 3)                \
+  X(kW, w, 17, 3)                \
+  X(kShape, shape, 20, 12)
 
-// One collider's packed row (torchmpm/colliders.py builds it): kind and
-// friction (inf = sticky), then t[3], Q[3][3] row-major, u[3], w[3] (2D uses the
-// leading entries; w[0] is the 2D scalar), then the shape's fields:
-//   half-space:   n0[3] (world unit normal)
+// The collider kinds, in id order: X(enumerator, id, name).
+#define TORCHMPM_COLLIDER_KINDS(X)         \
+  X(kHalfSpace, 0, "half_space")           \
+  X(kSphere, 1, "sphere")                  \
+  X(kBox, 2, "box")                        \
+  X(kCapsule, 3, "capsule")                \
+  X(kHeightField, 4, "height_field")       \
+  X(kSdfGrid, 5, "sdf_grid")
+
+// Each kind's shape fields, as the kernels read them: X(kind, field, offset,
+// size), the offset counted from the row's kShape. A field shorter in 2D is
+// padded with zeros to its size:
+//   half-space:   n0 (world unit normal)
 //   sphere:       r
-//   box:          h[3]
-//   capsule:      a[3], r
-//   height field: origin[2], spacing[2], count[2], sample offset (3D: axes 0, 2;
-//                 samples [count0][count1] row-major)
-//   SDF grid:     origin[3], spacing[3], count[3], sample offset
-//                 (samples [count0][count1][count2] row-major)
-// Sample offsets index the step's flat sample buffer. Gradients exist for the
-// fields [kGradBegin, kGradEnd) (t, Q, u, w).
+//   box:          h
+//   capsule:      a, r
+//   height field: origin, spacing, count (3D: axes 0, 2; samples
+//                 [count0][count1] row-major), sample offset
+//   SDF grid:     origin, spacing, count (samples [count0][count1][count2]
+//                 row-major), sample offset
+// Sample offsets index the step's flat sample buffer.
+#define TORCHMPM_COLLIDER_FIELDS(X)          \
+  X(kHalfSpace, normal, 0, 3)                \
+  X(kSphere, radius, 0, 1)                   \
+  X(kBox, half_extents, 0, 3)                \
+  X(kCapsule, half_axis, 0, 3)               \
+  X(kCapsule, radius, 3, 1)                  \
+  X(kHeightField, origin, 0, 2)              \
+  X(kHeightField, spacing, 2, 2)             \
+  X(kHeightField, count, 4, 2)               \
+  X(kHeightField, sample_offset, 6, 1)       \
+  X(kSdfGrid, origin, 0, 3)                  \
+  X(kSdfGrid, spacing, 3, 3)                 \
+  X(kSdfGrid, count, 6, 3)                   \
+  X(kSdfGrid, sample_offset, 9, 1)
+
+#define TORCHMPM_COLLIDER_KIND_ENUM(e, id, name) e = id,
+enum ColliderKind : int { TORCHMPM_COLLIDER_KINDS(TORCHMPM_COLLIDER_KIND_ENUM) };
+#undef TORCHMPM_COLLIDER_KIND_ENUM
+
+#define TORCHMPM_COLLIDER_KIND_COUNT(e, id, name) +1
+constexpr int kColliderKindCount = 0 TORCHMPM_COLLIDER_KINDS(TORCHMPM_COLLIDER_KIND_COUNT);
+#undef TORCHMPM_COLLIDER_KIND_COUNT
+
+// Offsets of the row: ColliderLayout::kT etc. Gradients exist for the fields
+// [kGradBegin, kGradEnd) (t, Q, u, w).
 struct ColliderLayout {
-  static constexpr int kKind = 0, kFriction = 1, kT = 2, kQ = 5, kU = 14, kW = 17, kShape = 20, kStride = 32;
+#define TORCHMPM_COLLIDER_ROW_OFFSET(constant, field, offset, size) static constexpr int constant = offset;
+  TORCHMPM_COLLIDER_ROW(TORCHMPM_COLLIDER_ROW_OFFSET)
+#undef TORCHMPM_COLLIDER_ROW_OFFSET
+  static constexpr int kShapeFields = 12;
+  static constexpr int kStride = kShape + kShapeFields;
   static constexpr int kGradBegin = kT, kGradEnd = kShape;
 };
+
+// Offsets of the shape fields from the row's kShape: ShapeField::kCapsule_radius etc.
+struct ShapeField {
+#define TORCHMPM_SHAPE_FIELD_OFFSET(kind, field, offset, size) static constexpr int kind##_##field = offset;
+  TORCHMPM_COLLIDER_FIELDS(TORCHMPM_SHAPE_FIELD_OFFSET)
+#undef TORCHMPM_SHAPE_FIELD_OFFSET
+};
+
+namespace collider_layout_check {
+struct Entry {
+  int kind, offset, size;
+};
+#define TORCHMPM_ROW_ENTRY(constant, field, offset, size) Entry{0, offset, size},
+constexpr Entry kRow[] = {TORCHMPM_COLLIDER_ROW(TORCHMPM_ROW_ENTRY)};
+#undef TORCHMPM_ROW_ENTRY
+#define TORCHMPM_FIELD_ENTRY(kind, field, offset, size) Entry{kind, offset, size},
+constexpr Entry kFields[] = {TORCHMPM_COLLIDER_FIELDS(TORCHMPM_FIELD_ENTRY)};
+#undef TORCHMPM_FIELD_ENTRY
+#define TORCHMPM_KIND_ID(e, id, name) id,
+constexpr int kIds[] = {TORCHMPM_COLLIDER_KINDS(TORCHMPM_KIND_ID)};
+#undef TORCHMPM_KIND_ID
+
+// The row's fields follow each other and end at kStride; each kind's fields
+// follow each other from 0 within kShapeFields; kind ids are 0, 1, ... in order.
+constexpr bool row_is_packed() {
+  int next = 0;
+  for (const Entry& e : kRow) {
+    if (e.offset != next) return false;
+    next = e.offset + e.size;
+  }
+  return next == ColliderLayout::kStride;
+}
+constexpr bool fields_are_packed() {
+  int kind = -1, next = 0;
+  for (const Entry& e : kFields) {
+    if (e.kind != kind) {
+      if (e.kind <= kind) return false;  // one run of fields per kind, in id order
+      kind = e.kind;
+      next = 0;
+    }
+    if (e.offset != next || e.offset + e.size > ColliderLayout::kShapeFields) return false;
+    next = e.offset + e.size;
+  }
+  return true;
+}
+constexpr bool ids_are_dense() {
+  for (int i = 0; i < kColliderKindCount; ++i)
+    if (kIds[i] != i) return false;
+  return true;
+}
+static_assert(row_is_packed(), "TORCHMPM_COLLIDER_ROW: fields must follow each other and end at kStride");
+static_assert(fields_are_packed(), "TORCHMPM_COLLIDER_FIELDS: each kind's fields must follow each other from 0");
+static_assert(ids_are_dense(), "TORCHMPM_COLLIDER_KINDS: ids must be 0, 1, ... in order");
+}  // namespace collider_layout_check
 
 // The colliders of a step: [batch][count][kStride] rows (batch 1: shared by
 // every batch element) and the samples of the sampled shapes.
@@ -51,7 +156,7 @@ struct ColliderSet {
 // One collider, decoded from its row.
 template <typename T, int D>
 struct Collider {
-  int kind;
+  ColliderKind kind;
   T friction;
   bool sticky;
   Vec<T, D> t, u;
@@ -65,7 +170,7 @@ template <typename T, int D>
 TMPM_HD Collider<T, D> load_collider(const T* row, const T* data) {
   using L = ColliderLayout;
   Collider<T, D> c;
-  c.kind = static_cast<int>(row[L::kKind]);
+  c.kind = static_cast<ColliderKind>(static_cast<int>(row[L::kKind]));
   const T f = row[L::kFriction];
   c.sticky = !(f - f == T(0));  // inf (the caller has refused NaN); no isinf on every device compiler
   c.friction = c.sticky ? T(0) : f;
@@ -77,8 +182,19 @@ TMPM_HD Collider<T, D> load_collider(const T* row, const T* data) {
   for (int i = 0; i < 3; ++i) c.w[i] = row[L::kW + i];
   c.shape = row + L::kShape;
   c.samples = nullptr;
-  if (c.kind == kHeightField) c.samples = data + static_cast<int64_t>(c.shape[6]);
-  if (c.kind == kSdfGrid) c.samples = data + static_cast<int64_t>(c.shape[9]);
+  switch (c.kind) {
+    case kHeightField:
+      c.samples = data + static_cast<int64_t>(c.shape[ShapeField::kHeightField_sample_offset]);
+      break;
+    case kSdfGrid:
+      c.samples = data + static_cast<int64_t>(c.shape[ShapeField::kSdfGrid_sample_offset]);
+      break;
+    case kHalfSpace:
+    case kSphere:
+    case kBox:
+    case kCapsule:
+      break;
+  }
   return c;
 }
 
@@ -110,11 +226,14 @@ TMPM_HD SampleCell<T> sample_cell(T coord, T origin, T spacing, int n) {
 // grid's samples).
 template <typename T, int D>
 TMPM_HD bool local_sdf(const Collider<T, D>& c, const Vec<T, D>& y, T& phi, Vec<T, D>& g, Mat<T, D>* J) {
+  using F = ShapeField;
   const T* s = c.shape;
   if (J != nullptr) *J = Mat<T, D>::zero();
   switch (c.kind) {
+    case kHalfSpace:  // a world normal, no frame: collider_contact handles it
+      return false;
     case kSphere: {
-      phi = sqrt(dot(y, y)) - s[0];
+      phi = sqrt(dot(y, y)) - s[F::kSphere_radius];
       g = y;
       if (J != nullptr) *J = Mat<T, D>::identity();
       return true;
@@ -126,7 +245,7 @@ TMPM_HD bool local_sdf(const Collider<T, D>& c, const Vec<T, D>& y, T& phi, Vec<
       T out2 = T(0), qmax = T(0);
       int k = 0;
       for (int d = 0; d < D; ++d) {
-        const T q = fabs(y[d]) - s[d];
+        const T q = fabs(y[d]) - s[F::kBox_half_extents + d];
         if (q > T(0)) out2 += q * q;
         if (d == 0 || q > qmax) {
           qmax = q;
@@ -140,12 +259,12 @@ TMPM_HD bool local_sdf(const Collider<T, D>& c, const Vec<T, D>& y, T& phi, Vec<
     }
     case kCapsule: {
       Vec<T, D> a;
-      for (int d = 0; d < D; ++d) a[d] = s[d];
+      for (int d = 0; d < D; ++d) a[d] = s[F::kCapsule_half_axis + d];
       const T aa = dot(a, a);
       const T t_raw = dot(y, a) / aa;
       const T t = t_raw < T(-1) ? T(-1) : (t_raw > T(1) ? T(1) : t_raw);
       for (int d = 0; d < D; ++d) g[d] = y[d] - t * a[d];
-      phi = sqrt(dot(g, g)) - s[3];
+      phi = sqrt(dot(g, g)) - s[F::kCapsule_radius];
       if (J != nullptr) {
         *J = Mat<T, D>::identity();
         if (t_raw >= T(-1) && t_raw <= T(1))
@@ -156,42 +275,48 @@ TMPM_HD bool local_sdf(const Collider<T, D>& c, const Vec<T, D>& y, T& phi, Vec<
     }
     case kHeightField: {
       const T* H = c.samples;
+      const T* origin = s + F::kHeightField_origin;
+      const T* spacing = s + F::kHeightField_spacing;
+      const T* count = s + F::kHeightField_count;
       if (D == 2) {
-        const int n = static_cast<int>(s[4]);
-        const SampleCell<T> ci = sample_cell(y[0], s[0], s[2], n);
+        const int n = static_cast<int>(count[0]);
+        const SampleCell<T> ci = sample_cell(y[0], origin[0], spacing[0], n);
         const T h0 = H[ci.i], h1 = H[ci.i + 1];
         phi = y[1] - ((T(1) - ci.f) * h0 + ci.f * h1);
-        g[0] = ci.inside ? -((h1 - h0) / s[2]) : T(0);
+        g[0] = ci.inside ? -((h1 - h0) / spacing[0]) : T(0);
         g[1] = T(1);
         return true;
       }
-      const int n0 = static_cast<int>(s[4]), n2 = static_cast<int>(s[5]);
-      const SampleCell<T> ci = sample_cell(y[0], s[0], s[2], n0);
-      const SampleCell<T> cj = sample_cell(y[D - 1], s[1], s[3], n2);
+      const int n0 = static_cast<int>(count[0]), n2 = static_cast<int>(count[1]);
+      const SampleCell<T> ci = sample_cell(y[0], origin[0], spacing[0], n0);
+      const SampleCell<T> cj = sample_cell(y[D - 1], origin[1], spacing[1], n2);
       const T* r0 = H + static_cast<int64_t>(ci.i) * n2 + cj.i;
       const T h00 = r0[0], h01 = r0[1], h10 = r0[n2], h11 = r0[n2 + 1];
       const T fi = ci.f, fj = cj.f;
       phi = y[1] - ((T(1) - fi) * ((T(1) - fj) * h00 + fj * h01) + fi * ((T(1) - fj) * h10 + fj * h11));
       g = Vec<T, D>::zero();
-      g[0] = ci.inside ? -(((T(1) - fj) * (h10 - h00) + fj * (h11 - h01)) / s[2]) : T(0);
+      g[0] = ci.inside ? -(((T(1) - fj) * (h10 - h00) + fj * (h11 - h01)) / spacing[0]) : T(0);
       g[1] = T(1);
-      g[D - 1] = cj.inside ? -(((T(1) - fi) * (h01 - h00) + fi * (h11 - h10)) / s[3]) : T(0);
+      g[D - 1] = cj.inside ? -(((T(1) - fi) * (h01 - h00) + fi * (h11 - h10)) / spacing[1]) : T(0);
       if (J != nullptr && ci.inside && cj.inside) {
-        const T mixed = -(((h11 - h01) - (h10 - h00)) / (s[2] * s[3]));
+        const T mixed = -(((h11 - h01) - (h10 - h00)) / (spacing[0] * spacing[1]));
         (*J)(0, D - 1) = mixed;
         (*J)(D - 1, 0) = mixed;
       }
       return true;
     }
     case kSdfGrid: {
+      const T* origin = s + F::kSdfGrid_origin;
+      const T* spacing = s + F::kSdfGrid_spacing;
+      const T* count = s + F::kSdfGrid_count;
       SampleCell<T> cell[D];
       int64_t stride[D];
       int64_t idx = 0;
       for (int d = D - 1; d >= 0; --d) {
-        const int n = static_cast<int>(s[6 + d]);
-        cell[d] = sample_cell(y[d], s[d], s[3 + d], n);
+        const int n = static_cast<int>(count[d]);
+        cell[d] = sample_cell(y[d], origin[d], spacing[d], n);
         if (!cell[d].inside) return false;  // no contact outside the sampled box
-        stride[d] = d == D - 1 ? 1 : stride[d + 1] * static_cast<int64_t>(s[6 + d + 1]);
+        stride[d] = d == D - 1 ? 1 : stride[d + 1] * static_cast<int64_t>(count[d + 1]);
       }
       for (int d = 0; d < D; ++d) idx += cell[d].i * stride[d];
       // Corner c (bit d: the upper sample on axis d) has weight prod_d w_d(c).
@@ -221,16 +346,15 @@ TMPM_HD bool local_sdf(const Collider<T, D>& c, const Vec<T, D>& y, T& phi, Vec<
               if (l == k || ((corner >> l) & 1)) continue;
               const T mixed = (sample(corner | (1 << k) | (1 << l)) - sample(corner | (1 << l))) -
                               (sample(corner | (1 << k)) - sample(corner));
-              (*J)(k, l) += weight(corner, k, l) * mixed / (s[3 + k] * s[3 + l]);
+              (*J)(k, l) += weight(corner, k, l) * mixed / (spacing[k] * spacing[l]);
             }
         }
-        g[k] = gk / s[3 + k];
+        g[k] = gk / spacing[k];
       }
       return true;
     }
-    default:
-      return false;
   }
+  return false;  // not reached: every kind returns above
 }
 
 // The position i * dx of grid node i.
@@ -273,7 +397,7 @@ TMPM_HD bool collider_contact(const Collider<T, D>& c, const Vec<T, D>& x, Vec<T
   Vec<T, D> r;
   for (int d = 0; d < D; ++d) r[d] = x[d] - c.t[d];
   if (c.kind == kHalfSpace) {
-    for (int d = 0; d < D; ++d) n[d] = c.shape[d];
+    for (int d = 0; d < D; ++d) n[d] = c.shape[ShapeField::kHalfSpace_normal + d];
     if (dot(r, n) > T(0)) return false;
     if (tape != nullptr) tape->r = r;
   } else {
@@ -313,6 +437,7 @@ struct ColliderBounds {
 
 template <typename T, int D>
 TMPM_HD ColliderBounds<T, D> collider_bounds(const Collider<T, D>& c) {
+  using F = ShapeField;
   ColliderBounds<T, D> bb;
   const T inf = std::numeric_limits<T>::infinity();
   const T* s = c.shape;
@@ -322,22 +447,24 @@ TMPM_HD ColliderBounds<T, D> collider_bounds(const Collider<T, D>& c) {
   bool bounded = true;
   switch (c.kind) {
     case kSphere:
-      for (int d = 0; d < D; ++d) half[d] = s[0];
+      for (int d = 0; d < D; ++d) half[d] = s[F::kSphere_radius];
       break;
     case kBox:
-      for (int d = 0; d < D; ++d) half[d] = s[d];
+      for (int d = 0; d < D; ++d) half[d] = s[F::kBox_half_extents + d];
       break;
     case kCapsule:
-      for (int d = 0; d < D; ++d) half[d] = fabs(s[d]) + s[3];
+      for (int d = 0; d < D; ++d) half[d] = fabs(s[F::kCapsule_half_axis + d]) + s[F::kCapsule_radius];
       break;
     case kSdfGrid:
       for (int d = 0; d < D; ++d) {
-        half[d] = T(0.5) * (s[6 + d] - T(1)) * s[3 + d];
-        center[d] = s[d] + half[d];
+        half[d] = T(0.5) * (s[F::kSdfGrid_count + d] - T(1)) * s[F::kSdfGrid_spacing + d];
+        center[d] = s[F::kSdfGrid_origin + d] + half[d];
       }
       break;
-    default:
+    case kHalfSpace:
+    case kHeightField:
       bounded = false;
+      break;
   }
   if (bounded) {
     const Vec<T, D> wc = matvec(c.Q, center);
@@ -355,10 +482,11 @@ TMPM_HD ColliderBounds<T, D> collider_bounds(const Collider<T, D>& c) {
   }
   bb.has_plane = true;
   if (c.kind == kHalfSpace) {
-    for (int d = 0; d < D; ++d) bb.plane_n[d] = s[d];
+    for (int d = 0; d < D; ++d) bb.plane_n[d] = s[F::kHalfSpace_normal + d];
     bb.plane_o = dot(bb.plane_n, c.t);
   } else {  // height field: y_up = (Q e_1) . (x - t) <= max H
-    const int64_t count = static_cast<int64_t>(s[4]) * (D == 3 ? static_cast<int64_t>(s[5]) : 1);
+    const T* n = s + F::kHeightField_count;
+    const int64_t count = static_cast<int64_t>(n[0]) * (D == 3 ? static_cast<int64_t>(n[1]) : 1);
     T hmax = c.samples[0];
     for (int64_t i = 1; i < count; ++i) hmax = c.samples[i] > hmax ? c.samples[i] : hmax;
     for (int d = 0; d < D; ++d) bb.plane_n[d] = c.Q(d, 1);
