@@ -34,7 +34,8 @@ def load() -> None:
 
     Raises:
         ExtensionError: the extension is not built, does not load, was built from
-            other sources (stale), or disagrees with ``torchmpm/materials.py``.
+            other sources (stale), or disagrees with ``torchmpm/materials.py`` or with
+            the collider shapes' layout (``torchmpm/colliders/``).
     """
     try:
         importlib.import_module("torchmpm._C")
@@ -56,6 +57,19 @@ def load() -> None:
     if kernel_materials != MATERIALS:
         raise ExtensionError(f"torchmpm._C's material table {kernel_materials} differs from torchmpm/materials.py's "
                              f"{MATERIALS}; rebuild it: {BUILD_HINT}")
+    check_collider_layout()
+
+
+def check_collider_layout() -> None:
+    """Raise ExtensionError where the kernels' collider layout differs from the shape classes'."""
+    from .colliders.packing import check_kernel_layout  # here: the package is not needed to import _ext
+
+    if not hasattr(torch.ops.torchmpm, "collider_layout"):
+        raise ExtensionError(f"torchmpm._C is stale (it has no collider layout); rebuild it: {BUILD_HINT}")
+    try:
+        check_kernel_layout(torch.ops.torchmpm.collider_layout())
+    except ValueError as e:
+        raise ExtensionError(f"torchmpm._C: {e}; rebuild it, or make the two agree: {BUILD_HINT}") from e
 
 
 def try_load() -> Optional[ExtensionError]:

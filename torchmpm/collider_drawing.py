@@ -34,7 +34,7 @@ def inside_mask_2d(colliders: Sequence[Collider], H: int, W: int,
 def surface_points_3d(colliders: Sequence[Collider], spacing: float, batch_index: int = 0) -> np.ndarray:
     """``[M, 3]`` points about ``spacing`` apart on the colliders' surfaces (their export meshes)."""
     from .export import collider_mesh
-    from .robot.mesh import surface_samples
+    from .geometry.surface import surface_samples
 
     out = [np.zeros((0, 3))]
     for c in as_collider_list(colliders):

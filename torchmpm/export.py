@@ -5,19 +5,18 @@ and colliders as PLY triangle meshes, one file per frame.
 """
 from __future__ import annotations
 
-import math
 import os
 from typing import Callable, List, Optional, Sequence, Union
 
 import numpy as np
 import torch
 
-from .colliders import (Box, Capsule, Collider, HalfSpace, HeightField, MeshSDF, SDFGrid, Sphere,
-                        as_collider_list)
+from .colliders import Collider, HalfSpace, as_collider_list
 from .render import particle_colors
 
-#: Half size of the square drawn for a (boundless) half-space, around its point t.
-HALF_SPACE_EXTENT = 1.0
+#: Half size of the square drawn for a (boundless) half-space, around its point t (its home:
+#: ``HalfSpace.mesh_extent``).
+HALF_SPACE_EXTENT = HalfSpace.mesh_extent
 
 
 def _np(t) -> np.ndarray:
@@ -65,93 +64,14 @@ def write_mesh_ply(path: Union[str, os.PathLike], vertices, faces) -> str:
     return os.fspath(path)
 
 
-def _disc(n: int = 48):
-    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
-    v = np.concatenate([[[0.0, 0.0]], np.stack((np.cos(a), np.sin(a)), -1)])
-    f = np.stack((np.zeros(n, np.int64), 1 + np.arange(n), 1 + (np.arange(n) + 1) % n), -1)
-    return v, f
-
-
-def _local_mesh(c: Collider):
-    """Vertices (collider frame) and faces of a collider's surface (3D) or area (2D)."""
-    import trimesh
-
-    d = c.dim
-    if isinstance(c, Sphere):
-        if d == 2:
-            v, f = _disc()
-            return v * c.radius, f
-        m = trimesh.creation.icosphere(subdivisions=3, radius=c.radius)
-        return m.vertices, m.faces
-    if isinstance(c, Box):
-        if d == 2:
-            h = np.asarray(c.half_extents)
-            return np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * h, np.array([[0, 1, 2], [0, 2, 3]])
-        m = trimesh.creation.box(extents=2 * np.asarray(c.half_extents))
-        return m.vertices, m.faces
-    if isinstance(c, Capsule):
-        a = np.asarray(c.half_axis, np.float64)
-        L = float(np.linalg.norm(a))
-        if d == 2:
-            # The segment's end discs joined by a rectangle, built along +x then turned onto a.
-            dv, df = _disc()
-            parts_v = [dv * c.radius + [-L, 0.0], dv * c.radius + [L, 0.0],
-                       np.array([[-L, -c.radius], [L, -c.radius], [L, c.radius], [-L, c.radius]])]
-            parts_f = [df, df + len(dv), np.array([[0, 1, 2], [0, 2, 3]]) + 2 * len(dv)]
-            v, f = np.concatenate(parts_v), np.concatenate(parts_f)
-            ang = math.atan2(a[1], a[0])
-            Rm = np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
-            return v @ Rm.T, f
-        m = trimesh.creation.capsule(height=2 * L, radius=c.radius)  # along z, centred
-        z = np.array([0.0, 0.0, 1.0])
-        axis = a / L
-        m.apply_transform(trimesh.geometry.align_vectors(z, axis))
-        return m.vertices, m.faces
-    if isinstance(c, HeightField):
-        H = c.heights.numpy()
-        if d == 2:
-            xs = c.origin[0] + c.spacing[0] * np.arange(H.shape[0])
-            lo = H.min() - 0.05
-            v = np.concatenate([np.stack((xs, H), -1), np.stack((xs, np.full_like(xs, lo)), -1)])
-            n = len(xs)
-            k = np.arange(n - 1)
-            f = np.concatenate([np.stack((k, k + n, k + 1), -1), np.stack((k + 1, k + n, k + 1 + n), -1)])
-            return v, f
-        n0, n2 = H.shape
-        u = c.origin[0] + c.spacing[0] * np.arange(n0)
-        w = c.origin[1] + c.spacing[1] * np.arange(n2)
-        U, W = np.meshgrid(u, w, indexing="ij")
-        v = np.stack((U, H, W), -1).reshape(-1, 3)
-        i, j = np.meshgrid(np.arange(n0 - 1), np.arange(n2 - 1), indexing="ij")
-        a0 = (i * n2 + j).ravel()
-        f = np.concatenate([np.stack((a0, a0 + 1, a0 + n2), -1), np.stack((a0 + 1, a0 + n2 + 1, a0 + n2), -1)])
-        return v, f
-    if isinstance(c, MeshSDF):
-        return c.mesh.vertices, c.mesh.faces
-    if isinstance(c, SDFGrid):
-        raise ValueError("export: a plain SDFGrid has no surface mesh to export (MeshSDF keeps its mesh)")
-    raise TypeError(f"export: no mesh for {type(c).__name__}")
-
-
 def collider_mesh(c: Collider, batch_index: int = 0):
-    """``(vertices [V, 3], faces [F, 3])`` of a collider in world coordinates (2D: in z = 0)."""
+    """``(vertices [V, 3], faces [F, 3])`` of a collider in world coordinates (2D: in z = 0): the shape's
+    mesh in its frame (:meth:`~torchmpm.colliders.Collider.local_mesh`) placed by its pose."""
     t = _np(c.t).reshape(-1, c.dim)
     t = t[batch_index if t.shape[0] > 1 else 0]
-    if isinstance(c, HalfSpace):
-        n = np.asarray(c.normal)
-        e = HALF_SPACE_EXTENT
-        if c.dim == 2:
-            tan = np.array([-n[1], n[0]])
-            v = np.array([t + e * tan, t - e * tan, t - e * tan - e * n, t + e * tan - e * n])
-            return _to3(v), np.array([[0, 1, 2], [0, 2, 3]])
-        a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-        a /= np.linalg.norm(a)
-        b = np.cross(n, a)
-        v = np.array([t + e * (sa * a + sb * b) for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
-        return v, np.array([[0, 1, 2], [0, 2, 3]])
     Q = _np(c.Q).reshape(-1, c.dim, c.dim)
     Q = Q[batch_index if Q.shape[0] > 1 else 0]
-    v, f = _local_mesh(c)
+    v, f = c.local_mesh()
     return _to3(np.asarray(v) @ Q.T + t), np.asarray(f)
 
 

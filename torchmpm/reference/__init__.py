@@ -2,7 +2,8 @@
 from ..actuation import actuation_stress_aten as actuation_stress  # the op's reference (one home: actuation.py)
 from .materials import (cofactor, fixed_corotated_pk1, linear_pk1, neo_hookean_pk1, pk1,
                         polar_rotation)
-from .step import apply_boundary, bspline_weights, friction_project, mpm_step
+from .boundary import apply_boundary, friction_project
+from .step import bspline_weights, mpm_step
 
 __all__ = ["mpm_step", "actuation_stress", "apply_boundary", "bspline_weights", "friction_project", "pk1", "neo_hookean_pk1",
            "fixed_corotated_pk1", "linear_pk1", "polar_rotation", "cofactor"]

@@ -11,14 +11,13 @@ import torch
 
 from .. import _validate
 from .._material_args import MaterialArgs
+from ..colliders import check_colliders
 from ..domain import outside_box
 from ..materials import MATERIALS, PLASTIC
+from .boundary import apply_boundary
+from .colliders import apply_colliders, node_positions
 from .materials import pk1
 from .plasticity import return_map
-
-
-def _eps(dtype: torch.dtype) -> float:
-    return 1e-30 if dtype == torch.float64 else 1e-20
 
 
 def bspline_weights(fx: torch.Tensor) -> torch.Tensor:
@@ -30,35 +29,6 @@ def bspline_weights(fx: torch.Tensor) -> torch.Tensor:
         ``[..., 3, dim]``: entry ``[..., o, d]`` is the weight of stencil offset ``o`` on axis ``d``.
     """
     return torch.stack((0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2), -2)
-
-
-def friction_project(v: torch.Tensor, n: torch.Tensor, friction: float) -> torch.Tensor:
-    """The friction projection (PHYSICS.md step 6) of velocities ``v`` ``[..., dim]`` against unit
-    normals ``n`` (``[dim]`` or broadcastable to ``v``): walls (axis normals) and colliders
-    (relative velocity, the collider's normal) share it."""
-    l_n = (v * n).sum(-1, keepdim=True)
-    if friction == float("inf"):
-        return torch.where(l_n < 0, torch.zeros_like(v), v)
-    v_t = v - l_n * n
-    l_t = torch.sqrt(v_t.square().sum(-1, keepdim=True) + _eps(v.dtype))
-    l_t_star = torch.clamp(l_t + friction * torch.clamp(l_n, max=0.0), min=0.0)
-    return l_t_star * v_t / l_t + torch.clamp(l_n, min=0.0) * n
-
-
-def apply_boundary(v: torch.Tensor, grid_res: Sequence[int], bound: int, friction: float) -> torch.Tensor:
-    """Wall projection of a grid velocity field ``v`` ``[B, *grid_res, dim]``."""
-    dim = len(grid_res)
-    for d in range(dim):
-        idx = torch.arange(grid_res[d], device=v.device)
-        shape = [1] * (dim + 2)
-        shape[d + 1] = grid_res[d]
-        for side, mask in ((+1.0, idx < bound), (-1.0, idx > grid_res[d] - 1 - bound)):
-            if not bool(mask.any()):
-                continue
-            n = torch.zeros(dim, dtype=v.dtype, device=v.device)
-            n[d] = side
-            v = torch.where(mask.view(shape), friction_project(v, n, friction), v)
-    return v
 
 
 def _sel(t: Optional[torch.Tensor], mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
@@ -138,8 +108,7 @@ def mpm_step(
         x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
-    from .. import colliders as _colliders  # here: reference.colliders imports this module
-    collider_list = _colliders.check_colliders(colliders, x)
+    collider_list = check_colliders(colliders, x)
     B, N, dim = x.shape
     res = cfg.grid_res
     inv_dx = 1.0 / cfg.dx
@@ -190,7 +159,6 @@ def mpm_step(
 
     # colliders (between steps 5 and 6)
     if collider_list:
-        from .colliders import apply_colliders, node_positions
         xi = node_positions(res, cfg.dx, x.dtype, x.device)
         grid_v = apply_colliders(grid_v.view(B, n_nodes, dim), has_mass.view(B, n_nodes), collider_list,
                                  xi).reshape(B * n_nodes, dim)

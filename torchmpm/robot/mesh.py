@@ -1,6 +1,6 @@
 """Robots from triangle meshes (trimesh): fill the inside with lattice particles.
 
-The inside of every part is found on the particle lattice (:mod:`._inside`):
+The inside of every part is found on the particle lattice (:mod:`torchmpm.geometry.inside`):
 exactly for a closed part, by generalised winding number for one with holes
 (with an :class:`OpenMeshWarning`, or refused with ``strict=True``). Actuator
 groups come from the file's named parts, its face colours, a function of
@@ -11,13 +11,15 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass
-import warnings
 from typing import Callable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import trimesh
 
-from . import _groups, _inside
+from ..geometry import inside as _inside
+from ..geometry.solid import OpenMeshWarning, solid  # noqa: F401 (torchmpm.robot.mesh.OpenMeshWarning)
+from ..geometry.surface import surface_samples  # noqa: F401 (torchmpm.robot.mesh.surface_samples)
+from . import _groups
 from ._sampling import centred_axis, check_max_particles, fit_into, jitter_points, vector
 from .robot import Robot
 
@@ -98,82 +100,11 @@ def load_parts(source: MeshSource, scale: float = 1.0) -> List[Part]:
     return parts
 
 
-class OpenMeshWarning(UserWarning):
-    """A mesh part is not watertight; its inside was taken from generalised winding numbers."""
-
-
-def solid(mesh: trimesh.Trimesh, label: str, strict: bool = False
-          ) -> Tuple[trimesh.Trimesh, Optional[np.ndarray], Optional[_inside.Openness]]:
-    """The surface to fill, and the caps that close it if it is open.
-
-    Tries ``merge_vertices`` (files often split vertices along UV or normal
-    seams) and ``trimesh.repair.fill_holes`` (single-triangle and quad holes).
-    A surface where every edge has an even number of faces (e.g. two boxes
-    touching along an edge) counts as closed: the parity inside test only needs
-    that. A surface that is still open (a scan with holes) is filled where its
-    generalised winding number exceeds 1/2, with an :class:`OpenMeshWarning`
-    saying how open it is, or refused with ``strict``.
-
-    Returns:
-        ``(mesh, caps, openness)``: ``caps`` (``[C, 3, 3]``, see
-        :func:`._inside.boundary_caps`) and ``openness`` are None for a closed surface.
-    Raises:
-        ValueError: an open surface with ``strict``.
-    """
-    if mesh.is_watertight:
-        return mesh, None, None
-    m = mesh.copy()
-    m.merge_vertices(merge_tex=True, merge_norm=True)
-    if not m.is_watertight:
-        try:
-            trimesh.repair.fill_holes(m)
-        except ImportError:  # trimesh's hole filling needs networkx; the winding numbers do not
-            pass
-    if m.is_watertight:
-        return m, None, None
-    _, counts = np.unique(m.edges_sorted, axis=0, return_counts=True)
-    if int((counts % 2 == 1).sum()) == 0:
-        return m, None, None
-    # Some edge has an odd number of faces, so the boundary chain is not empty.
-    caps, how = _inside.boundary_caps(m.vertices, m.faces)
-    hole = (f"{how.open_edges} open edges around {how.holes} hole{'s' if how.holes != 1 else ''} "
-            f"(hole area about {how.hole_area:.3g}, {100 * how.hole_area / max(how.surface_area, 1e-300):.2g}% "
-            f"of the surface area {how.surface_area:.3g})")
-    if strict:
-        raise ValueError(f"{label} is not watertight: {hole} even after merge_vertices and "
-                         f"trimesh.repair.fill_holes, and strict=True asks to refuse open surfaces; close the "
-                         f"surface (make it manifold), or drop strict to fill it by generalised winding number")
-    warnings.warn(f"{label} is not watertight: {hole} after merge_vertices and trimesh.repair.fill_holes; "
-                  f"filling the points whose generalised winding number exceeds 1/2 (the holes are closed "
-                  f"smoothly, a large hole loses volume); pass strict=True to refuse open meshes",
-                  OpenMeshWarning, stacklevel=3)
-    return m, caps, how
-
-
 def _face_colors(mesh: trimesh.Trimesh) -> np.ndarray:
     visual = mesh.visual
     if visual.kind == "texture":
         visual = visual.to_color()
     return np.asarray(visual.face_colors)[:, :3].astype(np.int64)
-
-
-def surface_samples(triangles: np.ndarray, spacing: float, seed: int = 0, max_samples: int = 4_000_000):
-    """Seeded random points on the triangles, about ``2 * area / spacing^2`` of them.
-
-    Returns ``(points [S, 3], face [S])``; every face also contributes its centroid
-    so that tiny faces are represented.
-    """
-    tri = np.asarray(triangles, dtype=np.float64)
-    T = tri.shape[0]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    n = int(min(max_samples, 2.0 * area.sum() / (spacing * spacing)))
-    rng = np.random.default_rng(seed)
-    face = rng.choice(T, size=n, p=area / area.sum()) if area.sum() > 0 else rng.integers(T, size=n)
-    r = rng.random((n, 2))
-    flip = r.sum(1) > 1
-    r[flip] = 1 - r[flip]  # fold the unit square onto the triangle: uniform barycentrics
-    pts = tri[face, 0] + r[:, :1] * (tri[face, 1] - tri[face, 0]) + r[:, 1:] * (tri[face, 2] - tri[face, 0])
-    return np.concatenate([pts, tri.mean(1)]), np.concatenate([face, np.arange(T)])
 
 
 def nearest_face_labels(triangles: np.ndarray, face_label: np.ndarray, points: np.ndarray, h: float,

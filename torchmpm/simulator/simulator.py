@@ -169,9 +169,9 @@ class Simulator(ParticleQuantities):
             ``torchmpm.reference.mpm_step``.
         colliders: rigid colliders (:mod:`torchmpm.colliders`) for every step: a Collider or a
             list (static), a function ``t -> Collider or list`` (scripted), or a schedule such
-            as :class:`torchmpm.collider_motion.LearnableTrajectory` (an ``nn.Module``, whose
+            as :class:`torchmpm.colliders.motion.LearnableTrajectory` (an ``nn.Module``, whose
             parameters then belong to the simulator); see
-            :func:`torchmpm.collider_motion.as_schedule`.
+            :func:`torchmpm.colliders.motion.as_schedule`.
         dtype, device: of the stored tensors (default: torch's default dtype).
     """
 
@@ -249,7 +249,7 @@ class Simulator(ParticleQuantities):
         self.cfl_limit = cfl_limit
         self._kept_step_kwargs = None  # step_kwargs' last result and its sources, while they need no gradient
         self.step_fn = step_fn
-        from ..collider_motion import as_schedule
+        from ..colliders.motion import as_schedule
         self.colliders = as_schedule(colliders)
 
         if group is None:

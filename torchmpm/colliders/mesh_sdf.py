@@ -1,29 +1,35 @@
-"""The signed distance of a closed triangle mesh on a regular grid (for ``colliders.MeshSDF``).
+"""The signed distance of a triangle mesh on a regular grid (for :class:`torchmpm.colliders.MeshSDF`).
 
 trimesh's own proximity queries need the optional rtree package, so the
 distance is computed here: exact point-triangle distances (Ericson,
 "Real-Time Collision Detection" 5.1.5), vectorised over blocks of grid points
 against the triangles that can be nearest to the block (culled with an upper
-bound from the nearest surface sample). The sign is the parity inside test
-that the mesh robots use (``robot/_inside.py``).
+bound from the nearest surface sample). The sign is the inside test of the
+mesh robots (:mod:`torchmpm.geometry.inside`): parity for a closed surface,
+generalised winding number for one with holes (closed by its caps).
 """
 from __future__ import annotations
 
 import math
 import os
-from typing import Optional, Tuple
+from typing import TYPE_CHECKING, List, Optional, Tuple
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import trimesh
 
 _BLOCK = 4          # grid points per block edge
 _PAIR_CHUNK = 1 << 21
 
 
-def load_closed_mesh(mesh):
-    """``mesh`` (a ``trimesh.Trimesh`` or a path trimesh loads) as a watertight Trimesh, else ValueError."""
+def load_mesh(mesh) -> Tuple["trimesh.Trimesh", str]:
+    """``mesh`` (a ``trimesh.Trimesh`` or a path trimesh loads) and a label naming it for messages."""
     import trimesh
 
+    label = "the MeshSDF mesh"
     if isinstance(mesh, (str, os.PathLike)):
+        label = f"the MeshSDF mesh {os.fspath(mesh)!r}"
         try:
             mesh = trimesh.load(os.fspath(mesh), force="mesh")
         except Exception as exc:  # trimesh raises many kinds
@@ -31,14 +37,22 @@ def load_closed_mesh(mesh):
     if not isinstance(mesh, trimesh.Trimesh):
         raise TypeError(f"MeshSDF: mesh must be a trimesh.Trimesh or a path, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:
-        raise ValueError("MeshSDF: the mesh has no faces")
-    if not mesh.is_watertight:
-        _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
-        open_edges = int((counts == 1).sum())
-        raise ValueError(f"MeshSDF: the mesh is not closed (not watertight: {open_edges} edge(s) border a hole), "
-                         f"so its inside and signed distance are undefined; close it first (e.g. "
-                         f"trimesh.repair.fill_holes, or merge_vertices for split seams)")
-    return mesh
+        raise ValueError(f"MeshSDF: {label} has no faces")
+    return mesh, label
+
+
+def fitted_mesh(mesh, fit) -> Tuple["trimesh.Trimesh", List[float]]:
+    """A copy of ``mesh`` scaled to fit the world box ``fit = (lower, upper)`` (as ``Robot.from_mesh``'s
+    ``fit``: uniformly, bounding-box lower corner at ``lower``), centred on its bounding box, and the
+    world position of that centre: placed there it lies in the box."""
+    from ..geometry.fit import fit_into
+
+    lo, hi = np.asarray(mesh.bounds[0], np.float64), np.asarray(mesh.bounds[1], np.float64)
+    factor, lower = fit_into(lo, hi, fit, 3)
+    out = mesh.copy()
+    out.apply_translation(-0.5 * (lo + hi))
+    out.apply_scale(factor)
+    return out, (lower + 0.5 * factor * (hi - lo)).tolist()
 
 
 def _dist2_point_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -87,7 +101,7 @@ def unsigned_distance(points: np.ndarray, triangles: np.ndarray, sample_spacing:
     """
     from scipy.spatial import cKDTree
 
-    from .robot.mesh import surface_samples
+    from ..geometry.surface import surface_samples
 
     samples, _ = surface_samples(triangles, sample_spacing)
     samples = np.concatenate([samples, triangles.reshape(-1, 3)])
@@ -110,15 +124,18 @@ def unsigned_distance(points: np.ndarray, triangles: np.ndarray, sample_spacing:
 
 
 def mesh_sdf_grid(mesh, *, resolution: int = 32, spacing: Optional[float] = None,
-                  padding: Optional[float] = None) -> Tuple[np.ndarray, Tuple[float, ...], float]:
+                  padding: Optional[float] = None,
+                  caps: Optional[np.ndarray] = None) -> Tuple[np.ndarray, Tuple[float, ...], float]:
     """Signed distance of ``mesh`` (negative inside) on a grid around it.
 
     Returns ``(values [n0, n1, n2], origin (3 floats), spacing)``; sample ``i`` sits at
     ``origin + i * spacing``. Without ``spacing``, the longest side of the sampled box
     has ``resolution`` samples; the box extends ``padding`` (default 3 samples) beyond
-    the mesh's bounds.
+    the mesh's bounds. ``caps`` ``[C, 3, 3]``: the triangles that close an open surface
+    (:func:`torchmpm.geometry.solid.solid`), for its winding-number inside; the
+    distance is to the mesh's own triangles.
     """
-    from .robot._inside import inside_indices
+    from ..geometry.inside import inside_indices
 
     lo, hi = np.asarray(mesh.bounds[0], np.float64), np.asarray(mesh.bounds[1], np.float64)
     ext = float((hi - lo).max())
@@ -147,6 +164,6 @@ def mesh_sdf_grid(mesh, *, resolution: int = 32, spacing: Optional[float] = None
     dist = np.empty(len(idx))
     dist[order] = unsigned_distance(origin + idx[order] * h, tri, 0.5 * h)
     inside = np.zeros(len(idx), bool)
-    inside[inside_indices(tri, origin, h, counts)] = True
+    inside[inside_indices(tri, origin, h, counts, caps)] = True
     values = np.where(inside, -dist, dist).reshape(tuple(int(c) for c in counts))
     return values, tuple(float(o) for o in origin), float(h)

@@ -1,0 +1,57 @@
+"""Rotation matrices from the pose arguments of a collider: an angle (2D), a rotation vector or a
+unit quaternion (3D). Differentiable; plain numbers are taken as float64."""
+from __future__ import annotations
+
+from typing import Sequence, Union
+
+import torch
+
+TensorLike = Union[torch.Tensor, Sequence[float], float]
+
+
+def rotation_2d(angle: TensorLike) -> torch.Tensor:
+    """The 2D rotation by ``angle`` (radians, counter-clockwise): ``[..., 2, 2]`` for an angle ``[...]``."""
+    a = torch.as_tensor(angle, dtype=torch.float64) if not isinstance(angle, torch.Tensor) else angle
+    c, s = torch.cos(a), torch.sin(a)
+    return torch.stack((torch.stack((c, -s), -1), torch.stack((s, c), -1)), -2)
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return torch.stack((torch.stack((z, -w, y), -1), torch.stack((w, z, -x), -1), torch.stack((-y, x, z), -1)), -2)
+
+
+def axis_angle_to_matrix(axis_angle: TensorLike) -> torch.Tensor:
+    """Rodrigues' formula: ``[..., 3]`` rotation vectors (axis times angle) to ``[..., 3, 3]`` matrices.
+
+    Differentiable everywhere, including the zero rotation.
+    """
+    v = torch.as_tensor(axis_angle, dtype=torch.float64) if not isinstance(axis_angle, torch.Tensor) else axis_angle
+    if v.shape[-1:] != (3,):
+        raise ValueError(f"axis_angle must have shape [..., 3], got {list(v.shape)}")
+    th2 = v.square().sum(-1)
+    small = th2 < 1e-8
+    th2s = torch.where(small, torch.ones_like(th2), th2)
+    ths = torch.sqrt(th2s)
+    # sin(th)/th and (1 - cos(th))/th^2, by their series near 0 (where the exact forms lose digits or give 0/0).
+    a = torch.where(small, 1.0 - th2 / 6.0, torch.sin(ths) / ths)
+    b = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / th2s)
+    K = _skew(v)
+    eye = torch.eye(3, dtype=v.dtype, device=v.device)
+    return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def quaternion_to_matrix(quaternion: TensorLike) -> torch.Tensor:
+    """Unit quaternions ``[..., 4]`` in ``(w, x, y, z)`` order (normalised here) to ``[..., 3, 3]`` matrices."""
+    q = torch.as_tensor(quaternion, dtype=torch.float64) if not isinstance(quaternion, torch.Tensor) else quaternion
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternion must have shape [..., 4] (w, x, y, z), got {list(q.shape)}")
+    norm = q.norm(dim=-1, keepdim=True)
+    if bool((norm == 0).any()):
+        raise ValueError("quaternion must be non-zero")
+    w, x, y, z = (q / norm).unbind(-1)
+    return torch.stack((
+        torch.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
+        torch.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
+        torch.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1)), -2)
