@@ -2,7 +2,7 @@
 
 Same robot, physics, controller, loss and optimiser as crawler3d.py (the
 reduced 32^3 scene by default, ``--full`` for DiffTaichi's size). The ground is
-a seeded random height field (``torchmpm.terrain.rough`` over the whole floor,
+a seeded random height field (``torchmpm.colliders.terrain.rough`` over the whole floor,
 bumps up to 1.5 cells above the walls' floor, 4 to 30 cells across) with the
 floor's friction coefficient 1.5; the robot starts 1.5 cells higher so that it
 begins clear of it.
@@ -16,7 +16,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import crawler3d  # noqa: E402
 
-from torchmpm import terrain  # noqa: E402
+from torchmpm.colliders import terrain  # noqa: E402
 
 
 def ground(dx: float):

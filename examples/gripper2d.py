@@ -24,7 +24,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import Run, frames_2d, parser, pick_steps  # noqa: E402
 
 from torchmpm import colliders as C  # noqa: E402
-from torchmpm.collider_motion import ColliderGroup, LearnableTrajectory  # noqa: E402
+from torchmpm.colliders.motion import ColliderGroup, LearnableTrajectory  # noqa: E402
 from torchmpm.simulator import Simulator  # noqa: E402
 
 DX, DT = 1 / 64, 5e-4

@@ -7,7 +7,7 @@ it), sticky like DiffTaichi's floor:
 - ``--ground slope`` (default): flat up to x = 0.42 (just ahead of the walker's
   front leg), then an incline of ``--degrees`` (5) rising to the right. The
   walker learns to walk onto it and up.
-- ``--ground rough``: a seeded random height field (``torchmpm.terrain.rough``:
+- ``--ground rough``: a seeded random height field (``torchmpm.colliders.terrain.rough``:
   heights 0.0175 to 0.0275 over x in [0, 1], bumps up to half a cell high and
   5 to 30 cells long) on the walls' floor (y = 3 dx = 0.023). Plain SGD learns
   much more slowly here (see examples/README.md).
@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import walker2d  # noqa: E402
 
-from torchmpm import terrain  # noqa: E402
+from torchmpm.colliders import terrain  # noqa: E402
 from torchmpm.colliders import HeightField  # noqa: E402
 
 SLOPE_START = 0.42  # the walker spans x in [0.10, 0.40]

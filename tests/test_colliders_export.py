@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from torchmpm import colliders as C
-from torchmpm import terrain
+from torchmpm.colliders import terrain
 from torchmpm.export import collider_mesh, export_rollout
 
 trimesh = pytest.importorskip("trimesh")
@@ -45,8 +45,18 @@ def test_collider_mesh_follows_the_pose():
     b = C.Box([0.2, 0.1, 0.05], position=[1.0, 0.0, 0.0], axis_angle=[0.0, 0.0, np.pi / 2])
     v, _ = collider_mesh(b)
     assert np.allclose(v.min(0), [0.9, -0.2, -0.05]) and np.allclose(v.max(0), [1.1, 0.2, 0.05])
-    with pytest.raises(ValueError, match="plain SDFGrid has no surface mesh"):
-        collider_mesh(C.SDFGrid(np.zeros((3, 3, 3)), 0.1, origin=[0, 0, 0]))
+
+    # A sampled signed distance exports its zero surface (closed, outwards), placed by the pose.
+    ax = np.linspace(-0.2, 0.2, 21)
+    values = np.linalg.norm(np.stack(np.meshgrid(ax, ax, ax, indexing="ij")), axis=0) - 0.1
+    g = C.SDFGrid(values, 0.02, origin=[-0.2] * 3, position=[0.5, 0.4, 0.3])
+    v, f = collider_mesh(g)
+    assert np.abs(np.linalg.norm(v - [0.5, 0.4, 0.3], axis=1) - 0.1).max() < 0.02
+    m = trimesh.Trimesh(v, f, process=False)
+    assert m.is_watertight and m.volume == pytest.approx(4 / 3 * np.pi * 0.1 ** 3, rel=0.05)
+    empty = C.SDFGrid(np.ones((3, 3, 3)), 0.1, origin=[0, 0, 0])  # nothing inside: an empty mesh
+    assert [a.shape for a in collider_mesh(empty)] == [(0, 3), (0, 3)]
+    assert C.SDFGrid(np.ones((3, 3)), 0.1, origin=[0, 0]).local_mesh()[1].shape == (0, 3)
 
 
 def test_frames_draw_colliders():

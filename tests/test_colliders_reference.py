@@ -7,7 +7,7 @@ import torch
 
 import torchmpm
 from torchmpm import colliders as C
-from torchmpm import terrain
+from torchmpm.colliders import terrain
 from torchmpm.reference.colliders import apply_colliders, contact_geometry
 
 D64 = torch.float64

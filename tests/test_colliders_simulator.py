@@ -7,7 +7,7 @@ import torch
 import torchmpm
 from torchmpm import Simulator
 from torchmpm import colliders as C
-from torchmpm.collider_motion import ColliderGroup, LearnableTrajectory, ScriptedColliders, as_schedule
+from torchmpm.colliders.motion import ColliderGroup, LearnableTrajectory, ScriptedColliders, as_schedule
 
 D64 = torch.float64
 

@@ -7,7 +7,7 @@ import torch
 import trimesh
 
 from torchmpm.robot import Robot, from_mesh
-from torchmpm.robot import _inside
+from torchmpm.geometry import inside as _inside
 from torchmpm.robot.mesh import OpenMeshWarning
 
 H = 0.01  # lattice spacing of dx = 0.02 with 2 particles per cell

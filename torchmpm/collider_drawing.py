@@ -44,7 +44,8 @@ def surface_points_3d(colliders: Sequence[Collider], spacing: float, batch_index
         cached = c.__dict__.get("_surface_points")
         if cached is None or cached[0] != key:
             v, f = collider_mesh(c, batch_index)
-            cached = (key, surface_samples(np.asarray(v)[np.asarray(f)], spacing)[0])
+            tri = np.asarray(v)[np.asarray(f)]
+            cached = (key, surface_samples(tri, spacing)[0] if len(tri) else np.zeros((0, 3)))
             c.__dict__["_surface_points"] = cached
         out.append(cached[1])
     return np.concatenate(out)

@@ -359,8 +359,8 @@ class SDFGrid(Collider):
         origin: dim numbers, frame coordinates of sample 0.
 
     Bi/trilinear between samples, normal from the interpolant's gradient; no
-    contact outside the sampled box. It has no export mesh (its samples describe
-    no surface to draw); :class:`MeshSDF` keeps the mesh it was sampled from.
+    contact outside the sampled box. Its export mesh is the samples' zero surface
+    (:class:`MeshSDF` exports the mesh it was sampled from instead).
     """
 
     name = "sdf_grid"
@@ -419,7 +419,12 @@ class SDFGrid(Collider):
         return phi, torch.stack(grad, -1)
 
     def local_mesh(self) -> Tuple[np.ndarray, np.ndarray]:
-        raise ValueError("export: a plain SDFGrid has no surface mesh to export (MeshSDF keeps its mesh)")
+        """The zero surface of the samples (3D) or their area ``phi <= 0`` (2D), within about a
+        sample spacing of the interpolant's (:mod:`torchmpm.colliders.level_set`)."""
+        from .level_set import inside_area, zero_surface
+
+        build = zero_surface if self.dim == 3 else inside_area
+        return build(self.values.numpy(), self.origin, self.spacing)
 
 
 class MeshSDF(SDFGrid):
