@@ -204,12 +204,14 @@ def test_bad_shapes_raise():
         C.SDFGrid(np.full((3, 3), np.inf), 0.1, origin=[0.0, 0.0])
 
 
-def test_non_closed_mesh_raises():
+def test_open_mesh_refused_with_strict():
+    # An open surface is filled by winding number with a warning (tests/test_colliders_mesh.py);
+    # strict=True refuses it.
     trimesh = pytest.importorskip("trimesh")
     m = trimesh.creation.icosphere(subdivisions=1)
     holey = trimesh.Trimesh(vertices=m.vertices, faces=m.faces[:-2])
-    with pytest.raises(ValueError, match="not closed"):
-        C.MeshSDF(holey)
+    with pytest.raises(ValueError, match="not watertight"):
+        C.MeshSDF(holey, strict=True)
 
 
 def test_bad_pose_raises():

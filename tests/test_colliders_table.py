@@ -137,3 +137,31 @@ def test_old_modules_are_deprecated_aliases_not_imported_by_torchmpm(old, new):
             f"assert all(getattr(old, n) is getattr(new, n) for n in new.__all__)\nprint('ok')\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def _imports_anywhere(path: str, package: str) -> set:
+    """torchmpm modules a file imports, at module level or inside functions."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(open(path).read())):
+        if isinstance(node, ast.ImportFrom):
+            base = package
+            for _ in range(node.level - 1):
+                base = base.rsplit(".", 1)[0]
+            target = (base + ("." + node.module if node.module else "")) if node.level else node.module
+            found |= {target} | {f"{target}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+    return {m for m in found if m and m.startswith("torchmpm")}
+
+
+@pytest.mark.parametrize("package", ["colliders", "geometry"])
+def test_colliders_and_geometry_never_import_the_robot_package(package):
+    root = os.path.join(ROOT, "torchmpm", package)
+    for f in sorted(os.listdir(root)):
+        if f.endswith(".py"):
+            deps = _imports_anywhere(os.path.join(root, f), f"torchmpm.{package}")
+            assert not any(d.startswith("torchmpm.robot") for d in deps), (f, deps)
+            if package == "geometry":
+                assert all(d.startswith("torchmpm.geometry") for d in deps), (f, deps)

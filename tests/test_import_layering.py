@@ -94,4 +94,4 @@ def test_import_torchmpm_loads_neither_trimesh_nor_scipy_until_a_mesh_is_read():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                          cwd=os.path.dirname(ROOT))
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split("\n")[:2] == ["[]", "['trimesh'] torchmpm.robot.mesh"], out.stdout
+    assert out.stdout.split("\n")[:2] == ["[]", "['trimesh'] torchmpm.geometry.solid"], out.stdout
