@@ -1,5 +1,6 @@
 """The pure-PyTorch collider pass (torchmpm/reference/colliders.py) on hand-computed cases."""
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -204,14 +205,19 @@ def test_bad_shapes_raise():
         C.SDFGrid(np.full((3, 3), np.inf), 0.1, origin=[0.0, 0.0])
 
 
-def test_open_mesh_refused_with_strict():
-    # An open surface is filled by winding number with a warning (tests/test_colliders_mesh.py);
-    # strict=True refuses it.
+def test_mesh_holes_repaired_or_refused_with_strict():
+    # A hole trimesh.repair closes (two missing triangles) is closed; one it cannot (the faces
+    # around a vertex) is filled by winding number with a warning (tests/test_colliders_mesh.py),
+    # or refused with strict=True.
     trimesh = pytest.importorskip("trimesh")
-    m = trimesh.creation.icosphere(subdivisions=1)
-    holey = trimesh.Trimesh(vertices=m.vertices, faces=m.faces[:-2])
-    with pytest.raises(ValueError, match="not watertight"):
-        C.MeshSDF(holey, strict=True)
+    m = trimesh.creation.icosphere(subdivisions=2)
+    small = trimesh.Trimesh(vertices=m.vertices, faces=m.faces[:-2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert C.MeshSDF(small, strict=True, resolution=10).mesh.is_watertight
+    around = trimesh.Trimesh(vertices=m.vertices, faces=m.faces[~np.isin(m.faces, [0]).any(1)])
+    with pytest.raises(ValueError, match="not watertight: 5 open edges around 1 hole"):
+        C.MeshSDF(around, strict=True)
 
 
 def test_bad_pose_raises():

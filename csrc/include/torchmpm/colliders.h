@@ -443,7 +443,7 @@ TMPM_HD ColliderBounds<T, D> collider_bounds(const Collider<T, D>& c) {
   const T* s = c.shape;
   bb.has_plane = false;
   bb.plane_o = T(0);
-  Vec<T, D> half, center = Vec<T, D>::zero();  // of a local box holding the shape
+  Vec<T, D> half = Vec<T, D>::zero(), center = Vec<T, D>::zero();  // of a local box holding the shape
   bool bounded = true;
   switch (c.kind) {
     case kSphere:
