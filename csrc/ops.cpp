@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "schemas.h"
+#include "torchmpm/colliders.h"
 #include "torchmpm/materials.h"
 #include "torchmpm/plasticity.h"
 
@@ -46,6 +47,29 @@ std::vector<std::string> plastic_param_names() {
   return {TORCHMPM_PLASTIC_PARAMS(TORCHMPM_PLASTIC_NAME)};
 #undef TORCHMPM_PLASTIC_NAME
 }
+// The kernels' collider layout (checked against the shape classes of
+// torchmpm/colliders/), one entry a line: "row FIELD OFFSET SIZE" for the packed
+// row, "kind NAME ID" for each kind, "field KIND FIELD OFFSET SIZE" for each
+// kind's shape fields (offsets from the row's shape fields).
+std::vector<std::string> collider_layout() {
+  using std::to_string;
+  std::vector<std::string> out;
+#define TORCHMPM_ROW_LINE(constant, field, offset, size) \
+  out.push_back("row " #field " " + to_string(offset) + " " + to_string(size));
+  TORCHMPM_COLLIDER_ROW(TORCHMPM_ROW_LINE)
+#undef TORCHMPM_ROW_LINE
+  std::vector<std::string> kind_names(torchmpm::kColliderKindCount);
+#define TORCHMPM_KIND_LINE(e, id, name) \
+  kind_names[id] = name;                 \
+  out.push_back(std::string("kind ") + name + " " + to_string(id));
+  TORCHMPM_COLLIDER_KINDS(TORCHMPM_KIND_LINE)
+#undef TORCHMPM_KIND_LINE
+#define TORCHMPM_FIELD_LINE(kind, field, offset, size) \
+  out.push_back("field " + kind_names[torchmpm::kind] + " " #field " " + to_string(offset) + " " + to_string(size));
+  TORCHMPM_COLLIDER_FIELDS(TORCHMPM_FIELD_LINE)
+#undef TORCHMPM_FIELD_LINE
+  return out;
+}
 bool built_with_cuda() {
 #ifdef TORCHMPM_WITH_CUDA
   return true;
@@ -69,6 +93,7 @@ TORCH_LIBRARY(torchmpm, m) {
   m.def("material_param_counts() -> int[]", &material_param_counts);
   m.def("material_lane_paths() -> int[]", &material_lane_paths);
   m.def("plastic_param_names() -> str[]", &plastic_param_names);
+  m.def("collider_layout() -> str[]", &collider_layout);
 }
 
 // Importing torchmpm._C runs the registrations above; the module itself is empty.

@@ -33,7 +33,7 @@ def inside_mask_2d(colliders: Sequence[Collider], H: int, W: int,
 
 def surface_points_3d(colliders: Sequence[Collider], spacing: float, batch_index: int = 0) -> np.ndarray:
     """``[M, 3]`` points about ``spacing`` apart on the colliders' surfaces (their export meshes)."""
-    from ..robot.mesh import surface_samples  # at call time: it imports trimesh
+    from ..geometry.surface import surface_samples
 
     out = [np.zeros((0, 3))]
     for c in as_collider_list(colliders):
@@ -43,7 +43,8 @@ def surface_points_3d(colliders: Sequence[Collider], spacing: float, batch_index
         cached = c.__dict__.get("_surface_points")
         if cached is None or cached[0] != key:
             v, f = collider_mesh(c, batch_index)
-            cached = (key, surface_samples(np.asarray(v)[np.asarray(f)], spacing)[0])
+            tri = np.asarray(v)[np.asarray(f)]
+            cached = (key, surface_samples(tri, spacing)[0] if len(tri) else np.zeros((0, 3)))
             c.__dict__["_surface_points"] = cached
         out.append(cached[1])
     return np.concatenate(out)
