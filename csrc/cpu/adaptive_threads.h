@@ -10,9 +10,10 @@
 // the CPU time. Now the pieces of a pass go to whichever thread asks next
 // (parallel.h, helper_threads.h), so a descheduled thread holds up only the
 // piece it took; still, extra threads need not help on busy cores, so the
-// step measures itself: it keeps the mode (parallel or serial) that is faster
-// per particle, and every so often re-measures the other mode for a few
-// steps. Results are the same bits in either mode (parallel.h), so the choice
+// step measures itself: per scene class (step kind, size, thread count) it
+// times both modes over its first few steps, keeps the one (parallel or
+// serial) that is faster per particle, and rarely re-measures the other
+// (ModeChoice). Results are the same bits in either mode (parallel.h), so the choice
 // only changes the speed.
 //
 // A batch of at least as many elements as threads runs its parallel mode
@@ -27,6 +28,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdint>
+#include <map>
 #include <mutex>
 #include <string>
 #include <vector>
@@ -47,6 +49,24 @@ inline int step_kind(bool backward, int dim, bool is_double) {
   return (backward ? 4 : 0) + (dim == 3 ? 2 : 0) + (is_double ? 1 : 0);
 }
 
+// The size class of a step of `particles` (batch * particles per element):
+// floor(log2), so that scenes of 1,000 and 64,000 particles (classes 9 and 15)
+// keep separate choices, while one that grows by a few particles keeps its own.
+inline int size_class(int64_t particles) {
+  int c = 0;
+  while (particles > 1) particles >>= 1, ++c;
+  return c;
+}
+
+// What one choice is kept for: the step kind, the size class, and
+// torch.get_num_threads() (a new thread count decides afresh).
+struct SceneClass {
+  int kind, size, threads;
+  bool operator<(const SceneClass& o) const {
+    return kind != o.kind ? kind < o.kind : size != o.size ? size < o.size : threads < o.threads;
+  }
+};
+
 // The latest few step times of one mode, ns per particle.
 struct RecentTimes {
   static constexpr int kSize = 5;
@@ -64,34 +84,58 @@ struct RecentTimes {
     std::nth_element(s, s + n / 2, s + n);
     return s[n / 2];
   }
+  // The fastest of the latest: a step slowed by a preemption says nothing of its mode.
+  double min() const { return n == 0 ? NAN : *std::min_element(t, t + n); }
 };
 
-// The choice for one step kind.
+// The choice for one scene class.
+//
+// Deciding: the class's first step is a warm-up (it grows the workspace and
+// first-touches its pages) and is not counted; then the modes alternate,
+// parallel, serial, parallel, serial, and the faster (by each mode's fastest
+// step) is chosen: a decision after kDecideSteps = 5 steps.
+//
+// Keeping it: the other mode is re-measured (a probe of kProbeSteps steps, or
+// one when that step is already kRecheck times slower than the current mode)
+// after kFirstGap steps, the gap doubling while the current mode stays the
+// faster one, up to kMaxGap; a probe that is at least 10% faster switches.
+// A current mode that becomes kRecheck times slower than the other mode was
+// (other processes on the cores) is re-measured at once.
 struct ModeChoice {
-  // First re-measurement after this many steps; the gap doubles while the
-  // current mode stays the faster one, up to kMaxGap. A probe runs
-  // kProbeSteps steps in the other mode, or one when that step is already
-  // kRecheck times slower than the current mode: under load a parallel step
-  // is ~5x a serial one, so probing costs ~4 / 256 of the time.
-  static constexpr int64_t kFirstGap = 4, kMaxGap = 256;
-  static constexpr int kProbeSteps = 3;
-  // Switch when the other mode is at least 10% faster; re-measure at once when
-  // the current mode becomes 1.5x slower than the other was.
+  static constexpr int kTimedPerMode = 2;
+  static constexpr int64_t kDecideSteps = 1 + 2 * kTimedPerMode;
+  static constexpr int64_t kFirstGap = 16, kMaxGap = 512;
+  static constexpr int kProbeSteps = 2;
   static constexpr double kSwitch = 0.9, kRecheck = 1.5;
 
-  bool serial = false;  // the mode outside probes
-  int probe_left = 0;   // steps of the running probe (in the other mode) still to run
+  bool serial = false;         // the mode outside probes
+  int64_t decided_after = -1;  // steps (warm-up included) until the first decision; -1 while deciding
+  int probe_left = 0;          // steps of the running probe (in the other mode) still to run
   int64_t since_probe = 0, gap = kFirstGap;
   RecentTimes recent[2];  // [parallel, serial]
   int64_t calls = 0, steps[2] = {0, 0}, probes = 0, switches = 0;
   int64_t by_element = 0;  // steps run element by element (timed or not)
 
-  bool next_is_serial() const { return probe_left > 0 ? !serial : serial; }
+  bool deciding() const { return decided_after < 0; }
+
+  bool next_is_serial() const {
+    // Warm-up and the odd steps in parallel, the even ones serial.
+    if (deciding()) return calls >= 2 && calls % 2 == 0;
+    return probe_left > 0 ? !serial : serial;
+  }
 
   void record(bool ran_serial, double ns_per_particle) {
-    if (calls++ == 0) return;  // the first step grows the workspace: not representative
+    if (calls++ == 0) return;  // the warm-up
     const int m = ran_serial ? 1 : 0;
     ++steps[m];
+    if (deciding()) {
+      recent[m].push(ns_per_particle);
+      if (recent[0].n >= kTimedPerMode && recent[1].n >= kTimedPerMode) {
+        serial = recent[1].min() < recent[0].min();
+        decided_after = calls;
+      }
+      return;
+    }
     if (probe_left > 0 && ran_serial != serial) {
       const double current = recent[1 - m].median();
       if (probe_left == kProbeSteps) {
@@ -100,7 +144,7 @@ struct ModeChoice {
       }
       recent[m].push(ns_per_particle);
       if (--probe_left == 0) {
-        if (recent[m].median() < kSwitch * current) {
+        if (recent[m].min() < kSwitch * current) {
           serial = ran_serial;
           gap = kFirstGap;
           ++switches;
@@ -124,7 +168,7 @@ struct ModeChoice {
 struct AdaptiveThreads {
   std::mutex mu;
   ThreadPolicy policy = ThreadPolicy::kAdaptive;
-  ModeChoice kinds[kStepKinds];
+  std::map<SceneClass, ModeChoice> choices;  // the classes that ran, a few dozen at most
 };
 
 inline AdaptiveThreads& adaptive_threads() {
@@ -137,32 +181,33 @@ inline AdaptiveThreads& adaptive_threads() {
 // adaptive choice.
 class StepThreading {
  public:
-  StepThreading(int kind, int64_t batch, int64_t n_particles) : kind_(kind), particles_(batch * n_particles) {
+  StepThreading(int kind, int64_t batch, int64_t n_particles)
+      : particles_(batch * n_particles),
+        key_{kind, size_class(batch * n_particles), static_cast<int>(at::get_num_threads())} {
     const int64_t particles = particles_;
     // A caller that already keeps its steps on this thread (an element of a
     // batch run element by element, csrc/cpu/open_loop_cpu.cpp) keeps this one there.
     const bool kept_serial = step_runs_serially();
+    const bool in_parallel = at::in_parallel_region();
+    // Steps too small for any parallel pass, one thread, or a caller already
+    // inside a parallel region: nothing to choose. (The walker's backward, 2,976
+    // particles, has one: it must be timed, or it runs in parallel even where
+    // busy cores make that slower.)
+    const bool choosable = particles >= min_split_particles(kind >= 4) && key_.threads > 1 && !in_parallel;
     AdaptiveThreads& a = adaptive_threads();
     ThreadPolicy policy;
     {
       std::lock_guard<std::mutex> lock(a.mu);
       policy = a.policy;
-      serial_ = a.kinds[kind].next_is_serial();
+      timed_ = policy == ThreadPolicy::kAdaptive && choosable && !kept_serial;
+      if (timed_) serial_ = a.choices[key_].next_is_serial();
     }
-    // Steps too small for any parallel pass, one thread, or a caller already
-    // inside a parallel region: nothing to choose. (The walker's backward, 2,976
-    // particles, has one: it must be timed, or it runs in parallel even where
-    // busy cores make that slower.)
-    timed_ = policy == ThreadPolicy::kAdaptive && particles >= min_split_particles(kind >= 4) &&
-             at::get_num_threads() > 1 && !at::in_parallel_region();
-    if (policy == ThreadPolicy::kSerial) serial_ = true;
-    if (policy == ThreadPolicy::kParallel || (policy == ThreadPolicy::kAdaptive && !timed_)) serial_ = false;
-    if (kept_serial) serial_ = true, timed_ = false;
+    if (policy == ThreadPolicy::kSerial || kept_serial) serial_ = true;
     // Element by element only where the passes would be parallel and every
     // thread gets an element; the same size floor as timing, so that the
     // adaptive choice can always fall back to the calling thread.
-    by_element_ = !serial_ && batch >= 2 && batch >= at::get_num_threads() && at::get_num_threads() > 1 &&
-                  !at::in_parallel_region() && particles >= 2 * particle_grain<3>();
+    by_element_ = !serial_ && batch >= 2 && batch >= key_.threads && key_.threads > 1 && !in_parallel &&
+                  particles >= 2 * particle_grain<3>();
     saved_ = step_runs_serially();
     step_runs_serially() = serial_;
     t0_ = std::chrono::steady_clock::now();
@@ -180,16 +225,35 @@ class StepThreading {
     const double ns = std::chrono::duration<double, std::nano>(std::chrono::steady_clock::now() - t0_).count();
     AdaptiveThreads& a = adaptive_threads();
     std::lock_guard<std::mutex> lock(a.mu);
-    a.kinds[kind_].by_element += by_element_ ? 1 : 0;
-    if (timed_) a.kinds[kind_].record(serial_, ns / double(particles_));
+    ModeChoice& c = a.choices[key_];
+    c.by_element += by_element_ ? 1 : 0;
+    if (timed_) c.record(serial_, ns / double(particles_));
   }
 
  private:
-  int kind_;
   int64_t particles_;
+  SceneClass key_;
   bool serial_ = false, timed_ = false, saved_ = false, by_element_ = false;
   std::chrono::steady_clock::time_point t0_;
 };
+
+// A test hook: one adaptive step of the class (kind, particles, threads) that
+// took `parallel_ns` or `serial_ns` per particle, whichever mode the choice
+// picks, without running anything. Returns whether it ran serially. It drives
+// the same table as real steps (tests/test_cpu_threads.py).
+inline bool record_injected_step(int64_t kind, int64_t particles, int64_t threads, double parallel_ns,
+                                 double serial_ns) {
+  TORCH_CHECK_VALUE(kind >= 0 && kind < kStepKinds, "torchmpm: step kind must be in [0, ", kStepKinds, "), got ",
+                    kind);
+  TORCH_CHECK_VALUE(particles >= 1 && threads >= 1, "torchmpm: particles and threads must be >= 1, got ",
+                    particles, " and ", threads);
+  AdaptiveThreads& a = adaptive_threads();
+  std::lock_guard<std::mutex> lock(a.mu);
+  ModeChoice& c = a.choices[SceneClass{int(kind), size_class(particles), int(threads)}];
+  const bool serial = c.next_is_serial();
+  c.record(serial, serial ? serial_ns : parallel_ns);
+  return serial;
+}
 
 inline ThreadPolicy parse_thread_policy(const std::string& s) {
   if (s == "adaptive") return ThreadPolicy::kAdaptive;
@@ -205,7 +269,7 @@ inline void set_thread_policy(const std::string& s) {
   AdaptiveThreads& a = adaptive_threads();
   std::lock_guard<std::mutex> lock(a.mu);
   a.policy = p;
-  for (ModeChoice& k : a.kinds) k = ModeChoice{};
+  a.choices.clear();
 }
 
 inline std::string thread_policy_name() {
@@ -214,18 +278,20 @@ inline std::string thread_policy_name() {
   return a.policy == ThreadPolicy::kAdaptive ? "adaptive" : a.policy == ThreadPolicy::kParallel ? "parallel" : "serial";
 }
 
-// Per step kind (step_kind order) 8 numbers: serial now (0/1), steps timed in
-// parallel and in serial mode, probes, switches, the recent median ns per
-// particle of the parallel and the serial mode (NaN if none), and the steps
-// run element by element.
+// Per scene class that ran, kThreadStatFields numbers: step kind
+// (step_kind order), size class, threads, serial now (0/1), steps until the
+// decision (-1 while deciding), steps timed in parallel and in serial mode,
+// probes, switches, the recent median ns per particle of the parallel and the
+// serial mode (NaN if none), and the steps run element by element.
+constexpr int kThreadStatFields = 12;
 inline std::vector<double> thread_choice_stats() {
   AdaptiveThreads& a = adaptive_threads();
   std::lock_guard<std::mutex> lock(a.mu);
   std::vector<double> out;
-  for (const ModeChoice& k : a.kinds) {
-    out.insert(out.end(), {double(k.serial), double(k.steps[0]), double(k.steps[1]), double(k.probes),
-                           double(k.switches), k.recent[0].median(), k.recent[1].median(),
-                           double(k.by_element)});
+  for (const auto& [key, k] : a.choices) {
+    out.insert(out.end(), {double(key.kind), double(key.size), double(key.threads), double(k.serial),
+                           double(k.decided_after), double(k.steps[0]), double(k.steps[1]), double(k.probes),
+                           double(k.switches), k.recent[0].median(), k.recent[1].median(), double(k.by_element)});
   }
   return out;
 }

@@ -425,6 +425,8 @@ TORCH_LIBRARY_FRAGMENT(torchmpm, m) {
   m.def("set_cpu_thread_policy(str policy) -> ()", [](std::string policy) { set_thread_policy(policy); });
   m.def("cpu_thread_policy() -> str", []() { return thread_policy_name(); });
   m.def("cpu_thread_stats() -> float[]", []() { return thread_choice_stats(); });
+  m.def("_cpu_thread_record_injected(int kind, int particles, int threads, float parallel_ns, float serial_ns) -> bool",
+        &record_injected_step);
 }
 
 }  // namespace cpu
