@@ -123,6 +123,32 @@ def test_a_probe_that_is_faster_switches():
     assert _class(64000, 2)["mode"] == "serial"
 
 
+def _steps_with(parallel_seq: list, serial_ns: float, n: int, particles: int = 64000, threads: int = 2) -> list:
+    """n steps whose parallel ones take the next time of parallel_seq (then its last) per particle."""
+    ran, used = [], 0
+    for _ in range(n):
+        serial = _record_injected_step(*KIND, particles, threads, parallel_seq[min(used, len(parallel_seq) - 1)],
+                                       serial_ns)
+        used += 0 if serial else 1
+        ran.append(serial)
+    return ran
+
+
+def test_one_lucky_or_unlucky_step_does_not_decide():
+    """Each mode is judged by its fastest step while deciding: one preempted step (5x) does not count."""
+    ran = _steps_with([5.4, 5.4, 27.0, 5.4], 8.3, DECIDE_STEPS)  # warm-up, P, S, P (preempted), S
+    assert ran == [False, False, True, False, True]
+    assert _class(64000, 2)["mode"] == "parallel"
+
+
+def test_a_probe_with_one_lucky_step_does_not_switch():
+    """Serial chosen (5.4 vs 8.3); a later parallel probe has one step at 4.0 and one at 8.3: kept serial."""
+    ran = _steps_with([8.3, 8.3, 8.3, 4.0, 8.3], 5.4, DECIDE_STEPS + 40)
+    row = _class(64000, 2)
+    assert ran[DECIDE_STEPS:].count(False) >= 2  # the probe ran
+    assert row["mode"] == "serial" and row["switches"] == 0
+
+
 def test_injected_step_arguments_are_checked():
     with pytest.raises(ValueError, match="particles and threads"):
         _record_injected_step(*KIND, 0, 2, 1.0, 1.0)

@@ -86,6 +86,7 @@ struct RecentTimes {
   }
   // The fastest of the latest: a step slowed by a preemption says nothing of its mode.
   double min() const { return n == 0 ? NAN : *std::min_element(t, t + n); }
+  double max() const { return n == 0 ? NAN : *std::max_element(t, t + n); }
 };
 
 // The choice for one scene class.
@@ -98,7 +99,8 @@ struct RecentTimes {
 // Keeping it: the other mode is re-measured (a probe of kProbeSteps steps, or
 // one when that step is already kRecheck times slower than the current mode)
 // after kFirstGap steps, the gap doubling while the current mode stays the
-// faster one, up to kMaxGap; a probe that is at least 10% faster switches.
+// faster one, up to kMaxGap; a probe whose every step is at least 10% faster
+// than the current mode's recent median switches.
 // A current mode that becomes kRecheck times slower than the other mode was
 // (other processes on the cores) is re-measured at once.
 struct ModeChoice {
@@ -144,7 +146,8 @@ struct ModeChoice {
       }
       recent[m].push(ns_per_particle);
       if (--probe_left == 0) {
-        if (recent[m].min() < kSwitch * current) {
+        // Every probe step faster: one lucky step of a noisy mode does not switch.
+        if (recent[m].max() < kSwitch * current) {
           serial = ran_serial;
           gap = kFirstGap;
           ++switches;
