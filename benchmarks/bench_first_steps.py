@@ -2,8 +2,8 @@
 
 The adaptive policy (torchmpm.set_cpu_thread_policy, csrc/cpu/adaptive_threads.h) spends its
 first steps measuring both modes; this measures what that costs against forcing the faster
-mode. Per scene and policy ("adaptive", "parallel", "serial"), --repeats fresh processes each
-run --steps forward steps (no recording) from a fresh start, every step timed, the first one
+mode. Per scene and policy ("adaptive", "parallel", "serial", interleaved), --repeats fresh
+processes each run --steps forward steps (no recording) from a fresh start, every step timed, the first one
 included (it pays the workspace's first touch in every policy). Prints, per policy, ms per step
 over the first 10, 50 and --steps steps (the medians over the repeats), the ratio of the
 adaptive policy to the faster forced one over the first 50 steps, and what the adaptive
@@ -82,18 +82,23 @@ def main() -> None:
     print("| scene | threads | policy | " + " | ".join(f"first {w}" for w in windows) + " | adaptive decided |")
     print("|---|---|---|" + "---|" * len(windows) + "---|")
     for scene in args.scenes:
+        # Policies interleaved within each repeat, so that a change of load on shared cores
+        # falls on every policy alike; each run is its own fresh process.
+        runs: Dict[str, List[dict]] = {p: [] for p in POLICIES}
+        for _ in range(args.repeats):
+            for policy in POLICIES:
+                runs[policy].append(run_child(scene, policy, args.steps, args.threads, args.checkout))
         medians: Dict[str, Dict[int, float]] = {}
         for policy in POLICIES:
-            # Interleaving would be fairer to drift, but each run must be its own fresh process anyway.
-            runs = [run_child(scene, policy, args.steps, args.threads, args.checkout) for _ in range(args.repeats)]
-            per_run = [window_means(r["times"], windows) for r in runs]
+            per_run = [window_means(r["times"], windows) for r in runs[policy]]
             medians[policy] = {w: statistics.median(m[w] for m in per_run) for w in windows}
             decided = ""
             if policy == "adaptive":
-                decided = "; ".join(sorted({f"{s['mode']} after {s['decided_after']}" for r in runs
-                                            for s in r["stats"] if s["pass"] == "forward"}))
+                modes = [f"{s['mode']} after {s['decided_after']}" for r in runs[policy] for s in r["stats"]
+                         if s["pass"] == "forward"]
+                decided = "; ".join(f"{modes.count(m)}x {m}" for m in sorted(set(modes)))
             cells = " | ".join(f"{medians[policy][w]:.2f}" for w in windows)
-            print(f"| {scene} | {runs[0]['threads']} | {policy} | {cells} | {decided} |", flush=True)
+            print(f"| {scene} | {runs[policy][0]['threads']} | {policy} | {cells} | {decided} |", flush=True)
         w = 50 if 50 in windows else windows[0]
         best = min(medians["parallel"][w], medians["serial"][w])
         print(f"| {scene} | | adaptive / best forced, first {w} | {medians['adaptive'][w] / best:.3f} | |",
