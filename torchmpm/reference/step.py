@@ -11,6 +11,7 @@ import torch
 
 from .. import _validate
 from ..materials.step_args import MaterialArgs
+from ..materials.values import split_viscosity
 from .._viscosity import normalize_viscosity
 from ..colliders import check_colliders
 from ..domain import outside_box
@@ -108,13 +109,13 @@ def mpm_step(
     Returns:
         ``(x, v, C, F)`` after one step, same shapes; ``(x, v, C, F, Jp)`` when Jp is given.
     """
+    material, viscosity = split_viscosity(material, viscosity)  # a material value's own viscosity
     cfg, mass, volume, mu, lam, actuation, mats = _validate.normalize_step(
         x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
-from ..materials.step_args import MaterialArgs
-from .._viscosity import normalize_viscosity
-from ..colliders import check_colliders
+    eta = normalize_viscosity(viscosity, x, _validate.per_particle)
+    collider_list = check_colliders(colliders, x)
     B, N, dim = x.shape
     res = cfg.grid_res
     inv_dx = 1.0 / cfg.dx

@@ -6,7 +6,7 @@ and colliders as PLY triangle meshes, one file per frame.
 from __future__ import annotations
 
 import os
-from typing import Callable, List, Optional, Sequence, Union
+from typing import Callable, List, Sequence, Union
 
 import numpy as np
 import torch
