@@ -1,4 +1,4 @@
-"""Cost of colliders on the CPU step: cube3d-64k (shared/BENCHMARKS.md) with no colliders, four
+"""Cost of colliders on the CPU step: cube3d-64k (docs/benchmarks.md (scenes)) with no colliders, four
 primitives (half-space floor, sphere, box, capsule, all touching the cube), and one mesh collider
 (an icosphere's sampled SDF cutting into the cube).
 

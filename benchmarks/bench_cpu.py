@@ -1,6 +1,6 @@
 """CPU benchmark of torchmpm.mpm_step against the pure-PyTorch reference.
 
-Scenes of shared/BENCHMARKS.md. Per scene and backend, in a fresh subprocess (so
+Scenes of docs/benchmarks.md (scenes). Per scene and backend, in a fresh subprocess (so
 peak memory is that run's): ms per step of (1) forward without recording,
 (2) forward with recording, (3) backward, for loss = x_final.mean() after
 --steps steps; the memory kept by the recorded rollout (bytes of tensors saved

@@ -1,4 +1,4 @@
-"""GPU benchmark of torchmpm.mpm_step on the falling-cube scenes of shared/BENCHMARKS.md.
+"""GPU benchmark of torchmpm.mpm_step on the falling-cube scenes of docs/benchmarks.md (scenes).
 
 Per scene (float32, B=1): ms per step of (1) forward without recording, (2)
 forward with recording, (3) backward of loss = x_final.mean() after --steps

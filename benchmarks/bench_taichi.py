@@ -1,6 +1,6 @@
-"""Taichi's CPU backend against torchmpm on the falling-cube scenes of shared/BENCHMARKS.md.
+"""Taichi's CPU backend against torchmpm on the falling-cube scenes of docs/benchmarks.md (scenes).
 
-The MLS-MPM step of shared/PHYSICS.md (quadratic B-splines, Neo-Hookean stress,
+The MLS-MPM step of docs/physics.md (quadratic B-splines, Neo-Hookean stress,
 grid update, walls of ``bound`` cells with the friction projection, G2P) is
 written here the idiomatic Taichi way (mpm88 / mpm3d / DiffTaichi's diffmpm.py):
 a P2G kernel that atomically adds into a dense grid, a grid kernel and a G2P
@@ -53,12 +53,12 @@ sys.path.insert(0, HERE)
 import torchmpm  # noqa: E402
 from scenes import Scene, falling_cube  # noqa: E402
 
-EPS_F32 = 1e-20  # the eps of the friction projection in float32 (PHYSICS.md step 6)
+EPS_F32 = 1e-20  # the eps of the friction projection in float32 (docs/physics.md step 6)
 
 
 @ti.data_oriented
 class TaichiMPM:
-    """The PHYSICS.md step in Taichi, with ``slots`` copies of the particle state.
+    """The docs/physics.md step in Taichi, with ``slots`` copies of the particle state.
 
     ``slots = steps + 1`` keeps a whole rollout for the backward (needs_grad);
     ``slots = 2`` ping-pongs between two states for the gradient-free forward.
@@ -132,7 +132,7 @@ class TaichiMPM:
         self._read_vector(self.v.grad, t, out)
         return out
 
-    # ---- the step (PHYSICS.md) -------------------------------------------------------------------------------
+    # ---- the step (docs/physics.md) -------------------------------------------------------------------------------
 
     @ti.kernel
     def clear_grid(self):
@@ -169,7 +169,7 @@ class TaichiMPM:
 
     @ti.func
     def wall(self, v, n):
-        """Friction projection of v against a wall of normal n (PHYSICS.md step 6)."""
+        """Friction projection of v against a wall of normal n (docs/physics.md step 6)."""
         l_n = v.dot(n)
         v_t = v - l_n * n
         l_t = ti.sqrt(v_t.dot(v_t) + EPS_F32)
@@ -315,7 +315,7 @@ def timed(fn: Callable[[], object]) -> float:
 
 
 def check_in_grid(sim: TaichiMPM, slot: int) -> None:
-    """PHYSICS.md: a stencil must never leave the grid (the kernels do not check; the scenes stay inside)."""
+    """docs/physics.md: a stencil must never leave the grid (the kernels do not check; the scenes stay inside)."""
     base = np.floor(sim.positions(slot) * sim.inv_dx - 0.5)
     bad = (base < 0).any(1) | (base + 2 > sim.res - 1).any(1)
     if bad.any():

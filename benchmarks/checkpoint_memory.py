@@ -1,4 +1,4 @@
-"""Peak memory and time of a long checkpointed rollout + backward (BENCHMARKS.md cube3d-8k), as a user's script gets them.
+"""Peak memory and time of a long checkpointed rollout + backward (docs/benchmarks.md (scenes) cube3d-8k), as a user's script gets them.
 
 Scene: 8,000 particles on a 20^3 lattice of spacing dx/2, lowest corner at
 (0.3, 0.4, 0.3), grid 64^3, dx 1/64, dt 1e-4, Neo-Hookean E=1000 nu=0.3 rho=1,
@@ -35,7 +35,7 @@ GIB = 1024 ** 3
 
 
 def cube_positions(n: int = 20, dx: float = 1 / 64, corner=(0.3, 0.4, 0.3)):
-    """``[n^3, 3]`` lattice of spacing ``dx/2`` from ``corner`` (BENCHMARKS.md falling cube)."""
+    """``[n^3, 3]`` lattice of spacing ``dx/2`` from ``corner`` (docs/benchmarks.md (scenes) falling cube)."""
     import torch
 
     k = torch.stack(torch.meshgrid(*[torch.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3).double()

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One script for a GPU machine without network: build torchmpm with its CUDA
 # kernels, run the CUDA tests, run compute-sanitizer on a small step, benchmark
-# the BENCHMARKS.md scenes, print a summary. Budgeted to finish in under 8
+# the docs/benchmarks.md (scenes) scenes, print a summary. Budgeted to finish in under 8
 # minutes on an H100 (each phase gets at most what is left of DEADLINE_S).
 #
 #   bash benchmarks/gpu_check.sh

@@ -1,4 +1,4 @@
-"""The falling-cube scenes of shared/BENCHMARKS.md, built as step inputs."""
+"""The falling-cube scenes of docs/benchmarks.md (scenes), built as step inputs."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -28,7 +28,7 @@ class Scene:
 
 
 def falling_cube(name: str, dtype: torch.dtype = torch.float32, device: str = "cpu") -> Scene:
-    """Build scene `name` of BENCHMARKS.md: a Neo-Hookean cube falling in a closed box."""
+    """Build scene `name` of docs/benchmarks.md (scenes): a Neo-Hookean cube falling in a closed box."""
     dim, n, res, dx, dt = SCENES[name]
     E, nu, rho = 1000.0, 0.3, 1.0
     h = dx / 2

@@ -11,7 +11,7 @@ step, and the damped-over-undamped amplitude at the first peaks (interpolated
 between steps, at the measured times: the finite layer's own period is shorter
 than the infinite layer's) is compared with the closed form at those times.
 
-    python benchmarks/shear_wave.py            # R = 128, as PHYSICS.md's measurement
+    python benchmarks/shear_wave.py            # R = 128, as docs/physics.md's measurement
     python benchmarks/shear_wave.py --res 64
 """
 from __future__ import annotations

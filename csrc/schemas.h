@@ -6,7 +6,7 @@
 namespace torchmpm {
 namespace schema {
 
-// One step n -> n+1 (shared/PHYSICS.md). Per-particle parameters are [B, N];
+// One step n -> n+1 (docs/physics.md). Per-particle parameters are [B, N];
 // material: an id of torchmpm/materials.py; friction inf = sticky walls.
 // collider_params: [1 or B, K, 32] packed colliders (torchmpm/colliders/packing.py;
 // layout: ColliderLayout in include/torchmpm/colliders.h), collider_data: the
@@ -14,8 +14,8 @@ namespace schema {
 // per particle, material_id [B, N] int32; plastic: [B, N, 5] (yield stress,
 // friction angle in degrees, theta_c, theta_s, xi; PlasticParams in
 // include/torchmpm/plasticity.h), needed for snow, sand, von Mises and -1; Jp:
-// snow's [B, N] plastic volume ratio (PHYSICS.md part 2); viscosity: the
-// [B, N] Kelvin-Voigt viscosity eta_p >= 0 (PHYSICS.md part 3; None: none,
+// snow's [B, N] plastic volume ratio (docs/physics.md); viscosity: the
+// [B, N] Kelvin-Voigt viscosity eta_p >= 0 (docs/physics.md; None: none,
 // today's step bitwise). Returns (x, v, C, F, Jp, F_trial): the new Jp (empty
 // without Jp) and G2P's F* before the return map (empty for the elastic
 // models), which the backward takes back.

@@ -12,7 +12,7 @@ Actuation convention. DiffTaichi adds ``F A F^T`` with ``A = [[0, 0], [0, 1]] * 
 and ``act = actuation[t, i] * 4`` to the Kirchhoff stress (``cauchy`` in its
 code, ``cauchy = P F^T`` of the material plus the actuation). torchmpm adds
 ``F S`` to the first Piola-Kirchhoff stress with ``S = strength * a * d d^T``
-(PHYSICS.md), i.e. ``F S F^T`` to the Kirchhoff stress. With the legs' fibre
+(docs/physics.md), i.e. ``F S F^T`` to the Kirchhoff stress. With the legs' fibre
 d = e_y and strength 4, ``S = A`` exactly: torchmpm's activation ``a`` is
 DiffTaichi's ``actuation[t, i]``, same sign (a > 0: tensile fibre stress, the
 leg contracts along y; a < 0: it extends). The rest of the step (the

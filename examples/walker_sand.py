@@ -1,6 +1,6 @@
 """Train a soft walker to walk right on a bed of sand (SoftZoo's locomotion on sand, issue 14).
 
-One step mixes two models (PHYSICS.md part 2): the walker of walker2d.py
+One step mixes two models (docs/physics.md): the walker of walker2d.py
 (``torchmpm.robot.walker2d``, fixed corotated, four actuated legs) stands on a
 Drucker-Prager sand bed (``torchmpm.robot.sand_bed``, friction angle 30
 degrees) 0.04 deep over the whole floor; ``Robot.combine`` makes them one

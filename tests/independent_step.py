@@ -1,6 +1,6 @@
-"""An independent transcription of /work/shared/PHYSICS.md (parts 1 and 2), used only by tests.
+"""An independent transcription of /work/docs/physics.md (parts 1 and 2), used only by tests.
 
-It was written from the text of PHYSICS.md alone, without reading torchmpm's
+It was written from the text of docs/physics.md alone, without reading torchmpm's
 reference or kernels, so that agreement between the two is evidence that both
 read the contract the same way. It is deliberately plain: a dense grid, one
 batch element, float64 torch ops (so autograd through it gives gradients to
@@ -28,7 +28,7 @@ def signed_svd(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tenso
     """SVD F = U diag(s) V^T with det U = det V = +1 ((N,D,D) -> U (N,D,D), s (N,D), V (N,D,D)).
 
     The sign of the smallest singular value's vectors is flipped where needed, so a
-    negative s[..., -1] means det F < 0 (PHYSICS.md, fixed corotated).
+    negative s[..., -1] means det F < 0 (docs/physics.md, fixed corotated).
     """
     U, s, Vh = torch.linalg.svd(F)
     V = Vh.transpose(-1, -2)
@@ -105,7 +105,7 @@ def stress(F, S, material, mu, lam, Jp, xi):
 
 
 def return_map(Fs, material, mu, lam, Jp, theta_c, theta_s, xi, tau_y, phi_f):
-    """F' and Jp' after the return map (PHYSICS.md part 2), (N,D,D) and (N,)."""
+    """F' and Jp' after the return map (docs/physics.md), (N,D,D) and (N,)."""
     N, D, _ = Fs.shape
     Fout = Fs
     Jout = Jp

@@ -1,6 +1,6 @@
 """A one-particle scene whose step has closed-form outcomes, for the unit tests.
 
-With a single particle the grid holds only its own momentum, so (PHYSICS.md
+With a single particle the grid holds only its own momentum, so (docs/physics.md
 steps 4-7, N the stencil weights, which sum to 1 with sum N dpos = 0 and
 sum N dpos dpos^T = dx^2 / 4 I):
 

@@ -1,4 +1,4 @@
-"""torchmpm against an independent transcription of PHYSICS.md (tests/independent_step.py).
+"""torchmpm against an independent transcription of docs/physics.md (tests/independent_step.py).
 
 Randomised float64 scenes with mixed material ids, particles on both sides of every
 yield condition, random per-particle plastic parameters and snow Jp, rotated, moving

@@ -1,4 +1,4 @@
-"""The reference return maps and stresses of PHYSICS.md part 2 against hand-computed values.
+"""The reference return maps and stresses of docs/physics.md against hand-computed values.
 
 Each return map is evaluated on both sides of its yield condition; rotated
 inputs check that the map acts on singular values only (Z(Q1 F Q2^T) = Q1 Z(F) Q2^T).

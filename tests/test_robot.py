@@ -219,7 +219,7 @@ def test_combine_renumbers_and_renames():
         Robot.combine([a, b], merge_groups=True)
     with pytest.raises(ValueError, match="2-d robot with a 3-d"):
         a + box((0, 0, 0), (0.1, 0.1, 0.1), dx=0.05)
-    mixed = a + box((0, 0), (0.1, 0.1), dx=0.05, material="linear")  # one step mixes models (PHYSICS.md part 2)
+    mixed = a + box((0, 0), (0.1, 0.1), dx=0.05, material="linear")  # one step mixes models (docs/physics.md)
     assert mixed.materials == ("neo_hookean", "linear") and not isinstance(mixed.material, str)
 
 

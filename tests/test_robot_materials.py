@@ -1,4 +1,4 @@
-"""Robots with a material per particle (PHYSICS.md part 2): ids, plastic parameters, combine, builders, files."""
+"""Robots with a material per particle (docs/physics.md): ids, plastic parameters, combine, builders, files."""
 import numpy as np
 import pytest
 import torch

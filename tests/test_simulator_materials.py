@@ -1,4 +1,4 @@
-"""Simulators of mixed materials: the step gets each particle's model, plastic parameters and Jp (PHYSICS.md part 2)."""
+"""Simulators of mixed materials: the step gets each particle's model, plastic parameters and Jp (docs/physics.md)."""
 import pytest
 import torch
 

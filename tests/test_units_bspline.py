@@ -1,4 +1,4 @@
-"""Quadratic B-spline weights (PHYSICS.md step 1) against hand-computed values.
+"""Quadratic B-spline weights (docs/physics.md step 1) against hand-computed values.
 
 Reference: ``torchmpm.reference.bspline_weights``. Kernel: ``bspline_weights`` /
 ``bspline_dweight`` in ``csrc/include/torchmpm/stencil.h``, read out through the

@@ -1,4 +1,4 @@
-"""The wall friction projection (PHYSICS.md step 6, supplement eqs 102-116) in each
+"""The wall friction projection (docs/physics.md step 6, supplement eqs 102-116) in each
 branch, against hand-computed values.
 
 Reference: ``torchmpm.reference.friction_project`` / ``apply_boundary``. Kernel:
@@ -84,7 +84,7 @@ def test_kernel_projection(name, v, axis, side, c, want, jac):
     torch.testing.assert_close(J, torch.as_tensor(jac, dtype=torch.float64), rtol=0, atol=1e-13)
 
 
-# A corner: the walls of axis 0 then of axis 1 (PHYSICS.md: axes in order 0..dim-1).
+# A corner: the walls of axis 0 then of axis 1 (docs/physics.md: axes in order 0..dim-1).
 # v = (-1, -2, 1), c = 0.4. Axis 0 (n = e_0): l_n = -1, v_t = (0, -2, 1), |v_t| = sqrt 5,
 # v <- k (0, -2, 1) with k = 1 - 0.4 / sqrt 5. Axis 1 (n = e_1): l_n = -2k, v_t = (0, 0, k),
 # v <- (0, 0, k - 0.4 * 2k) = (0, 0, 0.2 k). The other order would give

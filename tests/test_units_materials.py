@@ -1,4 +1,4 @@
-"""Each material's first Piola-Kirchhoff stress (PHYSICS.md "Material models") at
+"""Each material's first Piola-Kirchhoff stress (docs/physics.md "Material models") at
 hand-computable F, and its vector-Jacobian product.
 
 Reference: ``torchmpm.reference.pk1`` (autograd differentiates it). Kernel:
@@ -34,7 +34,7 @@ def _rot(angle=0.4):
 
 
 def hand_cases(material: str):
-    """(name, F, P) with P derived by hand from PHYSICS.md's formulas, mu = 3, lam = 2.
+    """(name, F, P) with P derived by hand from docs/physics.md's formulas, mu = 3, lam = 2.
 
     Neo-Hookean P = mu (F - F^-T) + lam ln J F^-T; fixed corotated
     P = 2 mu (F - R) + lam (J - 1) J F^-T; linear P = mu (F + F^T - 2I) + lam tr(F - I) I.

@@ -1,5 +1,5 @@
 """The polar rotation R of F = R S (det R = +1) against an SVD and hand values,
-including det F < 0 (PHYSICS.md: flip the singular vectors of the smallest
+including det F < 0 (docs/physics.md: flip the singular vectors of the smallest
 singular value, so that R is the proper rotation closest to F).
 
 Reference: ``torchmpm.reference.polar_rotation``. Kernel: ``polar_rotation`` in

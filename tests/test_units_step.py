@@ -1,8 +1,8 @@
-"""Whole steps of a single particle whose outcome is known by hand (PHYSICS.md steps 1-7),
+"""Whole steps of a single particle whose outcome is known by hand (docs/physics.md steps 1-7),
 for the compiled kernels and the reference.
 
 With one particle the grid velocity at a stencil node i is v + G dpos_i / m + dt g
-(PHYSICS.md steps 3-5), and the quadratic B-spline's moments
+(docs/physics.md steps 3-5), and the quadratic B-spline's moments
 sum N = 1, sum N dpos = 0, sum N dpos dpos^T = dx^2 / 4 I give
 v' = v + dt g, C' = G / m, F' = (I + dt C') F, x' = x + dt v'.
 """

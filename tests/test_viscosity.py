@@ -1,4 +1,4 @@
-"""Kelvin-Voigt viscosity (PHYSICS.md part 3, "Viscous damping") in the step, its gradients, the
+"""Kelvin-Voigt viscosity (docs/physics.md, "Viscous damping") in the step, its gradients, the
 stability check and the Simulator.
 
 The step adds ``2 eta J D`` (``D = (C + C^T) / 2`` of the input C, ``J = det F``) to ``P F^T`` in

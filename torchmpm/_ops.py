@@ -34,7 +34,7 @@ COLLIDER_INPUTS = ("collider_params", "collider_data")
 #: int32 (with ``material = -1``), ``plastic`` ``[B, N, 5]``, ``Jp`` ``[B, N]``. The backward returns
 #: the gradients of plastic and Jp after collider_params'.
 MATERIAL_INPUTS = ("material_id", "plastic", "Jp")
-#: Last, the Kelvin-Voigt viscosity ``[B, N]`` (PHYSICS.md part 3; None: none); the backward takes it
+#: Last, the Kelvin-Voigt viscosity ``[B, N]`` (docs/physics.md; None: none); the backward takes it
 #: after needs_grad and returns its gradient last.
 VISCOSITY_INPUTS = ("viscosity",)
 #: The backward's outputs, in order (what its needs_grad flags).

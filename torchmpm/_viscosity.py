@@ -1,6 +1,6 @@
 """The step's Kelvin-Voigt viscosity argument, checked once for both backends.
 
-PHYSICS.md part 3, "Viscous damping": a per-particle viscosity ``eta_p >= 0``
+docs/physics.md, "Viscous damping": a per-particle viscosity ``eta_p >= 0``
 (Pa s) adds the viscous Kirchhoff stress ``2 eta_p J_p D_p`` to step 3. The
 value check is cached per tensor version (as the plastic parameters' are,
 :mod:`torchmpm.materials.step_args`), so a rollout over a fixed viscosity pays for

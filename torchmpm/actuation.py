@@ -1,4 +1,4 @@
-"""The actuation model (PHYSICS.md "Actuation"): activations to material-space stress ``S_p``.
+"""The actuation model (docs/physics.md "Actuation"): activations to material-space stress ``S_p``.
 
 One home for the per-kind basis matrices, shared by :class:`torchmpm.robot.Robot`
 (per-group activations) and :class:`torchmpm.Simulator` (a per-particle basis):

@@ -1,6 +1,6 @@
 """Where particles may be: the one rule, and the one message when they are not.
 
-The step (PHYSICS.md step 1, ``make_stencil`` in ``csrc/include/torchmpm/stencil.h``)
+The step (docs/physics.md step 1, ``make_stencil`` in ``csrc/include/torchmpm/stencil.h``)
 needs every particle's 3^dim stencil on the grid: per axis of ``R`` nodes,
 ``0 <= floor(x / dx - 0.5)`` and ``floor(x / dx - 0.5) + 2 <= R - 1``, that is
 

@@ -29,7 +29,7 @@ DEFAULT_CFL_LIMIT = 1.0
 
 
 def lame_parameters(E: Number, nu: Number) -> Tuple[Number, Number]:
-    """Lamé parameters from Young's modulus and Poisson's ratio (PHYSICS.md).
+    """Lamé parameters from Young's modulus and Poisson's ratio (docs/physics.md).
 
     ``mu = E / (2 (1 + nu))``, ``lam = E nu / ((1 + nu)(1 - 2 nu))``.
 
@@ -207,7 +207,7 @@ def check_stability(*, dt: float, dx: float, mass: torch.Tensor, volume: torch.T
     deformations stiffen Neo-Hookean material, so a rollout near the limit can
     still blow up: the check is necessary, not sufficient.
 
-    With a Kelvin-Voigt viscosity ``eta_p`` (PHYSICS.md part 3) the explicit
+    With a Kelvin-Voigt viscosity ``eta_p`` (docs/physics.md) the explicit
     viscous term diffuses momentum too, and the criterion is one combined number
     per particle, ``dt (c_p + |v_p|) / dx + 4 dim dt eta_p / (rho_p dx^2) <=
     cfl_limit`` (``rho_p = m_p / V_p``): the elastic check above when

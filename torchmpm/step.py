@@ -85,7 +85,7 @@ def mpm_step(
     Jp: Optional[torch.Tensor] = None,
     viscosity: Union[torch.Tensor, float, None] = None,
 ) -> Tuple[torch.Tensor, ...]:
-    """One differentiable MLS-MPM step (shared/PHYSICS.md), on the CPU or CUDA.
+    """One differentiable MLS-MPM step (docs/physics.md), on the CPU or CUDA.
 
     Args:
         x: ``[B, N, dim]`` particle positions, dim 2 or 3.

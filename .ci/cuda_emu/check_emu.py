@@ -295,7 +295,7 @@ def check_colliders(dim, dtype, *, steps, batched=False, material="neo_hookean")
 
 
 def check_cube(dim, steps):
-    """A falling-cube scene (BENCHMARKS.md, scaled down) over several steps."""
+    """A falling-cube scene (docs/benchmarks.md (scenes), scaled down) over several steps."""
     emu, cpu = EMU(), torch.ops.torchmpm
     R = 32 if dim == 3 else 64
     dx = 1.0 / R

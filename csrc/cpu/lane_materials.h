@@ -1,4 +1,4 @@
-// Materials per particle on the CPU lanes (PHYSICS.md part 2): the stress, the
+// Materials per particle on the CPU lanes (docs/physics.md): the stress, the
 // return map after G2P and their VJPs for batches whose particles may follow
 // different models, or one model with a return map. Lane by lane through the
 // shared scalar code of material_step.h, since the SVDs branch. The elastic

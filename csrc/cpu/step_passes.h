@@ -1,6 +1,6 @@
 // The passes of the CPU step (the forward and the backward of one MLS-MPM step
 // over a batch), templated on kViscous: whether the step has a Kelvin-Voigt
-// viscosity (PHYSICS.md part 3). step_cpu.cpp compiles them without, exactly the
+// viscosity (docs/physics.md). step_cpu.cpp compiles them without, exactly the
 // elastic step's code; step_cpu_viscous.cpp with, in its own translation unit,
 // so that the viscous instantiations leave the compiler's inlining (and so the
 // rounding) of the others as it was. Included by those two files only: the
@@ -88,7 +88,7 @@ void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, ParticleTape<Lanes
 // that is zero on the touched nodes. With W = kBwdW, also keeps each particle's
 // stress P ([B*N, D, D], sorted order) and scatters the G2P cotangent
 // N (0, gv_tot + c4 gC_tot dpos) into lanes [4, 5 + D). kViscous: G with the
-// viscous stress of in.viscosity (PHYSICS.md part 3); without, the code is the
+// viscous stress of in.viscosity (docs/physics.md); without, the code is the
 // elastic step's own.
 template <typename T, int D, int W, bool kViscous>
 void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in, T* grid,

@@ -1,4 +1,4 @@
-// The CPU step's passes with a Kelvin-Voigt viscosity (PHYSICS.md part 3):
+// The CPU step's passes with a Kelvin-Voigt viscosity (docs/physics.md):
 // forward_batch and backward_batch of step_passes.h with kViscous, compiled in
 // step_cpu_viscous.cpp (why there: step_passes.h). Arguments as theirs, after
 // dim (2 or 3).

@@ -1,4 +1,4 @@
-// CUDA kernels of one MLS-MPM step (shared/PHYSICS.md), forward and backward.
+// CUDA kernels of one MLS-MPM step (docs/physics.md), forward and backward.
 //
 // Every formula a particle or a node computes comes from the shared headers
 // (csrc/include/torchmpm: make_stencil, stencil_weight, stencil_dpos,
@@ -188,7 +188,7 @@ static __global__ void bin_tiles_kernel(int n_tiles, const int* __restrict__ cou
 // The tile kernels loop over the occupied tiles, blocks striding through the
 // list (one tile per block when the host knows the count).
 
-// P2G (PHYSICS.md steps 1-4) of every occupied tile into its halo buffer
+// P2G (docs/physics.md steps 1-4) of every occupied tile into its halo buffer
 // halo[slot][c][q], c < K, q < kHaloNodes: c = 0 mass, 1..D momentum; with
 // kBackward also 1+D..2D: the cotangent of the grid velocity v* from G2P's
 // output cotangents, dL/dv*_i = sum_p N (gv_tot + 4/dx^2 gC_tot dpos), which

@@ -1,4 +1,4 @@
-"""Rigid colliders acting on the grid (shared/PHYSICS.md part 2, "Colliders").
+"""Rigid colliders acting on the grid (docs/physics.md, "Colliders").
 
 Each collider is a shape placed by a rigid pose (translation ``t`` ``[dim]``,
 rotation ``Q`` ``[dim, dim]``; a point ``x`` has frame coordinates

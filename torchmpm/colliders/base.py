@@ -1,5 +1,5 @@
 """The rigid collider: a shape in its own frame placed by a pose, with a velocity and a friction
-(shared/PHYSICS.md part 2, "Colliders").
+(docs/physics.md, "Colliders").
 
 A point ``x`` has frame coordinates ``y = Q^T (x - t)`` (translation ``t`` ``[dim]``,
 rotation ``Q`` ``[dim, dim]``); the collider moves with linear velocity ``u``

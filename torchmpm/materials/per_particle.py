@@ -1,7 +1,7 @@
 """A material per particle for bodies and scenes: model ids and the plastic parameters they read.
 
 :class:`torchmpm.robot.Robot` and :class:`torchmpm.Simulator` both describe a
-scene that may mix models (PHYSICS.md part 2, "Material per particle"): a
+scene that may mix models (docs/physics.md, "Material per particle"): a
 robot on a sand bed, in a water tank. This module turns what a user writes
 (one material value or name for all particles, or a name or id per particle)
 into the ``[N]`` int64 ids of :data:`torchmpm.materials.MATERIALS`, and checks

@@ -1,4 +1,4 @@
-"""The friction projection of PHYSICS.md step 6 in plain PyTorch, and the walls that use it
+"""The friction projection of docs/physics.md step 6 in plain PyTorch, and the walls that use it
 (the colliders use it too, :mod:`torchmpm.reference.colliders`)."""
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ def _eps(dtype: torch.dtype) -> float:
 
 
 def friction_project(v: torch.Tensor, n: torch.Tensor, friction: float) -> torch.Tensor:
-    """The friction projection (PHYSICS.md step 6) of velocities ``v`` ``[..., dim]`` against unit
+    """The friction projection (docs/physics.md step 6) of velocities ``v`` ``[..., dim]`` against unit
     normals ``n`` (``[dim]`` or broadcastable to ``v``): walls (axis normals) and colliders
     (relative velocity, the collider's normal) share it."""
     l_n = (v * n).sum(-1, keepdim=True)

@@ -21,7 +21,7 @@ _NEWTON_UNSCALED = 6
 
 def _polar_rotation_2d(F: torch.Tensor) -> torch.Tensor:
     # The rotation maximising tr(R^T F) has angle atan2(F10 - F01, F00 + F11); this
-    # is also the closest proper rotation when det F < 0, as PHYSICS.md asks.
+    # is also the closest proper rotation when det F < 0, as docs/physics.md asks.
     c = F[..., 0, 0] + F[..., 1, 1]
     s = F[..., 1, 0] - F[..., 0, 1]
     r = torch.sqrt(c * c + s * s)
@@ -196,7 +196,7 @@ def hencky_pk1(F: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor) -> torch.Te
 
 def pk1(material: str, F: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor, *, Jp: torch.Tensor = None,
         xi: torch.Tensor = None) -> torch.Tensor:
-    """First Piola-Kirchhoff stress of the named material model (see PHYSICS.md).
+    """First Piola-Kirchhoff stress of the named material model (see docs/physics.md).
 
     Snow also needs its plastic volume ratio ``Jp`` and hardening ``xi`` (``[...]``).
     """

@@ -1,6 +1,6 @@
 """Return maps after G2P in plain PyTorch: the oracle for ``csrc/include/torchmpm/plasticity.h``.
 
-PHYSICS.md part 2, "Plasticity: the return map after G2P". G2P's trial gradient
+docs/physics.md, "Plasticity: the return map after G2P". G2P's trial gradient
 ``F*`` becomes ``F' = Z(F*) = U diag(z(s)) V^T`` (SVD with ``det U = det V = 1``),
 except for the fluid, ``F' = J*^(1/dim) I``. Every function is batched over
 leading dimensions: ``F`` is ``[..., dim, dim]``, per-particle parameters ``[...]``.

@@ -1,6 +1,6 @@
 """One MLS-MPM step in plain PyTorch: the oracle every backend is tested against.
 
-Follows ``shared/PHYSICS.md`` line by line; autograd gives its gradient.
+Follows ``docs/physics.md`` line by line; autograd gives its gradient.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from .plasticity import return_map
 
 
 def bspline_weights(fx: torch.Tensor) -> torch.Tensor:
-    """Quadratic B-spline weights of PHYSICS.md step 1.
+    """Quadratic B-spline weights of docs/physics.md step 1.
 
     Args:
         fx: ``[..., dim]``, ``x / dx - base``, each component in ``[0.5, 1.5)``.
@@ -45,7 +45,7 @@ def _masks(mats: MaterialArgs, names) -> list:
 
 
 def stress(mats: MaterialArgs, F: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
-    """Each particle's material stress P(F) ``[B, N, d, d]`` (PHYSICS.md step 2, without actuation)."""
+    """Each particle's material stress P(F) ``[B, N, d, d]`` (docs/physics.md step 2, without actuation)."""
     P = torch.zeros_like(F)
     for name, m in _masks(mats, MATERIALS):
         Pm = pk1(name, _sel(F, m), _sel(mu, m), _sel(lam, m), Jp=_sel(mats.Jp, m), xi=_sel(mats.xi, m))
@@ -150,7 +150,7 @@ def mpm_step(
         P = P + F @ actuation
     kirchhoff = P @ F.mT
     if eta is not None:
-        # Kelvin-Voigt (PHYSICS.md part 3): 2 eta J D, D = (C + C^T) / 2 from the step's input C.
+        # Kelvin-Voigt (docs/physics.md): 2 eta J D, D = (C + C^T) / 2 from the step's input C.
         D_rate = 0.5 * (C + C.mT)
         kirchhoff = kirchhoff + (2.0 * eta * torch.linalg.det(F))[..., None, None] * D_rate
     G = (-4.0 * inv_dx * inv_dx * dt) * volume[..., None, None] * kirchhoff + mass[..., None, None] * C

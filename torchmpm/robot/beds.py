@@ -66,7 +66,7 @@ def material_block(lower: Sequence[float], upper: Sequence[float], material: Mat
 def sand_bed(lower: Sequence[float], upper: Sequence[float], *, friction_angle: float = 30.0,
              dx: float = 1 / 64, particles_per_cell: int = 2, jitter: float = 0.0, seed: int = 0,
              E: float = 1000.0, nu: float = 0.3, density: float = 1.0) -> Robot:
-    """A bed of Drucker-Prager sand (PHYSICS.md part 2) filling the box ``lower .. upper``.
+    """A bed of Drucker-Prager sand (docs/physics.md) filling the box ``lower .. upper``.
 
     Args:
         lower, upper: ``[dim]`` corners (the bed's top is ``upper[1]``).
@@ -82,7 +82,7 @@ def sand_bed(lower: Sequence[float], upper: Sequence[float], *, friction_angle: 
 def fluid_block(lower: Sequence[float], upper: Sequence[float], *, dx: float = 1 / 64, particles_per_cell: int = 2,
                 jitter: float = 0.0, seed: int = 0, E: float = 1000.0, nu: float = 0.3,
                 density: float = 1.0) -> Robot:
-    """A block of weakly compressible fluid (PHYSICS.md part 2) filling ``lower .. upper``: a tank's water.
+    """A block of weakly compressible fluid (docs/physics.md) filling ``lower .. upper``: a tank's water.
 
     The fluid ignores ``mu``; its bulk stiffness is ``lam = E nu / ((1 + nu)(1 - 2 nu))``
     (the stability check still counts ``mu``, so it errs on the safe side).

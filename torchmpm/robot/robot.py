@@ -3,7 +3,7 @@
 A robot is plain data (float64 tensors on the CPU) plus the few functions that
 turn it into what :func:`torchmpm.mpm_step` takes: per-particle mass, volume and
 Lamé parameters, an initial state, and the actuation stress ``S_p`` of
-PHYSICS.md "Actuation" built from per-group activations.
+docs/physics.md "Actuation" built from per-group activations.
 """
 from __future__ import annotations
 
@@ -161,7 +161,7 @@ class Robot:
             ratio, density and initial particle volume ``V_p``. A fluid ignores
             ``mu``: its bulk stiffness is ``lam(E, nu)``.
         material_id: ``[N]`` int64 model of each particle, an index into
-            :data:`torchmpm.materials.MATERIALS` (PHYSICS.md part 2).
+            :data:`torchmpm.materials.MATERIALS` (docs/physics.md).
         material: what :func:`torchmpm.mpm_step`'s ``material=`` takes: the name when
             every particle has the same model, else :attr:`material_id`.
         yield_stress, friction_angle: ``[N]`` float64 von Mises ``tau_Y`` and sand's
@@ -217,7 +217,7 @@ class Robot:
             friction_angle: a number or ``[N]``; sand's friction angle in degrees in
                 ``(0, 90)``, required for sand particles.
             theta_c, theta_s, xi: numbers or ``[N]``; snow's critical compression
-                (in ``[0, 1)``) and stretch and hardening (``>= 0``); PHYSICS.md's
+                (in ``[0, 1)``) and stretch and hardening (``>= 0``); docs/physics.md's
                 defaults when None.
             Jp: a number or ``[N]``; snow's initial plastic volume ratio (> 0), default 1.
             A parameter may hold anything (NaN included) at particles whose model
@@ -405,7 +405,7 @@ class Robot:
 
     def actuation_stress(self, activation: torch.Tensor,
                          strength: Union[float, torch.Tensor] = 1.0) -> torch.Tensor:
-        """Material-space actuation stress ``S_p`` of every particle (PHYSICS.md "Actuation").
+        """Material-space actuation stress ``S_p`` of every particle (docs/physics.md "Actuation").
 
         Args:
             activation: ``[B, n_actuators]`` (or ``[n_actuators]``) activations, channels
@@ -586,7 +586,7 @@ class Robot:
         ``Robot.combine(walker, bed)`` or ``Robot.combine([walker, bed])``. Particles
         are concatenated in order with everything they carry: positions, volume,
         ``E``, ``nu``, density, ``fixed``, their material id and plastic parameters
-        and initial ``Jp``, so the parts may use different models (PHYSICS.md part 2:
+        and initial ``Jp``, so the parts may use different models (docs/physics.md:
         one step mixes them). Group ids are renumbered in order; passive parts stay
         passive. A group name that was already used gets a ``_1``, ``_2``... suffix,
         unless ``merge_groups`` is true: then groups with the same name become one

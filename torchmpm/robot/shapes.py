@@ -3,7 +3,7 @@
 Each builder returns a :class:`~torchmpm.robot.Robot` made of one shape, passive
 or forming one actuator group; combine them with ``+`` (or
 :meth:`Robot.combine`) to build a robot. The lattice spacing is
-``h = dx / particles_per_cell``; PHYSICS.md's convention (2 per axis, ``V_p =
+``h = dx / particles_per_cell``; docs/physics.md's convention (2 per axis, ``V_p =
 (dx/2)^dim``) is the default.
 """
 from __future__ import annotations

@@ -11,13 +11,13 @@ stays > 0 whatever an optimiser does; optional ``(lo, hi)`` bounds clamp on top
 in the forward pass. Derived quantities (Lamé parameters, masses) are computed
 from the stored ones on each call, so gradients reach what is stored.
 
-The plastic parameters (PHYSICS.md part 2) are stored only where a particle's
+The plastic parameters (docs/physics.md) are stored only where a particle's
 model reads them: ``yield_stress`` (von Mises, log: > 0), ``friction_angle``
 (sand, degrees, stored as the logit of ``phi / 90``: always in ``(0, 90)``),
 ``theta_c`` (snow, logit: in ``(0, 1)``), ``theta_s`` and ``xi`` (snow, the value,
 clamped at 0), and snow's initial plastic volume ratio ``Jp`` (log: > 0).
 
-The Kelvin-Voigt ``viscosity`` (PHYSICS.md part 3) is stored only where given:
+The Kelvin-Voigt ``viscosity`` (docs/physics.md) is stored only where given:
 the value, clamped at 0 in the forward pass, so that it may be 0 and still be
 learnt (the clamp passes the gradient at 0).
 """
@@ -59,7 +59,7 @@ QUANTITIES = {
 #: The open interval ``(lo, hi)`` of each "interval" quantity: raw = logit((value - lo) / (hi - lo)).
 INTERVALS = {name: p.interval for name, (_, p) in PARAMS.items() if p.parametrization == "interval"}
 
-#: The plastic parameters a :class:`ParticleQuantities` may store (PHYSICS.md part 2).
+#: The plastic parameters a :class:`ParticleQuantities` may store (docs/physics.md).
 # What particle_kwargs derives its arguments from (volume last).
 _PARTICLE_KWARGS_READS = ("E", "nu", "mu", "lam", "density", "mass", "volume")
 

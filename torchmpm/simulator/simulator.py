@@ -169,11 +169,11 @@ class Simulator(ParticleQuantities):
         gravity: ``dim`` floats, or one float applied on axis 1 (vertical);
             default ``-9.8`` on axis 1.
         viscosity: a Kelvin-Voigt viscosity ``eta_p >= 0`` (Pa s), a number or ``[N]``, for
-            every model (PHYSICS.md part 3; :func:`torchmpm.mpm_step`); default None: none.
+            every model (docs/physics.md; :func:`torchmpm.mpm_step`); default None: none.
             Learnable with ``make_parameter("viscosity")``; the stability check adds its
             term ``4 dim dt eta / (rho dx^2)``.
         volume: per-particle initial volume ``[N]`` or a number; default
-            ``(dx/2)^dim`` (2^dim particles per cell, as in BENCHMARKS.md).
+            ``(dx/2)^dim`` (2^dim particles per cell, as in docs/benchmarks.md (scenes)).
         E, nu: Young's modulus and Poisson ratio (``[N]`` or numbers); Lamé
             parameters are derived from them. Alternatively give
         mu, lam: Lamé parameters directly (DiffTaichi's ``mu = lam = E``); then
@@ -362,7 +362,7 @@ class Simulator(ParticleQuantities):
         The actuation stress is taken from ``robot.actuation_stress`` by probing it
         with each unit activation (:func:`torchmpm.actuation.probe_actuation`), so the
         simulator reproduces it exactly (it must be linear in the activation and in
-        ``strength``, as PHYSICS.md's models are).
+        ``strength``, as docs/physics.md's models are).
 
         The particles must lie in the grid's valid box
         (:func:`torchmpm.domain.check_inside_box`, the rule of the step);

@@ -40,7 +40,7 @@ class State(_Fields):
         v: ``[B, N, dim]`` velocities.
         C: ``[B, N, dim, dim]`` APIC affine velocity matrices.
         F: ``[B, N, dim, dim]`` deformation gradients.
-        Jp: ``[B, N]`` snow's plastic volume ratio (PHYSICS.md part 2), or None: a
+        Jp: ``[B, N]`` snow's plastic volume ratio (docs/physics.md), or None: a
             :class:`~torchmpm.Simulator` sets it exactly when a particle is snow.
     """
 

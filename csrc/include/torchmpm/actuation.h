@@ -1,5 +1,5 @@
 // Actuation stress from per-channel activations (the stress the step takes as
-// `actuation`; shared/PHYSICS.md "Actuation": its uniaxial, three-axis and
+// `actuation`; docs/physics.md "Actuation": its uniaxial, three-axis and
 // pneumatic forms are each a per-slot basis, torchmpm/actuation.py):
 //
 //   S_p = strength * sum_k a[channel[p, k]] basis[p, k]      (a[n_act] = 0)

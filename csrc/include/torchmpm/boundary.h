@@ -1,5 +1,5 @@
 // The friction projection (supplement section XI) against any unit normal, and
-// the walls (PHYSICS.md step 6) built on it; forward and vector-Jacobian product.
+// the walls (docs/physics.md step 6) built on it; forward and vector-Jacobian product.
 #pragma once
 
 #include <cmath>

@@ -1,4 +1,4 @@
-// Rigid colliders on the grid (PHYSICS.md part 2, "Colliders"): signed
+// Rigid colliders on the grid (docs/physics.md, "Colliders"): signed
 // distance and normal of each shape, the collider velocity, the projection of
 // the velocity relative to the collider (the walls' friction_project), and its
 // hand-derived VJP with respect to the node velocity and to the collider's pose

@@ -1,5 +1,5 @@
 // St. Venant-Kirchhoff in Hencky strain, the stress of sand and von Mises
-// (PHYSICS.md part 2): P = U diag((2 mu e_i + lam sum_j e_j) / s_i) V^T with
+// (docs/physics.md): P = U diag((2 mu e_i + lam sum_j e_j) / s_i) V^T with
 // e = ln s, and its VJP through isotropic_vjp (derivation in isotropic.md).
 // Needs all s_i > 0; an inverted F gives NaN.
 #pragma once

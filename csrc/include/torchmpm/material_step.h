@@ -1,4 +1,4 @@
-// The material steps of one particle that every backend calls (PHYSICS.md
+// The material steps of one particle that every backend calls (docs/physics.md
 // part 2), reading the material inputs from StepInputs: the stress, the return
 // map after G2P and their VJPs. Scalar code: CUDA runs it per thread, the CPU
 // lane by lane (cpu/lane_materials.h).
@@ -20,7 +20,7 @@ struct MaterialGradArrays {
   T *mu, *lam, *plastic, *Jp;
 };
 
-// P_mat(F) + F S of particle i (PHYSICS.md step 2).
+// P_mat(F) + F S of particle i (docs/physics.md step 2).
 template <typename T, int D>
 TMPM_HD Mat<T, D> particle_total_pk1(const StepParams<T>& p, const StepInputs<T>& in, int64_t i,
                                      const Mat<T, D>& F) {

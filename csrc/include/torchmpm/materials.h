@@ -1,5 +1,5 @@
 // Material models: first Piola-Kirchhoff stress P(F; mu, lam) and its
-// vector-Jacobian product (PHYSICS.md "Material models").
+// vector-Jacobian product (docs/physics.md "Material models").
 #pragma once
 
 #include <cmath>
@@ -94,7 +94,7 @@ TMPM_HD void neo_hookean_pk1_vjp(const Mat<T, D>& F, T mu, T lam, const Mat<T, D
 }
 
 // lam (J - 1) cof(F) = lam (J - 1) J F^{-T}: fixed corotated's volumetric term,
-// and the whole stress of the fluid (PHYSICS.md part 2).
+// and the whole stress of the fluid (docs/physics.md).
 template <typename T, int D>
 TMPM_HD Mat<T, D> volumetric_pk1(const Mat<T, D>& F, T lam) {
   return (lam * (determinant(F) - T(1))) * cofactor(F);

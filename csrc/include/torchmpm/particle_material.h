@@ -1,4 +1,4 @@
-// A particle's material (PHYSICS.md part 2, "Material per particle"): which
+// A particle's material (docs/physics.md, "Material per particle"): which
 // model it follows, read from the step's inputs, and its stress and stress VJP
 // for every model (ids 0-6). The return maps are in plasticity.h.
 #pragma once

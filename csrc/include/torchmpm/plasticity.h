@@ -1,4 +1,4 @@
-// Return maps after G2P (PHYSICS.md part 2, "Plasticity: the return map after
+// Return maps after G2P (docs/physics.md, "Plasticity: the return map after
 // G2P") and their vector-Jacobian products: G2P's trial gradient F* becomes
 // F' = Z(F*) = U diag(z(s)) V^T for snow, sand and von Mises, J*^(1/d) I for the
 // fluid. The VJPs use isotropic_vjp (isotropic.h; derivation in isotropic.md).

@@ -1,4 +1,4 @@
-// Quadratic B-spline stencil of MLS-MPM (PHYSICS.md step 1).
+// Quadratic B-spline stencil of MLS-MPM (docs/physics.md step 1).
 #pragma once
 
 #include <cmath>

@@ -1,5 +1,5 @@
 // Per-particle pieces of one MLS-MPM step and of its hand-derived backward
-// (PHYSICS.md steps 2-7; ChainQueen supplement sections VIII-X). Grid-side loops
+// (docs/physics.md steps 2-7; ChainQueen supplement sections VIII-X). Grid-side loops
 // differ between backends (gather on the CPU, scatter on CUDA); everything a
 // particle computes is here, once.
 #pragma once
@@ -38,7 +38,7 @@ TMPM_HD Mat<T, D> affine_momentum(const StepParams<T>& p, const Mat<T, D>& P, co
   return affine_momentum<T, T, D>(p, P, F, C, m, vol);
 }
 
-// Adds the viscous term of PHYSICS.md part 3 to G = affine_momentum(...):
+// Adds the viscous term of docs/physics.md to G = affine_momentum(...):
 // G += -4 inv_dx^2 dt V_p tau_v, tau_v = 2 eta_p J_p D_p (viscosity.h). A step
 // without viscosity never calls it, so its code (and its bits) stay those of
 // the elastic step.
@@ -194,7 +194,7 @@ struct ParticleTape {
 // code branches (polar decomposition) and so runs per particle.
 // load_node(off, v, gp, gm) reads node `off` past the base: v* [D], g_p [D] and g_m
 // (one call per node, so a SIMD caller can load each lane's node record at once).
-// kViscous: the step has a viscosity (PHYSICS.md part 3), eta; its cotangent goes
+// kViscous: the step has a viscosity (docs/physics.md), eta; its cotangent goes
 // to g_eta, the viscous stress's share of dL/dC and dL/dF into g.C and g.F
 // (without, eta and g_eta are untouched: the elastic step's code as it was).
 template <typename T, typename V, int D, bool kViscous, typename S, typename LoadNode>

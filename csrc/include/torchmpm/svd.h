@@ -1,5 +1,5 @@
 // Singular value decomposition of a 2x2 or 3x3 matrix, F = U diag(s) V^T with
-// det U = det V = +1 (PHYSICS.md part 2): the smallest singular value carries
+// det U = det V = +1 (docs/physics.md): the smallest singular value carries
 // the sign of det F, so s has a negative entry exactly for an inverted F.
 #pragma once
 

@@ -1,4 +1,4 @@
-// Kelvin-Voigt viscous damping (PHYSICS.md part 3, "Viscous damping"): the
+// Kelvin-Voigt viscous damping (docs/physics.md, "Viscous damping"): the
 // viscous Kirchhoff stress of a particle and its VJP. Step 3's bracket becomes
 // P F^T + tau_v (step_math.h, affine_momentum). Written over a value type V
 // (the scalar T, or the CPU's SIMD lanes of T): only products and sums.
