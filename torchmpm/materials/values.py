@@ -7,6 +7,7 @@ or an id. :func:`as_material` makes each of them the value.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Dict, Mapping, Optional, Type, Union
 
 from .table import MATERIALS, MODELS, PARAMS, Material, ParamValue
@@ -91,7 +92,8 @@ def merge_params(material: Material, explicit: Mapping[str, Optional[ParamValue]
 
 
 def split_viscosity(material, viscosity):
-    """``(material, viscosity)`` with a material value's own ``viscosity`` taken out as the keyword's.
+    """``(material without its viscosity, viscosity)``: a material value's own ``viscosity`` taken out as the
+    keyword's, so that what reads the material (ids, plastic parameters) never sees it.
 
     Giving it both in the value and as ``viscosity=`` is an error, whatever the values.
     """
@@ -100,4 +102,4 @@ def split_viscosity(material, viscosity):
     if viscosity is not None:
         raise ValueError(f"viscosity is given twice: by the material {material!r} and as the keyword viscosity=; "
                          f"give it once")
-    return material, material.viscosity
+    return dataclasses.replace(material, viscosity=None), material.viscosity
