@@ -60,24 +60,28 @@ def main() -> None:
               f"{sim.n_particles} particles, {args.steps} steps, {observed.shape[0]} observed frames")
     raw_E = sim.make_parameter("E", shared=True)          # log E
     raw_eta = sim.make_parameter("viscosity", shared=True)  # eta itself
+    # Little momentum and a decaying step: E and eta pull on the same ringing, and full Adam momentum
+    # makes them circle each other.
     opt = torch.optim.Adam([{"params": [raw_E], "lr": args.lr},
-                            {"params": [raw_eta], "lr": args.lr * args.init_eta}])
+                            {"params": [raw_eta], "lr": args.lr * args.init_eta}], betas=(0.5, 0.9))
+    schedule = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=0.93)
     history = []
     for it in run.iterations():
         opt.zero_grad()
         pred, _ = observe(sim, args.steps)
         loss = ((pred - observed) ** 2).sum(-1).mean() / DX ** 2
         loss.backward()
-        E, eta = float(sim.quantity("E").mean()), float(sim.quantity("viscosity").mean())
+        E, eta = float(sim.quantity("E").detach().mean()), float(sim.quantity("viscosity").detach().mean())
         history.append((E, eta))
         opt.step()
+        schedule.step()
         run.log(it, loss, E=E, eta=eta)
 
     keep = set(pick_steps(args.steps, args.frames))
     with torch.no_grad():
         pred, xs = observe(sim, args.steps, keep)
         final = float(((pred - observed) ** 2).sum(-1).mean() / DX ** 2)
-    E, eta = float(sim.quantity("E").mean()), float(sim.quantity("viscosity").mean())
+    E, eta = float(sim.quantity("E").detach().mean()), float(sim.quantity("viscosity").detach().mean())
     frames = frames_2d(xs, domain=((0.2, 0.8), (0.0, 0.3)), resolution=(200, 400), radius=1.8)
     metrics = {"true E": TRUE_E, "true eta": TRUE_ETA, "recovered E": E, "recovered eta": eta,
                "relative error E": abs(E - TRUE_E) / TRUE_E, "relative error eta": abs(eta - TRUE_ETA) / TRUE_ETA,
