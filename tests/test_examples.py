@@ -24,6 +24,7 @@ RUNS = {
     "crawler3d": TINY,
     "arm_codesign": TINY,
     "system_id": TINY,
+    "viscoelastic_id": TINY,
     "sand_friction_id": TINY,
     "mesh_robot": TINY + ["--video", "gif"],
     "walker2d_min": ["--iters", "1", "--steps", "20"],
