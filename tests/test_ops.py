@@ -293,3 +293,13 @@ def test_elastic_step_carries_Jp_and_its_gradient_through_unchanged(device, dtyp
     assert len(out) == 5 and torch.equal(out[4], Jp.detach())
     g = torch.randn(3, 40, dtype=dtype, device=device)
     assert torch.equal(torch.autograd.grad(out[4], Jp, g)[0], g)
+
+
+def test_the_registered_schema_matches_the_op_wiring_by_name(monkeypatch):
+    from torchmpm import _ops
+
+    _ops.check_schema()
+    assert _ops.FORWARD_INPUTS[_ops._PLASTIC_AT] == "plastic" and _ops.FORWARD_INPUTS[_ops._JP_AT] == "Jp"
+    monkeypatch.setattr(_ops, "FORWARD_INPUTS", _ops.FORWARD_INPUTS[:-1])
+    with pytest.raises(_ext.ExtensionError, match="mpm_step_forward takes"):
+        _ops.check_schema()

@@ -100,6 +100,12 @@ def try_load() -> Optional[ExtensionError]:
     return None
 
 
+def refuse(error: ExtensionError) -> None:
+    """Mark the loaded extension unusable with ``error`` (a check after loading failed)."""
+    global _load_error, _loaded
+    _load_error, _loaded = error, False
+
+
 def available() -> bool:
     """Whether the compiled kernels are loaded and current."""
     return _loaded

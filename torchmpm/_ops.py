@@ -94,13 +94,35 @@ def _backward_fake(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu,
             for want, like in zip(needs_grad, likes)]
 
 
+#: The forward's inputs in schema order, as this module passes and saves them; :func:`check_schema`
+#: compares them with the registered schema's argument names when the extension loads, and every
+#: index below is a position in this tuple (found by name, never by arithmetic).
+FORWARD_INPUTS = GRAD_INPUTS + SCALAR_INPUTS + COLLIDER_INPUTS + MATERIAL_INPUTS + VISCOSITY_INPUTS
+
 _N_GRAD, _N_SCALAR = len(GRAD_INPUTS), len(SCALAR_INPUTS)
-# The forward's trailing arguments, default None.
-_N_OPTIONAL = len(COLLIDER_INPUTS) + len(MATERIAL_INPUTS) + len(VISCOSITY_INPUTS)
-_COLLIDER_AT = _N_GRAD + _N_SCALAR  # index of collider_params among the forward's inputs
-_PLASTIC_AT = _COLLIDER_AT + len(COLLIDER_INPUTS) + 1
-_JP_AT = _PLASTIC_AT + 1
-_VISCOSITY_AT = _COLLIDER_AT + len(COLLIDER_INPUTS) + len(MATERIAL_INPUTS)
+_COLLIDER_AT = FORWARD_INPUTS.index("collider_params")  # the first of the trailing, defaulted inputs
+_PLASTIC_AT = FORWARD_INPUTS.index("plastic")
+_JP_AT = FORWARD_INPUTS.index("Jp")
+_VISCOSITY_AT = FORWARD_INPUTS.index("viscosity")
+_N_OPTIONAL = len(FORWARD_INPUTS) - _COLLIDER_AT  # the forward's trailing arguments, default None
+
+
+def check_schema() -> None:
+    """The registered ``mpm_step_forward`` / ``mpm_step_backward`` schemas against this module's layout.
+
+    Raises:
+        torchmpm.ExtensionError: naming both argument lists where they differ.
+    """
+    forward = tuple(a.name for a in torch.ops.torchmpm.mpm_step_forward.default._schema.arguments)
+    if forward != FORWARD_INPUTS:
+        raise _ext.ExtensionError(f"torchmpm._C's mpm_step_forward takes {forward}, but torchmpm/_ops.py passes "
+                                  f"{FORWARD_INPUTS}; rebuild the extension ({_ext.BUILD_HINT})")
+    backward = tuple(a.name for a in torch.ops.torchmpm.mpm_step_backward.default._schema.arguments)
+    want = (tuple(f"grad_{k}" for k in GRAD_INPUTS[:4]) + FORWARD_INPUTS[:-len(VISCOSITY_INPUTS)]
+            + ("F_trial", "grad_Jp", "needs_grad") + VISCOSITY_INPUTS)
+    if backward != want:
+        raise _ext.ExtensionError(f"torchmpm._C's mpm_step_backward takes {backward}, but torchmpm/_ops.py passes "
+                                  f"{want}; rebuild the extension ({_ext.BUILD_HINT})")
 
 
 def _setup_context(ctx, inputs, output) -> None:
@@ -210,4 +232,9 @@ def register() -> None:
 
 
 if _ext.try_load() is None:
-    register()
+    try:
+        check_schema()
+    except _ext.ExtensionError as e:  # import torchmpm still works; the kernels say why they are unavailable
+        _ext.refuse(e)
+    else:
+        register()
