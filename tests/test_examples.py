@@ -62,7 +62,7 @@ def runs(tmp_path_factory):
             p.kill()
 
 
-def _finish(proc, timeout=240):
+def _finish(proc, timeout=600):  # every example starts at once: on 2 cores they share them
     out, err = proc.communicate(timeout=timeout)
     assert proc.returncode == 0, f"exit {proc.returncode}\n--- stdout\n{out[-3000:]}\n--- stderr\n{err[-3000:]}"
     return out
