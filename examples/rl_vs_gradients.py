@@ -256,11 +256,15 @@ def plot(path: str, x_grad: np.ndarray, x_ppo: np.ndarray, grad: Curve, ppo: Cur
 
     x_hi = float(max(x_grad.max(), x_ppo.max()))
     lines = [(x_grad, grad.loss), (x_ppo, ppo.loss), ([0.0, x_hi], [level, level])]
-    img = plot_xy(path, lines, x_range=(0.0, x_hi), size=(420, 640)).astype(float) / 255
-    draw_text(img, f"LOSS VS {x_name}", 24, 90)
-    draw_text(img, "BLUE: GRADIENTS", 40, 90, color=(0.12, 0.47, 0.71))
-    draw_text(img, "RED: PPO", 56, 90, color=(0.84, 0.15, 0.16))
-    draw_text(img, "GREEN: PPO BEST", 72, 90, color=(0.17, 0.63, 0.17))
+    y_lo, y_hi = float(min(grad.loss.min(), level)), float(max(grad.loss.max(), ppo.loss.max()))
+    pad = 0.05 * (y_hi - y_lo) or 0.01
+    img = plot_xy(path, lines, x_range=(0.0, x_hi), y_range=(y_lo - pad, y_hi + pad),
+                  size=(420, 640)).astype(float) / 255
+    left = 640 - 200  # the legend in the top right corner, where loss curves that fall rarely are
+    draw_text(img, f"LOSS VS {x_name}", 24, left)
+    draw_text(img, "BLUE: GRADIENTS", 40, left, color=(0.12, 0.47, 0.71))
+    draw_text(img, "RED: PPO", 56, left, color=(0.84, 0.15, 0.16))
+    draw_text(img, "GREEN: PPO BEST", 72, left, color=(0.17, 0.63, 0.17))
     import imageio.v3 as iio
 
     iio.imwrite(path, (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), extension=".png")
