@@ -20,7 +20,8 @@ return divided by its length).
   simulated steps are environment steps x 20. The loss per PPO rollout is the
   mean over the episodes that ended in it (their stochastic actions, as PPO
   trains them), about 51 episodes; the gradient side's loss is its training
-  batch's, averaged over the last ``--window`` iterations.
+  batch's, averaged over the last ``--window`` iterations (5: 40 episodes; the
+  curve starts once a window is full).
 
 Each side runs ``--seeds`` seeds; the curves are the medians over seeds. The
 level compared is PPO's best median loss: the script prints the simulated
@@ -104,6 +105,8 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     for name in ("seeds", "ppo_steps", "ppo_n_steps", "iters", "batch", "window", "threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.window > args.iters:
+        p.error(f"--window ({args.window}) must not exceed --iters ({args.iters})")
     if args.ppo_steps % args.ppo_n_steps:
         p.error(f"--ppo-steps ({args.ppo_steps}) must be a multiple of --ppo-n-steps ({args.ppo_n_steps}): "
                 "PPO collects whole rollouts")
@@ -167,8 +170,8 @@ def backward_cost(sim: Simulator, controller: ClosedLoopController, goals: torch
 
 def train_gradients(sim: Simulator, episode: Episode, seed: int, args: argparse.Namespace,
                     step_cost: float) -> Curve:
-    """Adam on the closed-loop controller through the simulator; one point per iteration, the loss averaged
-    over the last ``args.window`` iterations, the steps ``iterations x batch x episode x step_cost``."""
+    """Adam on the closed-loop controller through the simulator; one point per iteration: its batch's loss,
+    the simulated steps so far (``iterations x batch x episode x step_cost``), the wall time so far."""
     controller = ClosedLoopController(sim.observation_dim(with_target=True), sim.n_actuators, init_scale=0.01,
                                       generator=torch.Generator().manual_seed(seed))
     opt = torch.optim.Adam(controller.parameters(), lr=args.lr)
@@ -183,9 +186,16 @@ def train_gradients(sim: Simulator, episode: Episode, seed: int, args: argparse.
         opt.step()
         losses.append(float(loss.detach()))
         walls.append(time.perf_counter() - t0)
-    raw = np.asarray(losses)
-    smooth = np.array([raw[max(0, i + 1 - args.window):i + 1].mean() for i in range(len(raw))])
-    return Curve(steps=per_iteration * np.arange(1, args.iters + 1), wall=np.asarray(walls), loss=smooth)
+    return Curve(steps=per_iteration * np.arange(1, args.iters + 1), wall=np.asarray(walls), loss=np.asarray(losses))
+
+
+def trailing_mean(curve: Curve, window: int) -> Curve:
+    """The curve's loss averaged over ``window`` consecutive points, one point per full window (the first at
+    point ``window``): a batch of a few random goals alone is too noisy to say a level was reached."""
+    if len(curve.loss) < window:
+        raise ValueError(f"--window {window} is longer than the run ({len(curve.loss)} iterations)")
+    mean = np.convolve(curve.loss, np.ones(window) / window, mode="valid")
+    return Curve(steps=curve.steps[window - 1:], wall=curve.wall[window - 1:], loss=mean)
 
 
 # ---------------------------------------------------------------------------------------------- PPO
@@ -272,10 +282,12 @@ def plot(path: str, x_grad: np.ndarray, x_ppo: np.ndarray, grad: Curve, ppo: Cur
 
 def report(grad_runs: Sequence[Curve], ppo_runs: Sequence[Curve], args: argparse.Namespace) -> None:
     """Prints the table and the ratio line, and writes the two plots."""
+    grad_runs = [trailing_mean(c, args.window) for c in grad_runs]
     grad, ppo = median_curve(grad_runs), median_curve(ppo_runs)
     best = int(np.argmin(ppo.loss))
     level = float(ppo.loss[best])
-    print("\nloss = mean over an episode of the head's distance to the goal; medians over seeds")
+    print("\nloss = mean over an episode of the head's distance to the goal; medians over seeds; gradients: "
+          f"mean of {args.window} iterations, PPO: of a rollout's episodes")
     print(f"{'method':<10} {'seed':>5} {'first loss':>11} {'best loss':>10} {'last loss':>10} "
           f"{'sim steps':>11} {'wall s':>8}")
     for name, runs, med in (("gradients", grad_runs, grad), ("PPO", ppo_runs, ppo)):
