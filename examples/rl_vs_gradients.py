@@ -89,8 +89,10 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--iters", type=int, default=40, help="gradient iterations per seed (default 40)")
     p.add_argument("--batch", type=int, default=8, help="goals per gradient iteration (default 8)")
     p.add_argument("--lr", type=float, default=0.03, help="Adam's learning rate (default 0.03, as finger2d.py)")
-    p.add_argument("--window", type=int, default=5,
-                   help="gradient losses averaged over the last WINDOW iterations (default 5: 40 episodes)")
+    p.add_argument("--eval-every", type=int, default=4, help="gradient iterations between evaluations (default 4)")
+    p.add_argument("--ppo-eval-every", type=int, default=1024,
+                   help="PPO environment steps between evaluations (default 1024)")
+    p.add_argument("--test-goals", type=int, default=16, help="fixed goals every evaluation uses (default 16)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "media"),
                    help="folder of the plots (default examples/media)")
@@ -101,12 +103,14 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="1 seed, 2 iterations of 2 goals, 128 PPO steps: seconds")
     args = p.parse_args(argv)
     if args.quick:
-        args.seeds, args.ppo_steps, args.ppo_n_steps, args.iters, args.batch, args.window = 1, 128, 64, 2, 2, 1
-    for name in ("seeds", "ppo_steps", "ppo_n_steps", "iters", "batch", "window", "threads"):
+        args.seeds, args.ppo_steps, args.ppo_n_steps, args.iters, args.batch = 1, 128, 64, 2, 2
+        args.eval_every, args.ppo_eval_every, args.test_goals = 1, 64, 2
+    for name in ("seeds", "ppo_steps", "ppo_n_steps", "iters", "batch", "eval_every", "ppo_eval_every",
+                 "test_goals", "threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    if args.window > args.iters:
-        p.error(f"--window ({args.window}) must not exceed --iters ({args.iters})")
+    if args.eval_every > args.iters or args.ppo_eval_every > args.ppo_steps:
+        p.error("--eval-every must not exceed --iters, nor --ppo-eval-every --ppo-steps")
     if args.ppo_steps % args.ppo_n_steps:
         p.error(f"--ppo-steps ({args.ppo_steps}) must be a multiple of --ppo-n-steps ({args.ppo_n_steps}): "
                 "PPO collects whole rollouts")
@@ -168,80 +172,96 @@ def backward_cost(sim: Simulator, controller: ClosedLoopController, goals: torch
     return min(t_f), min(t_fb), min(t_fb) / min(t_f)
 
 
+class Evaluation:
+    """The shared loss of a policy on fixed test goals (deterministic actions, no gradients), and the wall time
+    spent evaluating, which the curves leave out: only training counts as cost."""
+
+    def __init__(self, sim: Simulator, episode: Episode, goals: torch.Tensor) -> None:
+        self.sim, self.episode, self.goals = sim, episode, goals
+        self.seconds = 0.0
+
+    def __call__(self, controller) -> float:
+        t = time.perf_counter()
+        with torch.no_grad():
+            loss = float(episode_loss(self.sim, controller, self.goals, self.episode))
+        self.seconds += time.perf_counter() - t
+        return loss
+
+
 def train_gradients(sim: Simulator, episode: Episode, seed: int, args: argparse.Namespace,
-                    step_cost: float) -> Curve:
-    """Adam on the closed-loop controller through the simulator; one point per iteration: its batch's loss,
-    the simulated steps so far (``iterations x batch x episode x step_cost``), the wall time so far."""
+                    step_cost: float, evaluate: Evaluation) -> Curve:
+    """Adam on the closed-loop controller through the simulator, on ``args.batch`` random goals per iteration;
+    a point before training and every ``args.eval_every`` iterations: the test loss, the simulated steps so
+    far (``iterations x batch x episode x step_cost``), the training wall time so far."""
     controller = ClosedLoopController(sim.observation_dim(with_target=True), sim.n_actuators, init_scale=0.01,
                                       generator=torch.Generator().manual_seed(seed))
     opt = torch.optim.Adam(controller.parameters(), lr=args.lr)
     goal_gen = torch.Generator().manual_seed(10_000 + seed)
     per_iteration = args.batch * episode.sim_steps * step_cost
-    losses, walls = [], []
+    points = [(0.0, 0.0, evaluate(controller))]
+    evaluate.seconds = 0.0
     t0 = time.perf_counter()
-    for _ in range(args.iters):
+    for it in range(1, args.iters + 1):
         opt.zero_grad()
-        loss = episode_loss(sim, controller, finger_goals(args.batch, goal_gen), episode)
-        loss.backward()
+        episode_loss(sim, controller, finger_goals(args.batch, goal_gen), episode).backward()
         opt.step()
-        losses.append(float(loss.detach()))
-        walls.append(time.perf_counter() - t0)
-    return Curve(steps=per_iteration * np.arange(1, args.iters + 1), wall=np.asarray(walls), loss=np.asarray(losses))
-
-
-def trailing_mean(curve: Curve, window: int) -> Curve:
-    """The curve's loss averaged over ``window`` consecutive points, one point per full window (the first at
-    point ``window``): a batch of a few random goals alone is too noisy to say a level was reached."""
-    if len(curve.loss) < window:
-        raise ValueError(f"--window {window} is longer than the run ({len(curve.loss)} iterations)")
-    mean = np.convolve(curve.loss, np.ones(window) / window, mode="valid")
-    return Curve(steps=curve.steps[window - 1:], wall=curve.wall[window - 1:], loss=mean)
+        if it % args.eval_every == 0:
+            loss = evaluate(controller)
+            points.append((it * per_iteration, time.perf_counter() - t0 - evaluate.seconds, loss))
+    return Curve(*(np.asarray(c, dtype=float) for c in zip(*points)))
 
 
 # ---------------------------------------------------------------------------------------------- PPO
 
-def train_ppo(sb3, seed: int, args: argparse.Namespace, episode: Episode) -> Curve:
-    """stable-baselines3 PPO (defaults but ``n_steps``) on ``ENV_ID``; one point per rollout: the mean loss of
-    the episodes that ended in it, the simulated steps so far (environment steps x substeps)."""
+class PolicyController:
+    """A stable-baselines3 policy's deterministic action as a torchmpm controller, to evaluate it batched."""
+
+    uses_observation = True
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def __call__(self, t: int, obs: torch.Tensor) -> torch.Tensor:
+        """``obs [B, obs_dim]`` (as the environment observes) -> ``[B, n_actuators]`` in the action space."""
+        action, _ = self.model.predict(obs.detach().cpu().numpy().astype(np.float32), deterministic=True)
+        return torch.as_tensor(action, dtype=obs.dtype)
+
+
+def train_ppo(sb3, seed: int, args: argparse.Namespace, episode: Episode, evaluate: Evaluation) -> Curve:
+    """stable-baselines3 PPO (defaults but ``n_steps``) on ``ENV_ID``; a point before training and every
+    ``args.ppo_eval_every`` environment steps: the test loss, the simulated steps so far (environment steps x
+    substeps), the training wall time so far."""
     import gymnasium
     from stable_baselines3.common.callbacks import BaseCallback
 
-    class RolloutLosses(BaseCallback):
-        """Collects each finished episode's loss (minus its return over its length) per rollout."""
+    class TestLosses(BaseCallback):
+        """Evaluates the policy every ``args.ppo_eval_every`` environment steps."""
 
         def __init__(self) -> None:
             super().__init__()
-            self.pending: List[float] = []
-            self.points: List[Tuple[int, float, float]] = []
+            self.points: List[Tuple[float, float, float]] = []
             self.t0 = 0.0
 
         def _on_training_start(self) -> None:
+            self.points.append((0.0, 0.0, evaluate(PolicyController(self.model))))
+            evaluate.seconds = 0.0
             self.t0 = time.perf_counter()
 
         def _on_step(self) -> bool:
-            for info in self.locals["infos"]:
-                ep = info.get("episode")  # from the Monitor wrapper PPO adds
-                if ep is not None:
-                    self.pending.append(-float(ep["r"]) / float(ep["l"]))
+            if self.num_timesteps % args.ppo_eval_every == 0:
+                loss = evaluate(PolicyController(self.model))
+                self.points.append((self.num_timesteps * episode.substeps,
+                                    time.perf_counter() - self.t0 - evaluate.seconds, loss))
             return True
-
-        def _on_rollout_end(self) -> None:
-            if not self.pending:
-                raise RuntimeError(f"a PPO rollout of {args.ppo_n_steps} steps finished no episode (episodes are "
-                                   f"{episode.actions} steps): raise --ppo-n-steps")
-            self.points.append((self.num_timesteps * episode.substeps, time.perf_counter() - self.t0,
-                                float(np.mean(self.pending))))
-            self.pending = []
 
     env = gymnasium.make(ENV_ID)
     batch_size = min(64, args.ppo_n_steps)  # PPO's default minibatch, which must not exceed a rollout
     model = sb3.PPO("MlpPolicy", env, seed=seed, n_steps=args.ppo_n_steps, batch_size=batch_size, device="cpu",
                     verbose=0)
-    log = RolloutLosses()
+    log = TestLosses()
     model.learn(total_timesteps=args.ppo_steps, callback=log)
     env.close()
-    steps, wall, loss = (np.asarray(c, dtype=float) for c in zip(*log.points))
-    return Curve(steps=steps, wall=wall, loss=loss)
+    return Curve(*(np.asarray(c, dtype=float) for c in zip(*log.points)))
 
 
 # ---------------------------------------------------------------------------------------------- comparison
@@ -282,12 +302,11 @@ def plot(path: str, x_grad: np.ndarray, x_ppo: np.ndarray, grad: Curve, ppo: Cur
 
 def report(grad_runs: Sequence[Curve], ppo_runs: Sequence[Curve], args: argparse.Namespace) -> None:
     """Prints the table and the ratio line, and writes the two plots."""
-    grad_runs = [trailing_mean(c, args.window) for c in grad_runs]
     grad, ppo = median_curve(grad_runs), median_curve(ppo_runs)
     best = int(np.argmin(ppo.loss))
     level = float(ppo.loss[best])
-    print("\nloss = mean over an episode of the head's distance to the goal; medians over seeds; gradients: "
-          f"mean of {args.window} iterations, PPO: of a rollout's episodes")
+    print(f"\nloss = mean over an episode of the head's distance to the goal, on {args.test_goals} fixed test "
+          "goals (deterministic actions); medians over seeds; wall = training only")
     print(f"{'method':<10} {'seed':>5} {'first loss':>11} {'best loss':>10} {'last loss':>10} "
           f"{'sim steps':>11} {'wall s':>8}")
     for name, runs, med in (("gradients", grad_runs, grad), ("PPO", ppo_runs, ppo)):
@@ -301,9 +320,11 @@ def report(grad_runs: Sequence[Curve], ppo_runs: Sequence[Curve], args: argparse
         print(f"gradients reach {level:.4f}: not within {args.iters} iterations "
               f"({grad.steps[-1]:.0f} simulated steps; best median loss {grad.loss.min():.4f})")
         print("ratio of simulated steps (PPO / gradients) to reach PPO's best loss: not reached by gradients")
+    elif hit == 0:
+        print(f"gradients reach {level:.4f} before training: the untrained controller is already there")
+        print("ratio of simulated steps (PPO / gradients) to reach PPO's best loss: undefined (0 gradient steps)")
     else:
-        print(f"gradients reach {level:.4f} at iteration {hit + 1}: {grad.steps[hit]:.0f} simulated steps "
-              f"({grad.wall[hit]:.0f} s)")
+        print(f"gradients reach {level:.4f} after {grad.steps[hit]:.0f} simulated steps ({grad.wall[hit]:.0f} s)")
         print(f"ratio of simulated steps (PPO / gradients) to reach PPO's best loss: "
               f"{ppo.steps[best] / grad.steps[hit]:.1f} (wall time: {ppo.wall[best] / grad.wall[hit]:.1f})")
     os.makedirs(args.out, exist_ok=True)
@@ -354,13 +375,14 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
     print(f"one episode of {args.batch} goals: forward {t_f:.2f} s, forward + backward {t_fb:.2f} s: "
           f"a training step costs {step_cost:.2f} forward steps")
 
+    evaluate = Evaluation(sim, episode, finger_goals(args.test_goals, torch.Generator().manual_seed(1234)))
     grad_runs, ppo_runs = [], []
     for seed in range(args.seeds):
-        c = train_gradients(sim, episode, seed, args, step_cost)
+        c = train_gradients(sim, episode, seed, args, step_cost, evaluate)
         print(f"gradients seed {seed}: loss {c.loss[0]:.4f} -> {c.loss[-1]:.4f} in {c.wall[-1]:.0f} s", flush=True)
         grad_runs.append(c)
     for seed in range(args.seeds):
-        c = train_ppo(sb3, seed, args, episode)
+        c = train_ppo(sb3, seed, args, episode, evaluate)
         print(f"PPO seed {seed}: loss {c.loss[0]:.4f} -> {c.loss[-1]:.4f} in {c.wall[-1]:.0f} s", flush=True)
         ppo_runs.append(c)
     if args.save_curves:
