@@ -4,24 +4,23 @@ Both sides solve the task of the gymnasium environment ``torchmpm/Finger-v1``
 (``torchmpm.envs.FINGER``): the soft finger, a goal drawn per episode from the
 same box, 40 actions per episode, each held for 20 simulation steps of
 dt = 0.125 ms. The loss both sides share is the **mean over an episode of the
-head's distance to its goal after each action** (for PPO: minus the episode's
-return divided by its length).
+head's distance to its goal after each action** (in the environment: minus the
+episode's return divided by its length), measured for both the same way: the
+policy's deterministic actions on 16 fixed test goals, before training and
+every few iterations (gradients) or every 1,024 environment steps (PPO). The
+evaluations count neither as simulated steps nor as wall time.
 
 - Gradients: the paper's closed-loop controller ``a = tanh(W z + b)``
   (:class:`torchmpm.controllers.ClosedLoopController`, one layer on the
   observation and goal, queried once per action and held, as the environment
   does), trained with Adam through ``Simulator.rollout`` + ``backward()`` on
-  ``--batch`` goals per iteration. Its simulated steps count each forward step
-  as 1 and each backward as its measured cost in forward steps: at the start
-  one rollout is timed without gradients and with forward + backward, and every
-  simulated step of training costs ``(forward + backward) / forward`` steps.
+  ``--batch`` random goals per iteration. Its simulated steps count each forward
+  step as 1 and each backward as its measured cost in forward steps: at the
+  start one rollout is timed without gradients and with forward + backward, and
+  every simulated step of training costs ``(forward + backward) / forward`` steps.
 - RL: ``stable_baselines3.PPO("MlpPolicy", gymnasium.make("torchmpm/Finger-v1"), seed=s)``
   with its default settings (a 64-64 MLP, rollouts of 2,048 actions); its
-  simulated steps are environment steps x 20. The loss per PPO rollout is the
-  mean over the episodes that ended in it (their stochastic actions, as PPO
-  trains them), about 51 episodes; the gradient side's loss is its training
-  batch's, averaged over the last ``--window`` iterations (5: 40 episodes; the
-  curve starts once a window is full).
+  simulated steps are environment steps x 20.
 
 Each side runs ``--seeds`` seeds; the curves are the medians over seeds. The
 level compared is PPO's best median loss: the script prints the simulated

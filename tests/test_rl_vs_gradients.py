@@ -62,6 +62,6 @@ def test_quick_run_prints_the_ratio_and_writes_the_plots(tmp_path):
     cost = re.search(r"a training step costs (\S+) forward steps", res.stdout)
     assert cost and float(cost.group(1)) > 1.0, res.stdout
     assert re.search(r"^ratio of simulated steps \(PPO / gradients\) to reach PPO's best loss: "
-                     r"(\d+\.\d|not reached by gradients)", res.stdout, re.M), res.stdout
+                     r"(\d+\.\d|not reached by gradients|undefined)", res.stdout, re.M), res.stdout
     for name in ("rl_vs_gradients_steps.png", "rl_vs_gradients_wall.png"):
         assert (tmp_path / name).stat().st_size > 1000
