@@ -82,13 +82,13 @@ def parse_args(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     first = __doc__.strip().split("\n\n")[0]
     p = argparse.ArgumentParser(description=first, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=3, help="seeds per method, 0 .. seeds-1 (default 3)")
-    p.add_argument("--ppo-steps", type=int, default=10240,
-                   help="PPO environment steps per seed (default 10240: 5 rollouts of 2,048)")
+    p.add_argument("--ppo-steps", type=int, default=20480,
+                   help="PPO environment steps per seed (default 20480: 10 rollouts of 2,048)")
     p.add_argument("--ppo-n-steps", type=int, default=2048, help="PPO's n_steps, actions per rollout (default 2048)")
     p.add_argument("--iters", type=int, default=40, help="gradient iterations per seed (default 40)")
     p.add_argument("--batch", type=int, default=8, help="goals per gradient iteration (default 8)")
     p.add_argument("--lr", type=float, default=0.03, help="Adam's learning rate (default 0.03, as finger2d.py)")
-    p.add_argument("--eval-every", type=int, default=4, help="gradient iterations between evaluations (default 4)")
+    p.add_argument("--eval-every", type=int, default=1, help="gradient iterations between evaluations (default 1)")
     p.add_argument("--ppo-eval-every", type=int, default=1024,
                    help="PPO environment steps between evaluations (default 1024)")
     p.add_argument("--test-goals", type=int, default=16, help="fixed goals every evaluation uses (default 16)")
