@@ -29,7 +29,7 @@ their ratio. Plots (loss vs simulated steps, loss vs wall time):
 ``rl_vs_gradients_steps.png`` and ``rl_vs_gradients_wall.png`` in ``--out``.
 
 Needs stable-baselines3 (``pip install stable-baselines3``), which only this
-example uses. Run: ``python examples/rl_vs_gradients.py`` (about 25 minutes on
+example uses. Run: ``python examples/rl_vs_gradients.py`` (about 20 minutes on
 2 shared cores); ``--quick`` only checks that it runs (seconds).
 """
 from __future__ import annotations
