@@ -8,14 +8,14 @@ its device synchronisation once.
 """
 from __future__ import annotations
 
-import math
 from typing import Optional, Union
 
 import torch
 
-from .materials.step_args import _checked, _key, _remember
+from .materials.step_args import _checked, _key, _remember, raise_first_bad
+from .materials.table import VISCOSITY
 
-_RULE = "finite and >= 0 (a viscosity in Pa s)"
+_RULE = f"{VISCOSITY.expected} (a viscosity in Pa s)"
 
 
 def normalize_viscosity(viscosity: Union[torch.Tensor, float, None], x: torch.Tensor,
@@ -36,7 +36,7 @@ def normalize_viscosity(viscosity: Union[torch.Tensor, float, None], x: torch.Te
     if isinstance(viscosity, bool):
         raise TypeError("viscosity must be a tensor of shape [N] or [B, N], a number or None, got bool")
     if isinstance(viscosity, (int, float)):
-        if not (math.isfinite(viscosity) and viscosity >= 0):
+        if not bool(VISCOSITY.valid(torch.tensor(float(viscosity), dtype=torch.float64))):
             raise ValueError(f"viscosity must be {_RULE}, got {viscosity!r}")
         return per_particle("viscosity", viscosity, x)
     eta = per_particle("viscosity", viscosity, x)
@@ -44,15 +44,8 @@ def normalize_viscosity(viscosity: Union[torch.Tensor, float, None], x: torch.Te
     if key in _checked:
         return eta
     with torch.no_grad():
-        bad = ~(torch.isfinite(eta) & (eta >= 0))
+        bad = ~VISCOSITY.valid(eta.detach())
         if bool(bad.any()):
-            N = eta.shape[-1]
-            shared = eta.stride(0) == 0  # one value per particle for the whole batch
-            if shared:
-                bad = bad.any(0, keepdim=True)
-            flat = int(torch.nonzero(bad.reshape(-1))[0, 0])
-            where = f"particle {flat % N}" + ("" if shared else f" of batch {flat // N}")
-            raise ValueError(f"viscosity must be {_RULE}; {int(bad.sum())} particle(s) are not (first: "
-                             f"{float(eta.reshape(-1)[flat])!r} at {where})")
+            raise_first_bad(eta, bad, f"viscosity must be {_RULE}")
     _remember(key, (eta,), None)
     return eta

@@ -14,7 +14,7 @@ from typing import Dict, Optional, Tuple, Union
 
 import torch
 
-from .table import MATERIALS, NEEDS_POSITIVE_DET, PARAM_DEFAULTS, PARAMS, PLASTIC, PLASTIC_PARAMS, Material
+from .table import MATERIALS, NEEDS_POSITIVE_DET, PARAMS, PLASTIC, PLASTIC_PARAMS, Material
 from .values import as_material, is_one_material, merge_params
 
 
@@ -141,15 +141,25 @@ def _check_values(name: str, t: torch.Tensor, model: str, ids: Optional[torch.Te
         if ids is not None:
             bad &= ids == MATERIALS.index(model)
         if bool(bad.any()):
-            N = t.shape[-1]
-            shared = t.stride(0) == 0  # one value per particle for the whole batch
-            if shared:
-                bad = bad.any(0, keepdim=True)
-            flat = int(torch.nonzero(bad.reshape(-1))[0, 0])
-            where = f"particle {flat % N}" + ("" if shared else f" of batch {flat // N}")
-            raise ValueError(f"{name} must be {bound} for {model} particles; {int(bad.sum())} particle(s) are not "
-                             f"(first: {float(t.reshape(-1)[flat])!r} at {where})")
+            raise_first_bad(t, bad, f"{name} must be {bound} for {model} particles")
     _remember(key, (t, ids), None)
+
+
+def raise_first_bad(t: torch.Tensor, bad: torch.Tensor, what: str) -> None:
+    """Raise ValueError ``what``, with how many particles and the first (value, particle, batch).
+
+    Args:
+        t: ``[B, N]`` values (stride 0 on the batch axis: one value per particle for all).
+        bad: ``[B, N]`` bool, some True.
+    """
+    N = t.shape[-1]
+    shared = t.stride(0) == 0  # one value per particle for the whole batch
+    if shared:
+        bad = bad.any(0, keepdim=True)
+    flat = int(torch.nonzero(bad.reshape(-1))[0, 0])
+    where = f"particle {flat % N}" + ("" if shared else f" of batch {flat // N}")
+    raise ValueError(f"{what}; {int(bad.sum())} particle(s) are not (first: {float(t.reshape(-1)[flat])!r} "
+                     f"at {where})")
 
 
 def normalize_materials(material: Union[Material, type, str, int, torch.Tensor], x: torch.Tensor, per_particle, *,
