@@ -49,16 +49,8 @@ MODULES = _modules()
 
 # Imports that close a cycle today, each to be removed by restructuring (and then from this list;
 # test_known_cycles_are_still_there fails once one no longer closes a cycle):
-KNOWN_CYCLE_IMPORTS = {
-    # reference/colliders.py takes friction_project from reference/step.py, which calls apply_colliders.
-    ("torchmpm.reference.colliders", "torchmpm.reference.step"),
-    # surface_samples and the inside test live in the robot package (robot/mesh.py, robot/_inside.py), whose
-    # __init__ imports robot.preview -> torchmpm.viz -> viz.colliders -> torchmpm.colliders -> _mesh_sdf;
-    # both importers below take them from there until they move to a module below colliders and robot.
-    ("torchmpm._mesh_sdf", "torchmpm.robot.mesh"),
-    ("torchmpm._mesh_sdf", "torchmpm.robot._inside"),
-    ("torchmpm.viz.colliders", "torchmpm.robot.mesh"),
-}
+# Import edges left out of the cycle check; none (every cycle was removed).
+KNOWN_CYCLE_IMPORTS: set = set()
 
 
 def _resolve(node: ast.ImportFrom, package: str) -> str:
@@ -145,8 +137,8 @@ def _find_cycle(graph: dict):
 
 def test_the_graph_reads_function_level_and_relative_imports():
     # Seams of the reader itself: a function-level relative import (viz.colliders imports
-    # robot.mesh inside surface_points_3d) and a parent package an import runs first.
-    assert "torchmpm.robot.mesh" in IMPORTS["torchmpm.viz.colliders"]
+    # geometry.surface inside surface_points_3d) and a parent package an import runs first.
+    assert "torchmpm.geometry.surface" in IMPORTS["torchmpm.viz.colliders"]
     assert "torchmpm.simulator.open_loop" in IMPORTS["torchmpm.simulator.simulator"]
     assert {"torchmpm.reference", "torchmpm.reference.actuation"} <= GRAPH["torchmpm._actuation_op"]
     assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]

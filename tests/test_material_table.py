@@ -155,7 +155,7 @@ def test_bad_material_values_name_the_argument():
     with pytest.raises(ValueError, match=r"VonMises: yield_stress .* must be finite and > 0"):
         VonMises(yield_stress=-1.0)
     with pytest.raises(ValueError, match=r"'sand:angle=30': 'angle=30' is not 'param=value' with a parameter of "
-                                         r"sand \(friction_angle\)"):
+                                         r"sand \(friction_angle, viscosity\)"):
         parse_material("sand:angle=30")
     with pytest.raises(ValueError, match="material must be one of"):
         parse_material("goo")

@@ -201,7 +201,11 @@ def test_plot_loss_curve(tmp_path):
 
 
 def test_progress_bar():
-    buf = io.StringIO()
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    buf = Terminal()  # a terminal: one line redrawn in place
     with ProgressBar(10, "opt", stream=buf, enabled=True, min_interval=0.0) as bar:
         for k in range(10):
             bar.update(loss=1.0 / (k + 1))

@@ -123,7 +123,7 @@ def test_overlapping_shells_fill_their_union():
 
 
 def test_union_fill_in_slabs_matches(monkeypatch):
-    from torchmpm.robot import _inside
+    from torchmpm.geometry import inside as _inside
     whole = from_mesh(overlapping_boxes(), 0.02, lower=(0.1, 0.1, 0.1))
     monkeypatch.setattr(_inside, "_CELL_CHUNK", 500)  # many slabs
     monkeypatch.setattr(_inside, "_PAIR_CHUNK", 1000)  # and many triangle chunks
