@@ -9,7 +9,7 @@ import torch
 
 import torchmpm
 from torchmpm import colliders as C
-from torchmpm.export import collider_mesh
+from torchmpm.viz.export import collider_mesh
 from torchmpm.geometry.solid import OpenMeshWarning
 from torchmpm.reference.colliders import contact_geometry
 

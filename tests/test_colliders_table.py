@@ -11,7 +11,7 @@ import torch
 import torchmpm
 from torchmpm import colliders as C
 from torchmpm.colliders import base, packing
-from torchmpm.export import collider_mesh
+from torchmpm.viz.export import collider_mesh
 from torchmpm.reference.colliders import contact_geometry
 
 from collider_cases import BUILDERS, dims_of, make, pose

@@ -245,7 +245,7 @@ def test_deprecated_simulator_keywords_warn_and_give_the_same_simulator():
                                  friction_angle=30.0, **elastic)
     assert (old.dx, old.grid_res, old.bound, old.friction) == (new.dx, new.grid_res, new.bound, new.friction)
     assert torch.equal(old.plastic_kwargs()["friction_angle"], new.plastic_kwargs()["friction_angle"])
-    with pytest.raises(TypeError, match="give the grid once"):
+    with pytest.raises(TypeError, match="give the grid once"), pytest.warns(DeprecationWarning):
         torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dx=1 / 16, grid_res=16, dt=1e-3, **elastic)
     with pytest.raises(TypeError, match="unexpected keyword argument"):
         torchmpm.Simulator(pos, grid=torchmpm.Grid(1 / 16, 16), dt=1e-3, frictoin=0.5, **elastic)

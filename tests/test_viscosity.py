@@ -249,12 +249,12 @@ def test_stability_check_combines_the_terms_and_names_the_viscosity():
 
 
 def _simulator(**extra):
-    from torchmpm import Simulator
+    from torchmpm import Grid, Simulator
 
     g = torch.Generator().manual_seed(0)
     pos = 0.4 + 0.2 * torch.rand(40, 2, generator=g, dtype=f64)
     group = (torch.arange(40) % 2).long()
-    return Simulator(pos, dx=1 / 16, dt=1e-3, grid_res=16, E=30.0, nu=0.3, density=1.0, group=group,
+    return Simulator(pos, grid=Grid(1 / 16, 16), dt=1e-3, E=30.0, nu=0.3, density=1.0, group=group,
                      fibers=torch.tensor([[1.0, 0.0], [0.0, 1.0]]), dtype=f64, **extra)
 
 
