@@ -34,7 +34,7 @@ setup(
     version="0.1.0",
     description="Differentiable MLS-MPM soft-body simulation for PyTorch (ChainQueen)",
     packages=find_packages(include=["torchmpm", "torchmpm.*"]),
-    python_requires=">=3.9",
+    python_requires=">=3.10",  # keyword-only dataclass fields (torchmpm.materials)
     install_requires=["torch", "numpy"],
     extras_require={
         "mesh": ["trimesh", "scipy"],
