@@ -38,10 +38,11 @@ def make_sim(E: float, eta: float, dtype, device) -> Simulator:
 
 
 def observe(sim: Simulator, steps: int, keep=None):
-    """Positions every OBSERVE_EVERY steps ``[K, N, 2]`` (and the frames at steps ``keep``)."""
+    """Positions every OBSERVE_EVERY steps and after the last ``[K, N, 2]`` (and the frames at steps ``keep``)."""
     res = sim.rollout(None, steps, record=("x",))
     xs = res["x"][:, 0]
-    obs = xs[OBSERVE_EVERY - 1::OBSERVE_EVERY]
+    picks = sorted(set(range(OBSERVE_EVERY - 1, steps, OBSERVE_EVERY)) | {steps - 1})  # the last step always
+    obs = xs[picks]
     frames = None if keep is None else xs[sorted(keep)]
     return obs, frames
 
