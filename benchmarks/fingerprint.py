@@ -32,6 +32,17 @@ import helpers  # noqa: E402
 PLASTIC_KW = dict(yield_stress=0.4, friction_angle=30.0, theta_c=2.5e-2, theta_s=7.5e-3, xi=10.0)
 
 
+def _record(out: Dict[str, np.ndarray], tag: str, state: tuple, loss: torch.Tensor,
+            wrt: Dict[str, torch.Tensor]) -> None:
+    """The final ``(x, v, C, F)`` and the gradient of ``loss`` with respect to each of ``wrt`` under ``tag``."""
+    grads = torch.autograd.grad(loss, list(wrt.values()), allow_unused=True)
+    for i, k in enumerate("xvCF"):
+        out[f"{tag}/{k}"] = state[i].detach().numpy()
+    for k, g in zip(wrt, grads):
+        if g is not None:
+            out[f"{tag}/grad_{k}"] = g.numpy()
+
+
 def _material_case(name: str, dim: int, dtype: torch.dtype, out: Dict[str, np.ndarray], steps: int = 3) -> None:
     inp = helpers.random_inputs(dim, B=2, N=24, dtype=dtype, seed=dim, lo=0.3, hi=0.6, deform=0.05, speed=0.3)
     kw = helpers.step_kwargs(dim, grid=12, dt=2e-3)
@@ -53,13 +64,7 @@ def _material_case(name: str, dim: int, dtype: torch.dtype, out: Dict[str, np.nd
     loss = sum((t.double() * (1 + torch.arange(t.numel(), dtype=torch.float64).reshape(t.shape) % 7)).sum()
                for t in state + ((jp,) if jp is not None else ()))
     wrt = {**leaves, **extra, **({"Jp": Jp} if Jp is not None else {})}
-    grads = torch.autograd.grad(loss, list(wrt.values()), allow_unused=True)
-    tag = f"step/{name}/{dim}d/{str(dtype)[6:]}"
-    for i, k in enumerate("xvCF"):
-        out[f"{tag}/{k}"] = state[i].detach().numpy()
-    for k, g in zip(wrt, grads):
-        if g is not None:
-            out[f"{tag}/grad_{k}"] = g.numpy()
+    _record(out, f"step/{name}/{dim}d/{str(dtype)[6:]}", state, loss, wrt)
 
 
 def _collider_case(shape: str, dim: int, out: Dict[str, np.ndarray]) -> None:
@@ -75,13 +80,7 @@ def _collider_case(shape: str, dim: int, out: Dict[str, np.ndarray]) -> None:
                                   colliders=[col], **kw)[:4]
     loss = sum((t * (1 + torch.arange(t.numel(), dtype=dtype).reshape(t.shape) % 5)).sum() for t in state)
     wrt = {"x": x, **p}
-    grads = torch.autograd.grad(loss, list(wrt.values()), allow_unused=True)
-    tag = f"collider/{shape}/{dim}d"
-    for i, k in enumerate("xvCF"):
-        out[f"{tag}/{k}"] = state[i].detach().numpy()
-    for k, g in zip(wrt, grads):
-        if g is not None:
-            out[f"{tag}/grad_{k}"] = g.numpy()
+    _record(out, f"collider/{shape}/{dim}d", state, loss, wrt)
 
 
 def _simulator_case(out: Dict[str, np.ndarray]) -> None:
