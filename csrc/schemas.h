@@ -23,8 +23,8 @@ inline constexpr const char* kStepForward =
     "mpm_step_forward(Tensor x, Tensor v, Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, "
     "Tensor lam, Tensor? actuation, float dx, float dt, int[] grid_res, float[] gravity, int bound, "
     "float friction, int material, Tensor? collider_params=None, Tensor? collider_data=None, "
-    "Tensor? material_id=None, Tensor? plastic=None, Tensor? Jp=None, Tensor? viscosity=None) "
-    "-> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)";
+    "Tensor? material_id=None, Tensor? plastic=None, Tensor? Jp=None, Tensor? viscosity=None, "
+    "bool collider_impulse=False) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)";
 
 // Hand-derived backward. Returns the cotangents of (x, v, C, F, mass, volume,
 // mu, lam, actuation, collider_params, plastic, Jp, viscosity); an entry whose
@@ -36,7 +36,8 @@ inline constexpr const char* kStepBackward =
     "Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, Tensor lam, Tensor? actuation, float dx, "
     "float dt, int[] grid_res, float[] gravity, int bound, float friction, int material, "
     "Tensor? collider_params, Tensor? collider_data, Tensor? material_id, Tensor? plastic, Tensor? Jp, "
-    "Tensor? F_trial, Tensor? grad_Jp, bool[] needs_grad, Tensor? viscosity=None) -> Tensor[]";
+    "Tensor? F_trial, Tensor? grad_Jp, bool[] needs_grad, Tensor? viscosity=None, Tensor? grad_impulse=None) "
+    "-> Tensor[]";
 
 // The actuation stress the step takes: S [B, N, dim, dim] from activation
 // [B, n_actuators], channel [N, m] int64 (slot k of particle p drives

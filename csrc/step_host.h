@@ -203,21 +203,46 @@ inline void check_material_inputs(const at::Tensor& x, int64_t material, const c
 
 inline at::Tensor plain_empty_like(const at::Tensor& t) { return at::empty_like(t); }
 
-// The forward's outputs (x, v, C, F, Jp, F_trial), each made by empty(like). Jp:
-// a copy of the input that the kernels update for snow, empty without one;
-// F_trial: G2P's F* before the return map (the backward's input), empty off the
-// material path.
-using ForwardOutputs = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
+// The forward's outputs (x, v, C, F, Jp, F_trial, impulse), each made by
+// empty(like). Jp: a copy of the input that the kernels update for snow, empty
+// without one; F_trial: G2P's F* before the return map (the backward's input),
+// empty off the material path; impulse: with collider_impulse, the impulse each
+// collider receives [B, K, ImpulseLayout::kStride] (zeros; the kernels add),
+// else empty.
+using ForwardOutputs =
+    std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
 
 inline ForwardOutputs forward_outputs(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C,
                                       const at::Tensor& F, const c10::optional<at::Tensor>& Jp, bool with_trial,
+                                      int64_t impulse_colliders,
                                       at::Tensor (*empty)(const at::Tensor&) = plain_empty_like) {
   at::Tensor Jp_out = at::empty({0}, x.options());
   if (given(Jp)) {
     Jp_out = empty(*Jp);
     copy_on_calling_thread(Jp_out, *Jp);
   }
-  return {empty(x), empty(v), empty(C), empty(F), Jp_out, with_trial ? empty(F) : at::empty({0}, x.options())};
+  at::Tensor impulse = at::empty({0}, x.options());
+  if (impulse_colliders > 0)
+    impulse = zeros_on_calling_thread(at::empty({x.size(0), impulse_colliders, ImpulseLayout::kStride}, x.options()),
+                                      empty);
+  return {empty(x),  empty(v), empty(C), empty(F), Jp_out, with_trial ? empty(F) : at::empty({0}, x.options()),
+          impulse};
+}
+
+// The colliders whose impulses the forward sums (collider_impulse): all of
+// them, or none.
+inline int64_t impulse_colliders(bool collider_impulse, const c10::optional<at::Tensor>& params) {
+  return collider_impulse && has_colliders(params) ? params->size(1) : 0;
+}
+
+// grad_impulse, the cotangent of the forward's impulse output: [B, K,
+// ImpulseLayout::kStride] like x, or undefined / empty (no impulse cotangent).
+inline bool check_grad_impulse(const c10::optional<at::Tensor>& grad_impulse,
+                               const c10::optional<at::Tensor>& params, const at::Tensor& x) {
+  if (!(grad_impulse.has_value() && grad_impulse->defined() && grad_impulse->numel() > 0)) return false;
+  TORCH_CHECK(has_colliders(params), "torchmpm: grad_impulse given without colliders");
+  check_tensor(*grad_impulse, "grad_impulse", x, {x.size(0), params->size(1), ImpulseLayout::kStride});
+  return true;
 }
 
 // The backward's common preamble: checks the cotangents of (x, v, C, F) and turns

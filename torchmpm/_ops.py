@@ -37,6 +37,13 @@ MATERIAL_INPUTS = ("material_id", "plastic", "Jp")
 #: Last, the Kelvin-Voigt viscosity ``[B, N]`` (docs/physics.md; None: none); the backward takes it
 #: after needs_grad and returns its gradient last.
 VISCOSITY_INPUTS = ("viscosity",)
+#: Last of all, whether the forward sums the impulse each collider receives from the grid (its seventh
+#: output, ``[B, K, IMPULSE_STRIDE]``: J, L and the touched nodes' mass, csrc/include/torchmpm/colliders.h
+#: ``ImpulseLayout``); the backward takes its cotangent as ``grad_impulse``, after viscosity.
+IMPULSE_INPUTS = ("collider_impulse",)
+#: The impulse row: J at ``[IMPULSE_J, IMPULSE_J + dim)``, L at ``IMPULSE_L`` (2D: one entry; 3D: three),
+#: the touched nodes' mass at ``IMPULSE_MASS`` (``ImpulseLayout`` in csrc/include/torchmpm/colliders.h).
+IMPULSE_J, IMPULSE_L, IMPULSE_MASS, IMPULSE_STRIDE = 0, 3, 6, 8
 #: The backward's outputs, in order (what its needs_grad flags).
 GRAD_OUTPUTS = GRAD_INPUTS + ("collider_params", "plastic", "Jp", "viscosity")
 
@@ -72,16 +79,18 @@ def _check_step_shapes(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: tor
 
 def _forward_fake(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound, friction,
                   material, collider_params=None, collider_data=None, material_id=None, plastic=None, Jp=None,
-                  viscosity=None):
+                  viscosity=None, collider_impulse=False):
     _check_step_shapes(x, v, C, F, (mass, volume, mu, lam), actuation, grid_res, gravity, viscosity)
+    n_impulse = collider_params.shape[1] if collider_impulse and collider_params is not None else 0
     return (torch.empty_like(x), torch.empty_like(v), torch.empty_like(C), torch.empty_like(F),
             x.new_empty((0,)) if Jp is None else torch.empty_like(Jp),
-            torch.empty_like(F) if has_trial(material) else x.new_empty((0,)))
+            torch.empty_like(F) if has_trial(material) else x.new_empty((0,)),
+            x.new_empty((x.shape[0], n_impulse, IMPULSE_STRIDE)) if n_impulse else x.new_empty((0,)))
 
 
 def _backward_fake(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res,
                    gravity, bound, friction, material, collider_params, collider_data, material_id, plastic, Jp,
-                   F_trial, grad_Jp, needs_grad, viscosity=None):
+                   F_trial, grad_Jp, needs_grad, viscosity=None, grad_impulse=None):
     _check_step_shapes(x, v, C, F, (mass, volume, mu, lam), actuation, grid_res, gravity, viscosity)
     for name, g, like in (("grad_x", grad_x, x), ("grad_v", grad_v, v), ("grad_C", grad_C, C),
                           ("grad_F", grad_F, F)):
@@ -97,14 +106,15 @@ def _backward_fake(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu,
 #: The forward's inputs in schema order, as this module passes and saves them; :func:`check_schema`
 #: compares them with the registered schema's argument names when the extension loads, and every
 #: index below is a position in this tuple (found by name, never by arithmetic).
-FORWARD_INPUTS = GRAD_INPUTS + SCALAR_INPUTS + COLLIDER_INPUTS + MATERIAL_INPUTS + VISCOSITY_INPUTS
+FORWARD_INPUTS = GRAD_INPUTS + SCALAR_INPUTS + COLLIDER_INPUTS + MATERIAL_INPUTS + VISCOSITY_INPUTS + IMPULSE_INPUTS
 
 _N_GRAD, _N_SCALAR = len(GRAD_INPUTS), len(SCALAR_INPUTS)
 _COLLIDER_AT = FORWARD_INPUTS.index("collider_params")  # the first of the trailing, defaulted inputs
 _PLASTIC_AT = FORWARD_INPUTS.index("plastic")
 _JP_AT = FORWARD_INPUTS.index("Jp")
 _VISCOSITY_AT = FORWARD_INPUTS.index("viscosity")
-_N_OPTIONAL = len(FORWARD_INPUTS) - _COLLIDER_AT  # the forward's trailing arguments, default None
+_IMPULSE_AT = FORWARD_INPUTS.index("collider_impulse")
+_N_OPTIONAL = _IMPULSE_AT - _COLLIDER_AT  # the forward's trailing tensor arguments, default None
 
 
 def check_schema() -> None:
@@ -118,8 +128,8 @@ def check_schema() -> None:
         raise _ext.ExtensionError(f"torchmpm._C's mpm_step_forward takes {forward}, but torchmpm/_ops.py passes "
                                   f"{FORWARD_INPUTS}; rebuild the extension ({_ext.BUILD_HINT})")
     backward = tuple(a.name for a in torch.ops.torchmpm.mpm_step_backward.default._schema.arguments)
-    want = (tuple(f"grad_{k}" for k in GRAD_INPUTS[:4]) + FORWARD_INPUTS[:-len(VISCOSITY_INPUTS)]
-            + ("F_trial", "grad_Jp", "needs_grad") + VISCOSITY_INPUTS)
+    want = (tuple(f"grad_{k}" for k in GRAD_INPUTS[:4]) + FORWARD_INPUTS[:_VISCOSITY_AT]
+            + ("F_trial", "grad_Jp", "needs_grad") + VISCOSITY_INPUTS + ("grad_impulse",))
     if backward != want:
         raise _ext.ExtensionError(f"torchmpm._C's mpm_step_backward takes {backward}, but torchmpm/_ops.py passes "
                                   f"{want}; rebuild the extension ({_ext.BUILD_HINT})")
@@ -128,13 +138,16 @@ def check_schema() -> None:
 def _setup_context(ctx, inputs, output) -> None:
     # The step's inputs are saved, and G2P's F* (output 5, empty for the elastic models); the
     # backward recomputes the grid from them.
-    optional = tuple(inputs[_COLLIDER_AT:])
+    optional = tuple(inputs[_COLLIDER_AT:_IMPULSE_AT])
     optional += (None,) * (_N_OPTIONAL - len(optional))
     ctx.save_for_backward(*inputs[:_N_GRAD], *optional, output[5])
     ctx.scalars = inputs[_N_GRAD:_COLLIDER_AT]
+    ctx.impulse = output[6].numel() > 0
     ctx.mark_non_differentiable(output[5])  # F_trial: the backward's input, not a result
     if optional[_JP_AT - _COLLIDER_AT] is None:
         ctx.mark_non_differentiable(output[4])  # no Jp: an empty output
+    if not ctx.impulse:
+        ctx.mark_non_differentiable(output[6])  # no impulses asked for: an empty output
 
 
 def _wants(ctx, at: int, t) -> bool:
@@ -142,7 +155,7 @@ def _wants(ctx, at: int, t) -> bool:
     return t is not None and at < len(ctx.needs_input_grad) and ctx.needs_input_grad[at]
 
 
-def _step_backward(ctx, gx, gv, gC, gF, gJp=None, gF_trial=None):
+def _step_backward(ctx, gx, gv, gC, gF, gJp=None, gF_trial=None, g_impulse=None):
     everything = ctx.saved_tensors  # once: a checkpointed segment unpacks each saved tensor only once
     saved = everything[:_N_GRAD]
     collider_params, collider_data, material_id, plastic, Jp, viscosity, F_trial = everything[_N_GRAD:]
@@ -155,8 +168,9 @@ def _step_backward(ctx, gx, gv, gC, gF, gJp=None, gF_trial=None):
         # Cotangents of unused outputs arrive as None: they are zeros.
         cot = [torch.zeros_like(t) if g is None else g.contiguous() for g, t in zip((gx, gv, gC, gF), saved[:4])]
         grad_Jp = None if Jp is None or gJp is None else gJp.contiguous()
+        grad_impulse = None if not ctx.impulse or g_impulse is None else g_impulse.contiguous()
         args = (*cot, *saved, *ctx.scalars, collider_params, collider_data, material_id, plastic, Jp,
-                F_trial if F_trial.numel() else None, grad_Jp, needs, viscosity)
+                F_trial if F_trial.numel() else None, grad_Jp, needs, viscosity, grad_impulse)
         if torch.is_grad_enabled():  # create_graph: the op's own autograd makes a double backward raise
             out = torch.ops.torchmpm.mpm_step_backward(*args)
         else:
@@ -165,7 +179,7 @@ def _step_backward(ctx, gx, gv, gC, gF, gJp=None, gF_trial=None):
         grads = [g if want else None for g, want in zip(out, needs)]
     collider_grad, plastic_grad, Jp_grad, viscosity_grad = grads[_N_GRAD:]
     return (*grads[:_N_GRAD], *([None] * _N_SCALAR), collider_grad, None, None, plastic_grad,
-            Jp_grad, viscosity_grad)[:len(ctx.needs_input_grad)]
+            Jp_grad, viscosity_grad, None)[:len(ctx.needs_input_grad)]
 
 
 class _StepFunction(torch.autograd.Function):
@@ -191,16 +205,19 @@ def step_forward(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
                  material: int, collider_params: Optional[torch.Tensor] = None,
                  collider_data: Optional[torch.Tensor] = None, material_id: Optional[torch.Tensor] = None,
                  plastic: Optional[torch.Tensor] = None, Jp: Optional[torch.Tensor] = None,
-                 viscosity: Optional[torch.Tensor] = None) -> tuple:
+                 viscosity: Optional[torch.Tensor] = None, collider_impulse: bool = False) -> tuple:
     """``torch.ops.torchmpm.mpm_step_forward`` (the schema's arguments, shapes checked by the kernels), differentiable.
 
-    Returns the op's ``(x, v, C, F, Jp, F_trial)`` after the step (Jp: empty
-    without one; F_trial: G2P's F* before the return map, not differentiable,
-    empty for the elastic models); outputs and gradients are those of the
-    registered op, bitwise (same kernels, same :func:`_step_backward`).
+    Returns the op's ``(x, v, C, F, Jp, F_trial, impulse)`` after the step (Jp:
+    empty without one; F_trial: G2P's F* before the return map, not
+    differentiable, empty for the elastic models; impulse: with
+    ``collider_impulse``, ``[B, K, IMPULSE_STRIDE]``, the impulse each collider
+    received from the grid, differentiable, else empty); outputs and gradients
+    are those of the registered op, bitwise (same kernels, same
+    :func:`_step_backward`).
     """
     inputs = (x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound, friction, material,
-              collider_params, collider_data, material_id, plastic, Jp, viscosity)
+              collider_params, collider_data, material_id, plastic, Jp, viscosity, collider_impulse)
     if torch.compiler.is_compiling() or torch._C._are_functorch_transforms_active():
         return torch.ops.torchmpm.mpm_step_forward(*inputs)
     if torch.is_grad_enabled() and torch._C._any_requires_grad(*inputs[:_N_GRAD], collider_params, plastic, Jp,

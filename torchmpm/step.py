@@ -252,10 +252,13 @@ class PreparedStep:
 
     def __call__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor,
                  actuation: Optional[torch.Tensor] = None, colliders=None,
-                 Jp: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, ...]:
+                 Jp: Optional[torch.Tensor] = None, impulses: bool = False) -> Tuple[torch.Tensor, ...]:
         """One step from ``(x, v, C, F)`` (and ``Jp``) with this step's ``colliders`` (as :func:`mpm_step`).
 
-        Returns the new ``(x, v, C, F)``, or ``(x, v, C, F, Jp)`` when prepared with a Jp.
+        Returns the new ``(x, v, C, F)``, or ``(x, v, C, F, Jp)`` when prepared with a Jp; with
+        ``impulses``, followed by the impulse each collider received from the grid in this step,
+        ``[B, K, 8]`` (J at ``[0, dim)``, L about the collider's ``t`` at 3 (2D) or ``[3, 6)`` (3D), the
+        touched nodes' mass at 6; differentiable, docs/physics.md "Free rigid bodies").
         """
         if (Jp is None) == self.carries_Jp:
             raise ValueError("Jp is required: this step was prepared with a Jp (snow's state)" if self.carries_Jp
@@ -273,11 +276,14 @@ class PreparedStep:
         if self._viscosity_per_step:
             eta = normalize_viscosity(self._viscosity_arg, self._x, _validate.per_particle)
         collider_params, collider_data = _colliders.pack_colliders(colliders, x)
-        out = _results(_ops.step_forward(x, v, C, F, *params, actuation, *self._scalars, collider_params,
-                                         collider_data, mats.ids, plastic, Jp, eta), mats)
+        if impulses and collider_params is None:
+            raise ValueError("impulses=True needs colliders: the impulses are those the colliders receive")
+        raw = _ops.step_forward(x, v, C, F, *params, actuation, *self._scalars, collider_params,
+                                collider_data, mats.ids, plastic, Jp, eta, impulses)
+        out = _results(raw, mats)
         if _check_finite:
             _finite_check(mats, *out)
-        return out
+        return out + (raw[6],) if impulses else out
 
 
 def prepare_step(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, *,

@@ -114,37 +114,42 @@ struct ColliderTable {
   }
 };
 
-// Where one step adds its collider gradients: row(chunk, k) of its node chunks,
-// the step's chunk 0 being chunk `first` of a ColliderGradChunks. Null acc:
-// not needed.
+// Where one step adds its collider gradients (or impulses): row(chunk, k) of its
+// node chunks, the step's chunk 0 being chunk `first` of a ColliderGradChunks.
+// Null acc: not needed.
 struct ColliderGradRows {
   double* acc = nullptr;
   int count = 0;
-  double* row(int64_t chunk, int k) const { return acc + (chunk * count + k) * ColliderLayout::kStride; }
+  int stride = ColliderLayout::kStride;
+  double* row(int64_t chunk, int k) const { return acc + (chunk * count + k) * stride; }
 };
 
-// Per-chunk partial sums of the collider gradients: [chunk][count][kStride]
-// doubles. Each chunk is filled by one thread in node order; reduce() adds the
-// chunks in chunk order, so the result does not depend on the thread count.
+// Per-chunk partial sums of the collider gradients ([chunk][count][kStride]
+// doubles) or of the impulses the colliders receive (stride
+// ImpulseLayout::kStride). Each chunk is filled by one thread in node order;
+// reduce() adds the chunks in chunk order, so the result does not depend on the
+// thread count.
 struct ColliderGradChunks {
   std::vector<double> acc;
   int count = 0;
   int64_t per_batch = 0;
+  int stride = ColliderLayout::kStride;
 
-  ColliderGradChunks(int64_t n_chunks, int64_t chunks_per_batch, int count_)
-      : acc(static_cast<size_t>(n_chunks * count_ * ColliderLayout::kStride), 0.0),
+  ColliderGradChunks(int64_t n_chunks, int64_t chunks_per_batch, int count_, int stride_ = ColliderLayout::kStride)
+      : acc(static_cast<size_t>(n_chunks * count_ * stride_), 0.0),
         count(count_),
-        per_batch(chunks_per_batch) {}
+        per_batch(chunks_per_batch),
+        stride(stride_) {}
   // From chunk `first` on (a batch element's chunks start at b * per_batch).
   ColliderGradRows rows(int64_t first) {
     if (acc.empty()) return ColliderGradRows{};
-    return ColliderGradRows{acc.data() + first * count * ColliderLayout::kStride, count};
+    return ColliderGradRows{acc.data() + first * count * stride, count, stride};
   }
 
-  // Into out [param_batch][count][kStride] (param_batch 1: summed over the batch).
+  // Into out [param_batch][count][stride] (param_batch 1: summed over the batch).
   template <typename T>
   void reduce(T* out, int64_t param_batch) const {
-    constexpr int S = ColliderLayout::kStride;
+    const int64_t S = stride;
     const int64_t n_chunks = static_cast<int64_t>(acc.size()) / (count * S);
     std::vector<double> total(static_cast<size_t>(param_batch * count * S), 0.0);
     for (int64_t c = 0; c < n_chunks; ++c) {

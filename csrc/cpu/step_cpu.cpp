@@ -27,14 +27,16 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
                                     const c10::optional<at::Tensor>& collider_data,
                                     const c10::optional<at::Tensor>& material_id,
                                     const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp,
-                                    const c10::optional<at::Tensor>& viscosity) {
+                                    const c10::optional<at::Tensor>& viscosity, bool collider_impulse) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
   check_viscosity(x, viscosity);
   const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp, viscosity);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
-  ForwardOutputs out = forward_outputs(x, v, C, F, dense.Jp, material_path(material), empty_output);
+  const int64_t n_impulse = impulse_colliders(collider_impulse, collider_params);
+  ForwardOutputs out =
+      forward_outputs(x, v, C, F, dense.Jp, material_path(material), n_impulse, empty_output);
   if (x.size(1) == 0) return out;
   const bool has_act = actuation.has_value() && actuation->defined();
   StepThreading threading(step_kind(false, D, x.scalar_type() == at::kDouble), x.size(0), x.size(1));
@@ -47,11 +49,11 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
     if (p.has_viscosity) {
       viscous_forward_batch<scalar_t>(D, p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)),
                                       ptr(std::get<2>(out)), ptr(std::get<3>(out)), ptr(std::get<5>(out)),
-                                      ptr(std::get<4>(out)), threading.by_element());
+                                      ptr(std::get<4>(out)), ptr(std::get<6>(out)), threading.by_element());
     } else {
       auto run = D == 2 ? forward_batch<scalar_t, 2, false> : forward_batch<scalar_t, 3, false>;
       run(p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)), ptr(std::get<3>(out)),
-          ptr(std::get<5>(out)), ptr(std::get<4>(out)), threading.by_element());
+          ptr(std::get<5>(out)), ptr(std::get<4>(out)), ptr(std::get<6>(out)), threading.by_element());
     }
   });
   threading.done();
@@ -68,9 +70,10 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
     const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
-    const c10::optional<at::Tensor>& viscosity) {
+    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
+  const bool with_grad_impulse = check_grad_impulse(grad_impulse, collider_params, x);
   const int64_t B = x.size(0), N = x.size(1);
   const bool has_act = actuation.has_value() && actuation->defined();
   const GradMask need = backward_mask(grad_x, grad_v, grad_C, grad_F, x, actuation, material, material_id, plastic,
@@ -93,6 +96,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
                                           dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     const scalar_t* gFo = grad_F.data_ptr<scalar_t>();
+    const scalar_t* gimp = with_grad_impulse ? grad_impulse->data_ptr<scalar_t>() : nullptr;
     at::Tensor gF_star;
     if (uses_material_path(p)) {
       // dL/dF* through the return maps first: it is what flows into G2P.
@@ -108,12 +112,12 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
       viscous_backward_batch<scalar_t>(D, p, a, need, in, grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                        grad_C.data_ptr<scalar_t>(), gFo, ptr(gx), ptr(gv), ptr(gC), ptr(gF), ptr(gm),
                                        ptr(gV), ptr(gmu), ptr(glam), ptr(gS), ptr(gcol), ptr(gq), ptr(gJp),
-                                       ptr(geta), threading.by_element());
+                                       ptr(geta), gimp, threading.by_element());
     } else {
       auto run = D == 2 ? backward_batch<scalar_t, 2, false> : backward_batch<scalar_t, 3, false>;
       run(p, a, need, in, grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(),
           gFo, ptr(gx), ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS), ptr(gcol),
-          ptr(gq), ptr(gJp), nullptr, threading.by_element());
+          ptr(gq), ptr(gJp), nullptr, gimp, threading.by_element());
     }
   });
   threading.done();

@@ -129,9 +129,11 @@ void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows
 }
 
 // F_trial, Jp_out: G2P's F* and snow's new Jp (null when not wanted).
+// imp: where the colliders' impulses are summed per node chunk (null acc: not
+// wanted).
 template <typename T, int D, bool kViscous>
 void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, T* xo, T* vo, T* Co,
-                  T* Fo, T* F_trial, T* Jp_out) {
+                  T* Fo, T* F_trial, T* Jp_out, const ColliderGradRows& imp) {
   constexpr int W = kFwdW, L = kLanes<T>;
   using V = Lanes<T, L>;
   const Bins bins = bin_or_throw<T, D>(p, in.x, a);
@@ -154,7 +156,15 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
       v = node_velocity<T, D>(p, vhat);
       if (colliders.count > 0) {
         const NodeColliders<T, D> near = colliders.at(cull, chunk, node, lin, p.n_nodes);
-        if (near.k >= 0) v = apply_colliders<T, D>(colliders.count, near, node_position<T, D>(node, p.dx), v);
+        if (near.k >= 0) {
+          const Vec<T, D> xi = node_position<T, D>(node, p.dx);
+          if (imp.acc == nullptr) {
+            v = apply_colliders<T, D>(colliders.count, near, xi, v);
+          } else {
+            v = apply_colliders_impulse<T, D>(colliders.count, near, xi, v, m,
+                                              [&](int k) { return imp.row(chunk, k); });
+          }
+        }
       }
       v = apply_boundary<T, D>(v, node, p.boundary);
     }
@@ -184,12 +194,14 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
   });
 }
 
-// geta: the viscosity's cotangent (kViscous; null when not wanted).
+// geta: the viscosity's cotangent (kViscous; null when not wanted). gimp: the
+// cotangents of the colliders' impulses, [batch][count][ImpulseLayout::kStride]
+// (null: none).
 template <typename T, int D, bool kViscous>
 void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& need, const Inputs<T>& in,
                    const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF,
                    T* gmass, T* gvol, T* gmu, T* glam, T* gS, const ColliderGradRows& cgrad, T* gq, T* gJp,
-                   T* geta) {
+                   T* geta, const T* gimp) {
   const MaterialGradArrays<T> ga{gmu, glam, gq, gJp};
   constexpr int W = kBwdW, L = kLanes<T>;
   using V = Lanes<T, L>;
@@ -230,12 +242,15 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
       if (get.k >= 0) vcol = apply_colliders<T, D>(colliders.count, get, xi, vpre);
       v = apply_boundary<T, D>(vcol, node, p.boundary);
       Vec<T, D> gvpre = apply_boundary_vjp<T, D>(vcol, node, p.boundary, g_vstar);
+      T gm_impulse = T(0);
       if (get.k >= 0)
-        gvpre = apply_colliders_vjp<T, D>(colliders.count, get, xi, vpre, gvpre, need_colliders,
-                                          [&](int k, const ColliderGrad<T, D>& cg) {
-                                            add_collider_grad(cgrad.row(chunk, k), cg);
-                                          });
+        gvpre = apply_colliders_vjp<T, D>(
+            colliders.count, get, xi, vpre, gvpre, need_colliders,
+            [&](int k, const ColliderGrad<T, D>& cg) { add_collider_grad(cgrad.row(chunk, k), cg); },
+            gimp == nullptr ? nullptr : gimp + (lin / p.n_nodes) * colliders.count * ImpulseLayout::kStride, m,
+            &gm_impulse);
       grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
+      if (gimp != nullptr) gm += gm_impulse;
     }
     g[4] = gm;
     for (int d = 0; d < D; ++d) {
@@ -294,20 +309,30 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
 
 // The step of the whole batch: forward_impl's passes over all elements, or with
 // by_element each element's whole step as one task (batch_parallel.h).
+// impulse: the colliders' impulses [batch][count][ImpulseLayout::kStride] (null:
+// not wanted), summed per node chunk and then in chunk order.
 template <typename T, int D, bool kViscous>
 void forward_batch(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, T* xo, T* vo, T* Co, T* Fo,
-                   T* F_trial, T* Jp_out, bool by_element) {
-  if (!by_element) return forward_impl<T, D, kViscous>(p, a, in, xo, vo, Co, Fo, F_trial, Jp_out);
-  check_cpu_limits(p, a);
-  const int64_t N = p.n_particles;
-  for_each_batch_element(
-      p.batch,
-      [&](int64_t b) {
-        forward_impl<T, D, kViscous>(element_params(p, b), a, element_inputs<T, D>(in, b, N), xo + b * N * D,
-                           vo + b * N * D, Co + b * N * D * D, Fo + b * N * D * D,
-                           particle_rows(F_trial, b * N, D * D), particle_rows(Jp_out, b * N, 1));
-      },
-      [&] { bin_or_throw<T, D>(p, in.x, a); });
+                   T* F_trial, T* Jp_out, T* impulse, bool by_element) {
+  const int64_t per_batch = chunks_per_batch(p.n_nodes / p.res[D - 1]);
+  ColliderGradChunks imp(impulse != nullptr ? p.batch * per_batch : 0, per_batch, p.colliders.count,
+                         ImpulseLayout::kStride);
+  if (!by_element) {
+    forward_impl<T, D, kViscous>(p, a, in, xo, vo, Co, Fo, F_trial, Jp_out, imp.rows(0));
+  } else {
+    check_cpu_limits(p, a);
+    const int64_t N = p.n_particles;
+    for_each_batch_element(
+        p.batch,
+        [&](int64_t b) {
+          forward_impl<T, D, kViscous>(element_params(p, b), a, element_inputs<T, D>(in, b, N), xo + b * N * D,
+                                       vo + b * N * D, Co + b * N * D * D, Fo + b * N * D * D,
+                                       particle_rows(F_trial, b * N, D * D), particle_rows(Jp_out, b * N, 1),
+                                       imp.rows(b * per_batch));
+        },
+        [&] { bin_or_throw<T, D>(p, in.x, a); });
+  }
+  if (impulse != nullptr) imp.reduce(impulse, p.batch);
 }
 
 // backward_impl over the batch, as forward_batch; adds the collider gradients'
@@ -315,12 +340,13 @@ void forward_batch(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& i
 template <typename T, int D, bool kViscous>
 void backward_batch(const StepParams<T>& p, const StepArgs& a, const GradMask& need, const Inputs<T>& in,
                     const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF, T* gmass,
-                    T* gvol, T* gmu, T* glam, T* gS, T* gcolliders, T* gq, T* gJp, T* geta, bool by_element) {
+                    T* gvol, T* gmu, T* glam, T* gS, T* gcolliders, T* gq, T* gJp, T* geta, const T* gimpulse,
+                    bool by_element) {
   const int64_t per_batch = chunks_per_batch(p.n_nodes / p.res[D - 1]);
   ColliderGradChunks cgrad(gcolliders != nullptr ? p.batch * per_batch : 0, per_batch, p.colliders.count);
   if (!by_element) {
     backward_impl<T, D, kViscous>(p, a, need, in, gxo, gvo, gCo, gFo, gx, gv, gC, gF, gmass, gvol, gmu, glam, gS,
-                                  cgrad.rows(0), gq, gJp, geta);
+                                  cgrad.rows(0), gq, gJp, geta, gimpulse);
   } else {
     check_cpu_limits(p, a);
     const int64_t N = p.n_particles;
@@ -336,7 +362,9 @@ void backward_batch(const StepParams<T>& p, const StepArgs& a, const GradMask& n
                               particle_rows(gvol, o, 1), particle_rows(gmu, o, 1), particle_rows(glam, o, 1),
                               particle_rows(gS, o, DD), cgrad.rows(b * per_batch),
                               particle_rows(gq, o, PlasticParams<T>::kSize), particle_rows(gJp, o, 1),
-                              particle_rows(geta, o, 1));
+                              particle_rows(geta, o, 1),
+                              gimpulse == nullptr ? nullptr
+                                                  : gimpulse + b * p.colliders.count * ImpulseLayout::kStride);
         },
         [&] { bin_or_throw<T, D>(p, in.x, a); });
   }

@@ -11,13 +11,13 @@ namespace cpu {
 
 template <typename T>
 void viscous_forward_batch(int dim, const StepParams<T>& p, const StepArgs& a, const StepInputs<T>& in, T* xo,
-                           T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out, bool by_element);
+                           T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out, T* impulse, bool by_element);
 
 template <typename T>
 void viscous_backward_batch(int dim, const StepParams<T>& p, const StepArgs& a, const GradMask& need,
                             const StepInputs<T>& in, const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx,
                             T* gv, T* gC, T* gF, T* gmass, T* gvol, T* gmu, T* glam, T* gS, T* gcolliders, T* gq,
-                            T* gJp, T* geta, bool by_element);
+                            T* gJp, T* geta, const T* gimpulse, bool by_element);
 
 }  // namespace cpu
 }  // namespace torchmpm

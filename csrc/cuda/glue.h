@@ -39,7 +39,8 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
                             int64_t material, const c10::optional<at::Tensor>& collider_params,
                             const c10::optional<at::Tensor>& collider_data,
                             const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
-                            const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& viscosity) {
+                            const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& viscosity,
+                            bool collider_impulse) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
@@ -48,7 +49,8 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
-  ForwardOutputs out = forward_outputs(x, v, C, F, dense.Jp, material_path(material));
+  ForwardOutputs out = forward_outputs(x, v, C, F, dense.Jp, material_path(material),
+                                       impulse_colliders(collider_impulse, collider_params));
   if (x.size(1) == 0) return out;
   check_sizes(x.size(0), x.size(1));
   const bool has_act = actuation.has_value() && actuation->defined();
@@ -61,6 +63,7 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
     io.out = StateOut<scalar_t>{ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
                                 ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out))};
+    io.impulse = ptr(std::get<6>(out));
     if (D == 2)
       Backend::template forward<scalar_t, 2>(p, a, io, x.options());
     else
@@ -80,9 +83,10 @@ std::vector<at::Tensor> step_backward(
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
     const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
-    const c10::optional<at::Tensor>& viscosity) {
+    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
+  const bool with_grad_impulse = check_grad_impulse(grad_impulse, collider_params, x);
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
   const int64_t B = x.size(0), N = x.size(1);
@@ -118,6 +122,7 @@ std::vector<at::Tensor> step_backward(
     io.need = need;
     io.F_trial = on_material_path ? F_trial->data_ptr<scalar_t>() : nullptr;
     io.gF_star = ptr(gF_star);
+    io.g_impulse = with_grad_impulse ? grad_impulse->data_ptr<scalar_t>() : nullptr;
     if (D == 2)
       Backend::template backward<scalar_t, 2>(p, a, io, x.options());
     else

@@ -35,10 +35,13 @@ struct GradsOut {
   T *plastic, *Jp, *viscosity;
 };
 
+// impulse: [B][count][ImpulseLayout::kStride], the impulse each collider
+// receives (null: not wanted).
 template <typename T>
 struct ForwardIO {
   ParticleIn<T> in;
   StateOut<T> out;
+  T* impulse = nullptr;
 };
 
 // F_trial: the forward's G2P F* (null off the material path); gF_star: scratch
@@ -51,6 +54,7 @@ struct BackwardIO {
   GradMask need;
   const T* F_trial;
   T* gF_star;
+  const T* g_impulse = nullptr;  // the impulses' cotangents, as ForwardIO::impulse (null: none)
 };
 
 }  // namespace gpu

@@ -333,11 +333,37 @@ TMPM_HD StepParams<T> tile_params(const StepParams<T>& p) {
   return pt;
 }
 
-// Grid update + boundary + G2P (steps 5-7) of the particles of each tile.
+// Scratch of the collider gradients of a backward, or of the colliders'
+// impulses in a forward (null pointers: none needed). node:
+// [slot][count][kHaloNodes][stride], each owned halo node's share (the
+// cotangents of every collider's (t, Q, u, w): stride kStride; the impulses:
+// ImpulseLayout::kStride); tile: [slot][count][stride], their sums over the
+// tile's nodes in node order (double).
+template <typename T>
+struct ColliderGradScratch {
+  T* node;
+  double* tile;
+};
+
+// Sums of the owned halo nodes' shares of scratch `sc` ([slot][count][H][S])
+// per tile w, in node order (the whole block, after the halo pass).
+template <typename T, int H, int S>
+TMPM_HD void tile_scratch_sums(const ColliderGradScratch<T>& sc, int w, int count, int tid, int threads) {
+  for (int i = tid; i < count * S; i += threads) {
+    const T* src = sc.node + (int64_t(w) * count + i / S) * H * S + i % S;
+    double sum = 0.0;
+    for (int q = 0; q < H; ++q) sum += double(src[q * S]);
+    sc.tile[int64_t(w) * count * S + i] = sum;
+  }
+}
+
+// Grid update + boundary + G2P (steps 5-7) of the particles of each tile. With
+// imp.node, also the impulses the colliders receive, per owned node and per
+// tile (summed over the tiles by collider_grad_reduce_kernel).
 template <typename T, int D>
 __global__ void __launch_bounds__(kTileThreads)
     g2p_kernel(const StepParams<T> p, const Tiling tl, const ParticleIn<T> in, const BinView bins,
-               const T* __restrict__ halo, const StateOut<T> out) {
+               const T* __restrict__ halo, const StateOut<T> out, const ColliderGradScratch<T> imp) {
   using TS = TileShape<D>;
   constexpr int K = 1 + D, H = TS::kHaloNodes;
   TMPM_SHARED_BYTES(smem);
@@ -355,23 +381,41 @@ __global__ void __launch_bounds__(kTileThreads)
       int node[D];
       const bool inside = halo_node<D>(origin, ql, p.res, node);
       Vec<T, D> v = Vec<T, D>::zero();
+      constexpr int IS = ImpulseLayout::kStride;
+      const int NC = p.colliders.count;
+      T* imp_node = nullptr;  // this node's impulse shares, when this tile owns it
+      if (imp.node != nullptr) {
+        T* row = imp.node + (int64_t(w) * NC * H + tid) * IS;
+        for (int k = 0; k < NC; ++k)
+          for (int f = 0; f < IS; ++f) row[int64_t(k) * H * IS + f] = T(0);
+      }
       if (inside) {  // outside: no particle reaches the node
         T g[K];
-        gather_node<T, D, K>(tl, bins, halo, b, node, g);
+        int owner = -1;
+        gather_node<T, D, K>(tl, bins, halo, b, node, g, &owner);
+        if (imp.node != nullptr && owner == tile) imp_node = imp.node + (int64_t(w) * NC * H + tid) * IS;
         const T m = g[0];
         if (m > T(0)) {
           Vec<T, D> vhat;
           for (int d = 0; d < D; ++d) vhat[d] = g[1 + d] / m;
           v = node_velocity<T, D>(p, vhat);
-          if (p.colliders.count > 0)
-            v = apply_colliders<T, D>(p.colliders.count, ColliderLoader<T, D>{p.colliders, b},
-                                      node_position<T, D>(node, p.dx), v);
+          if (NC > 0) {
+            const ColliderLoader<T, D> get{p.colliders, b};
+            const Vec<T, D> xi = node_position<T, D>(node, p.dx);
+            if (imp_node == nullptr)
+              v = apply_colliders<T, D>(NC, get, xi, v);
+            else
+              v = apply_colliders_impulse<T, D>(NC, get, xi, v, m,
+                                                [&](int k) { return imp_node + int64_t(k) * H * IS; });
+          }
           v = apply_boundary<T, D>(v, node, p.boundary);
         }
       }
       v.store(tile_v + tid * D);
     }
     __syncthreads();
+    if (imp.tile != nullptr)
+      tile_scratch_sums<T, H, ImpulseLayout::kStride>(imp, w, p.colliders.count, tid, blockDim.x);
 
     const int j_end = bins.tile_start[tile + 1];
     for (int j = bins.tile_start[tile] + tid; j < j_end; j += blockDim.x) {
@@ -392,16 +436,6 @@ __global__ void __launch_bounds__(kTileThreads)
   }
 }
 
-// Scratch of the collider gradients of a backward (null pointers: none needed).
-// node: [slot][count][kHaloNodes][kStride], each owned halo node's cotangents
-// of every collider's (t, Q, u, w); tile: [slot][count][kStride], their sums
-// over the tile's nodes in node order (double).
-template <typename T>
-struct ColliderGradScratch {
-  T* node;
-  double* tile;
-};
-
 // Backward: grid update, colliders and walls and their VJP at the halo nodes,
 // then particle_backward for the particles of each tile. halo from
 // p2g_kernel<true>. Collider gradients: every node counts once, in the tile that
@@ -411,7 +445,7 @@ template <typename T, int D>
 __global__ void __launch_bounds__(kTileThreads)
     backward_kernel(const StepParams<T> p, const Tiling tl, const GradMask need, const ParticleIn<T> in,
                     const Cotangents<T> gout, const BinView bins, const T* __restrict__ halo,
-                    const GradsOut<T> out, const ColliderGradScratch<T> cg) {
+                    const GradsOut<T> out, const ColliderGradScratch<T> cg, const T* __restrict__ gimp) {
   using TS = TileShape<D>;
   constexpr int K = 1 + 2 * D, H = TS::kHaloNodes, S = ColliderLayout::kStride;
   const int NC = p.colliders.count;
@@ -455,12 +489,14 @@ __global__ void __launch_bounds__(kTileThreads)
           if (NC > 0) vcol = apply_colliders<T, D>(NC, get, xi, vpre);
           v = apply_boundary<T, D>(vcol, node, p.boundary);
           Vec<T, D> gvpre = apply_boundary_vjp<T, D>(vcol, node, p.boundary, Vec<T, D>::load(g + 1 + D));
+          T gm_impulse = T(0);
           if (NC > 0)
-            gvpre = apply_colliders_vjp<T, D>(NC, get, xi, vpre, gvpre, cg_node != nullptr,
-                                              [&](int k, const ColliderGrad<T, D>& c) {
-                                                add_collider_grad(cg_node + int64_t(k) * H * S, c);
-                                              });
+            gvpre = apply_colliders_vjp<T, D>(
+                NC, get, xi, vpre, gvpre, cg_node != nullptr,
+                [&](int k, const ColliderGrad<T, D>& c) { add_collider_grad(cg_node + int64_t(k) * H * S, c); },
+                gimp == nullptr ? nullptr : gimp + b * NC * ImpulseLayout::kStride, m, &gm_impulse);
           grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
+          if (gimp != nullptr) gm += gm_impulse;
         }
       }
       v.store(tile_v + tid * D);
@@ -468,13 +504,7 @@ __global__ void __launch_bounds__(kTileThreads)
       tile_gm[tid] = gm;
     }
     __syncthreads();
-    if (cg.tile != nullptr)
-      for (int i = tid; i < NC * S; i += blockDim.x) {
-        const T* src = cg.node + (int64_t(w) * NC + i / S) * H * S + i % S;
-        double sum = 0.0;
-        for (int q = 0; q < H; ++q) sum += double(src[q * S]);
-        cg.tile[int64_t(w) * NC * S + i] = sum;
-      }
+    if (cg.tile != nullptr) tile_scratch_sums<T, H, S>(cg, w, NC, tid, blockDim.x);
 
     const int j_end = bins.tile_start[tile + 1];
     for (int j = bins.tile_start[tile] + tid; j < j_end; j += blockDim.x) {
@@ -506,14 +536,13 @@ __global__ void __launch_bounds__(kTileThreads)
   }
 }
 
-// The collider gradients out[pb][k][f] (pb < param_batch; 1: summed over the
-// batch): the tile sums of backward_kernel added in tile order. One thread per
-// (pb, k, f).
+// The collider gradients (stride kStride) or impulses (ImpulseLayout::kStride)
+// out[pb][k][f] (pb < param_batch; 1: summed over the batch): the tile sums of
+// backward_kernel or g2p_kernel added in tile order. One thread per (pb, k, f).
 template <typename T>
 __global__ void __launch_bounds__(kBinThreads)
-    collider_grad_reduce_kernel(const Tiling tl, const BinView bins, int count, int64_t param_batch,
+    collider_grad_reduce_kernel(const Tiling tl, const BinView bins, int count, int S, int64_t param_batch,
                                 int64_t batch, const double* __restrict__ tile_sums, T* __restrict__ out) {
-  constexpr int S = ColliderLayout::kStride;
   const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= param_batch * count * S) return;
   const int64_t pb = i / (count * S), k = (i / S) % count, f = i % S;

@@ -137,8 +137,24 @@ void run_forward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Forw
   const unsigned nb = tile_blocks(dev, b);
   dev.launch(p2g_kernel<T, D, false>, nb, kTileThreads, Stage::kBytes, p, tl, io.in, Cotangents<T>{}, b.view(),
              halo);
+  // Impulses: per owned node, then per tile (g2p_kernel), then over the tiles in
+  // tile order (collider_grad_reduce_kernel), as the backward's collider gradients.
+  constexpr int IS = ImpulseLayout::kStride;
+  const int64_t NC = p.colliders.count;
+  at::Tensor imp_node_t, imp_tile_t;
+  ColliderGradScratch<T> imp{nullptr, nullptr};
+  if (io.impulse != nullptr) {
+    imp_node_t = at::empty({b.n_slots * NC * H * IS}, opts);
+    imp_tile_t = at::empty({b.n_slots * NC * IS}, opts.dtype(at::kDouble));
+    imp = ColliderGradScratch<T>{imp_node_t.data_ptr<T>(), imp_tile_t.data_ptr<double>()};
+  }
   dev.launch(g2p_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * D, p, tl, io.in, b.view(),
-             static_cast<const T*>(halo), io.out);
+             static_cast<const T*>(halo), io.out, imp);
+  if (io.impulse != nullptr) {
+    const int64_t n_out = p.batch * NC * IS;
+    dev.launch(collider_grad_reduce_kernel<T>, blocks_for(n_out, kBinThreads), kBinThreads, 0, tl, b.view(),
+               static_cast<int>(NC), IS, p.batch, p.batch, static_cast<const double*>(imp.tile), io.impulse);
+  }
   if (!b.checked) {
     NanTargets<T> t{};
     add_nan_target(t, io.out.x, D);
@@ -182,11 +198,11 @@ void run_backward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Bac
     cg = ColliderGradScratch<T>{cg_node_t.data_ptr<T>(), cg_tile_t.data_ptr<double>()};
   }
   dev.launch(backward_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * (2 * D + 1), p, tl, io.need, io.in, gout,
-             b.view(), static_cast<const T*>(halo), io.grads, cg);
+             b.view(), static_cast<const T*>(halo), io.grads, cg, io.g_impulse);
   if (io.grads.colliders != nullptr) {
     const int64_t n_out = p.colliders.batch * NC * S;
     dev.launch(collider_grad_reduce_kernel<T>, blocks_for(n_out, kBinThreads), kBinThreads, 0, tl, b.view(),
-               static_cast<int>(NC), p.colliders.batch, p.batch, static_cast<const double*>(cg.tile),
+               static_cast<int>(NC), S, p.colliders.batch, p.batch, static_cast<const double*>(cg.tile),
                io.grads.colliders);
   }
   if (!b.checked) {

@@ -475,6 +475,7 @@ class MeshSDF(SDFGrid):
             surface, position = fitted_mesh(surface, fit)
         # Called here, so that its OpenMeshWarning points at the caller of MeshSDF.
         self.mesh, caps, _ = solid(surface, label, strict)
+        self.caps = caps  # the cone closing an open surface (None: closed), for inside tests (a free body's mass)
         values, origin, h = mesh_sdf_grid(self.mesh, resolution=resolution, spacing=spacing, padding=padding,
                                           caps=caps)
         super().__init__(values, h, origin=origin, position=position, **pose)

@@ -17,7 +17,7 @@ from ..colliders import check_colliders
 from ..domain import outside_box
 from ..materials import MATERIALS, PLASTIC
 from .boundary import apply_boundary
-from .colliders import apply_colliders, node_positions
+from .colliders import apply_colliders_with_impulses, node_positions
 from .materials import pk1
 from .plasticity import return_map
 
@@ -92,6 +92,7 @@ def mpm_step(
     xi: Union[torch.Tensor, float, None] = None,
     Jp: Optional[torch.Tensor] = None,
     viscosity: Union[torch.Tensor, float, None] = None,
+    impulses: bool = False,
 ):
     """Reference MLS-MPM step; same contract as :func:`torchmpm.mpm_step`.
 
@@ -106,8 +107,11 @@ def mpm_step(
             :func:`torchmpm.mpm_step`.
         viscosity: ``[N]``, ``[B, N]``, a number or None: the Kelvin-Voigt viscosity
             ``eta_p >= 0`` (as :func:`torchmpm.mpm_step`).
+        impulses: also return the impulse each collider receives from the grid, ``[B, K, 8]``
+            (as ``PreparedStep(..., impulses=True)``; needs colliders).
     Returns:
-        ``(x, v, C, F)`` after one step, same shapes; ``(x, v, C, F, Jp)`` when Jp is given.
+        ``(x, v, C, F)`` after one step, same shapes; ``(x, v, C, F, Jp)`` when Jp is given;
+        with ``impulses``, the impulses after those.
     """
     material, viscosity = split_viscosity(material, viscosity)  # a material value's own viscosity
     cfg, mass, volume, mu, lam, actuation, mats = _validate.normalize_step(
@@ -170,10 +174,15 @@ def mpm_step(
     grid_v = torch.where(has_mass.unsqueeze(-1), grid_p / safe_m.unsqueeze(-1) + dt * g, torch.zeros_like(grid_p))
 
     # colliders (between steps 5 and 6)
+    impulse = None
+    if impulses and not collider_list:
+        raise ValueError("impulses=True needs colliders: the impulses are those the colliders receive")
     if collider_list:
         xi = node_positions(res, cfg.dx, x.dtype, x.device)
-        grid_v = apply_colliders(grid_v.view(B, n_nodes, dim), has_mass.view(B, n_nodes), collider_list,
-                                 xi).reshape(B * n_nodes, dim)
+        grid_v, impulse = apply_colliders_with_impulses(
+            grid_v.view(B, n_nodes, dim), has_mass.view(B, n_nodes), collider_list, xi,
+            grid_m.view(B, n_nodes) if impulses else None)
+        grid_v = grid_v.reshape(B * n_nodes, dim)
 
     # 6. boundary
     grid_v = apply_boundary(grid_v.view(B, *res, dim), res, cfg.bound, cfg.friction).reshape(B * n_nodes, dim)
@@ -185,6 +194,5 @@ def mpm_step(
     eye = torch.eye(dim, dtype=x.dtype, device=x.device)
     F_new, Jp_new = plastic_return(mats, (eye + dt * C_new) @ F, mu, lam)
     x_new = x + dt * v_new
-    if mats.Jp is None:
-        return x_new, v_new, C_new, F_new
-    return x_new, v_new, C_new, F_new, Jp_new
+    out = (x_new, v_new, C_new, F_new) if mats.Jp is None else (x_new, v_new, C_new, F_new, Jp_new)
+    return out + (impulse,) if impulses else out

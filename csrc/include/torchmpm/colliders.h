@@ -586,6 +586,79 @@ TMPM_HD Vec<T, D> collider_project_vjp(const Collider<T, D>& c, const Vec<T, D>&
   return g_rel;
 }
 
+// The impulse a collider receives from the grid (docs/physics.md, "Free rigid
+// bodies"): one row per collider of J (the linear impulse, [kJ, kJ + D)) and L
+// (the angular impulse about the collider's t: [kL, kL + 3), 2D: the scalar
+// at kL), and the mass of the nodes it touched (kMass; no gradient: a
+// diagnostic for the mass-ratio warning). A node in contact gains
+// dp = m (v' - v) from the projection; the collider receives J = -sum dp,
+// L = -sum (x - t) x dp.
+struct ImpulseLayout {
+  static constexpr int kJ = 0, kL = 3, kMass = 6, kStride = 8;
+};
+
+// Adds one node's share -dp, -(r x dp) into a collider's impulse row.
+template <typename Acc, typename T, int D>
+TMPM_HD void add_collider_impulse(Acc* row, T m, const Vec<T, D>& r, const Vec<T, D>& v, const Vec<T, D>& v_new) {
+  using I = ImpulseLayout;
+  Vec<T, D> dp;
+  for (int d = 0; d < D; ++d) {
+    dp[d] = m * (v_new[d] - v[d]);
+    row[I::kJ + d] -= dp[d];
+  }
+  if (D == 2) {
+    row[I::kL] -= r[0] * dp[1] - r[1] * dp[0];
+  } else {
+    row[I::kL + 0] -= r[1] * dp[D - 1] - r[D - 1] * dp[1];
+    row[I::kL + 1] -= r[D - 1] * dp[0] - r[0] * dp[D - 1];
+    row[I::kL + 2] -= r[0] * dp[1] - r[1] * dp[0];
+  }
+  row[I::kMass] += m;
+}
+
+// VJP of add_collider_impulse for the impulse cotangent row gi (gJ, gL) of the
+// collider: with a = gJ + gL x r (2D: gJ + gL (-r_y, r_x)) the node's share of
+// gJ . J + gL . L is s = -m (v' - v) . a, so ds/dv' = -m a (returned through
+// g_new, which is added to), ds/dv = m a (added to g_v), ds/dm = -(v' - v) . a
+// (added to g_m) and ds/dt = dp x gL (2D: gL (dp_y, -dp_x); added to g_t, as
+// r = x - t).
+template <typename T, int D>
+TMPM_HD void collider_impulse_vjp(const T* gi, T m, const Vec<T, D>& r, const Vec<T, D>& v, const Vec<T, D>& v_new,
+                                  Vec<T, D>& g_new, Vec<T, D>& g_v, T& g_m, Vec<T, D>* g_t) {
+  using I = ImpulseLayout;
+  Vec<T, D> a, dp;
+  for (int d = 0; d < D; ++d) {
+    a[d] = gi[I::kJ + d];
+    dp[d] = m * (v_new[d] - v[d]);
+  }
+  if (D == 2) {
+    a[0] += -gi[I::kL] * r[1];
+    a[1] += gi[I::kL] * r[0];
+  } else {
+    const T* gL = gi + I::kL;
+    a[0] += gL[1] * r[D - 1] - gL[2] * r[1];
+    a[1] += gL[2] * r[0] - gL[0] * r[D - 1];
+    a[D - 1] += gL[0] * r[1] - gL[1] * r[0];
+  }
+  T dva = T(0);
+  for (int d = 0; d < D; ++d) {
+    g_new[d] -= m * a[d];
+    g_v[d] += m * a[d];
+    dva += (v_new[d] - v[d]) * a[d];
+  }
+  g_m -= dva;
+  if (g_t == nullptr) return;
+  if (D == 2) {
+    (*g_t)[0] += gi[I::kL] * dp[1];
+    (*g_t)[1] -= gi[I::kL] * dp[0];
+  } else {
+    const T* gL = gi + I::kL;
+    (*g_t)[0] += dp[1] * gL[2] - dp[D - 1] * gL[1];
+    (*g_t)[1] += dp[D - 1] * gL[0] - dp[0] * gL[2];
+    (*g_t)[D - 1] += dp[0] * gL[1] - dp[1] * gL[0];
+  }
+}
+
 // The colliders of a node for apply_colliders on the device: get(k) is
 // collider k of batch element b, decoded from its packed row; get.near(k)
 // whether it may touch the node (a CPU table culls by node rows; here: always).
@@ -612,11 +685,37 @@ TMPM_HD Vec<T, D> apply_colliders(int count, Get&& get, const Vec<T, D>& x, cons
   return v;
 }
 
+// apply_colliders that also adds each contacting collider's impulse from this
+// node (mass m) into impulse(k), an ImpulseLayout row. Same velocity, bitwise.
+template <typename T, int D, typename Get, typename Rows>
+TMPM_HD Vec<T, D> apply_colliders_impulse(int count, Get&& get, const Vec<T, D>& x, const Vec<T, D>& v_in, T m,
+                                          Rows&& impulse) {
+  Vec<T, D> v = v_in;
+  for (int k = 0; k < count; ++k) {
+    if (!get.near(k)) continue;
+    const auto& c = get(k);
+    Vec<T, D> n, vc;
+    if (!collider_contact(c, x, n, vc)) continue;
+    const Vec<T, D> v_new = collider_project(c, n, vc, v);
+    Vec<T, D> r;
+    for (int d = 0; d < D; ++d) r[d] = x[d] - c.t[d];
+    add_collider_impulse(impulse(k), m, r, v, v_new);
+    v = v_new;
+  }
+  return v;
+}
+
 // VJP of apply_colliders: returns dL/dv_in; with need_params, calls
 // sink(k, grad) with the pose/velocity cotangent of every collider in contact.
+//
+// With g_impulse non-null ([count][ImpulseLayout::kStride], this batch
+// element's impulse cotangents), also the VJP of the impulses the colliders
+// receive from this node (mass m): adds their dL/dm into g_m and their dL/dt
+// into each collider's cotangent.
 template <typename T, int D, typename Get, typename Sink>
 TMPM_HD Vec<T, D> apply_colliders_vjp(int count, Get&& get, const Vec<T, D>& x, const Vec<T, D>& v_in,
-                                      const Vec<T, D>& g_out, bool need_params, Sink&& sink) {
+                                      const Vec<T, D>& g_out, bool need_params, Sink&& sink,
+                                      const T* g_impulse = nullptr, T m = T(0), T* g_m = nullptr) {
   // The velocity before each contacting collider, for the first kCache of them;
   // a node inside more colliders recomputes them from v_in (O(count^2), rare).
   constexpr int kCache = 8;
@@ -642,7 +741,19 @@ TMPM_HD Vec<T, D> apply_colliders_vjp(int count, Get&& get, const Vec<T, D>& x, 
   Vec<T, D> g = g_out;
   auto step_back = [&](int k, const Collider<T, D>& c, const Vec<T, D>& v_before) {
     ColliderGrad<T, D> gp = ColliderGrad<T, D>::zero();
-    g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
+    if (g_impulse == nullptr) {
+      g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
+    } else {
+      Vec<T, D> n, vc, r;
+      collider_contact(c, x, n, vc);
+      const Vec<T, D> v_after = collider_project(c, n, vc, v_before);
+      for (int d = 0; d < D; ++d) r[d] = x[d] - c.t[d];
+      Vec<T, D> g_before = Vec<T, D>::zero();
+      collider_impulse_vjp(g_impulse + k * ImpulseLayout::kStride, m, r, v_before, v_after, g, g_before, *g_m,
+                           need_params ? &gp.t : nullptr);
+      g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
+      for (int d = 0; d < D; ++d) g[d] += g_before[d];
+    }
     if (need_params) sink(k, gp);
   };
   if (!overflow) {

@@ -1,0 +1,79 @@
+"""Newton-Euler integration of free bodies from the impulses of a step (docs/physics.md, "Free rigid bodies").
+
+Semi-implicit Euler: the velocities first (the grid's impulse ``J``, ``L`` and gravity,
+then the contact impulses of :mod:`torchmpm.bodies.contact`), the pose from the new
+velocities. In 3D the world angular momentum ``h = Q I_b Q^T w`` is what the impulses
+change, so a spinning body keeps its angular momentum exactly whatever its inertia.
+Plain PyTorch on ``[B, nb, ...]`` tensors: autograd differentiates it.
+"""
+from __future__ import annotations
+
+from typing import Sequence, Tuple
+
+import torch
+
+from ..colliders.rotations import axis_angle_to_matrix, rotation_2d
+from .state import BodyState
+
+
+def cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a x b`` over the last axis (broadcast): 2D the scalar ``a_x b_y - a_y b_x`` ``[..., 1]``, 3D ``[..., 3]``."""
+    a, b = torch.broadcast_tensors(a, b)
+    if a.shape[-1] == 2:
+        return (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).unsqueeze(-1)
+    return torch.cross(a, b, dim=-1)
+
+
+def angular_cross(w: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+    """``w x r``: 2D ``w (-r_y, r_x)`` for ``w`` ``[..., 1]``, 3D the cross product."""
+    if r.shape[-1] == 2:
+        return w * torch.stack((-r[..., 1], r[..., 0]), -1)
+    return torch.cross(w.expand_as(r), r, dim=-1)
+
+
+def world_inverse_inertia(Q: torch.Tensor, I_b: torch.Tensor) -> torch.Tensor:
+    """``Q I_b^-1 Q^T``: 2D ``1 / I`` ``[..., 1]``; 3D ``[..., 3, 3]`` (``I_b`` ``[nb, 3, 3]``, ``Q`` ``[B, nb, 3, 3]``)."""
+    if Q.shape[-1] == 2:
+        return 1.0 / I_b
+    return Q @ torch.linalg.inv(I_b) @ Q.transpose(-1, -2)
+
+
+def apply_inverse_inertia(Iinv: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """``Iinv h`` (2D: a product of scalars)."""
+    return Iinv * h if h.shape[-1] == 1 else (Iinv @ h.unsqueeze(-1)).squeeze(-1)
+
+
+def angular_momentum(state: BodyState, I_b: torch.Tensor) -> torch.Tensor:
+    """The world angular momentum about each centre of mass, ``h = Q I_b Q^T w`` (2D: ``I w``)."""
+    if state.dim == 2:
+        return I_b * state.w
+    return (state.Q @ I_b @ state.Q.transpose(-1, -2) @ state.w.unsqueeze(-1)).squeeze(-1)
+
+
+def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch.Tensor, I_b: torch.Tensor,
+                    dt: float, gravity: Sequence[float]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``(u*, h*)`` after the grid's impulses: ``u* = u + J / M + dt g``, ``h* = h + L``.
+
+    Args:
+        state: the bodies' state at the start of the step.
+        J: ``[B, nb, dim]``; L: ``[B, nb, 1 or 3]`` (about each centre of mass).
+        M: ``[nb]`` masses; I_b: ``[nb, 1]`` (2D) or ``[nb, 3, 3]`` body-frame inertias.
+    """
+    g = torch.as_tensor(list(gravity), dtype=state.u.dtype, device=state.u.device)
+    u = state.u + J / M.view(1, -1, 1) + dt * g
+    h = angular_momentum(state, I_b) + L
+    return u, h
+
+
+def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b: torch.Tensor, dt: float) -> BodyState:
+    """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
+    ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D: ``w' = h' / I``)."""
+    t = state.t + dt * u
+    if state.dim == 2:
+        w = h / I_b
+        Q = rotation_2d(dt * w[..., 0]).to(state.Q.dtype) @ state.Q
+        return BodyState(t, Q, u, w)
+    w_star = apply_inverse_inertia(world_inverse_inertia(state.Q, I_b), h)
+    Q = axis_angle_to_matrix(dt * w_star) @ state.Q
+    w = apply_inverse_inertia(world_inverse_inertia(Q, I_b), h)
+    return BodyState(t, Q, u, w)

@@ -1,0 +1,203 @@
+"""The free bodies of a scene and the coupled step: particles and bodies advanced together.
+
+docs/physics.md, "Free rigid bodies". Per step: the bodies enter the step as colliders
+at their current pose and velocity (after the scene's other colliders, in their order);
+the step returns the impulse each received from the grid; the bodies' velocities take
+that impulse and gravity, then the contact impulses against the walls, the static
+colliders and each other; then their poses move.
+"""
+from __future__ import annotations
+
+import warnings
+from typing import List, Optional, Sequence, Tuple
+
+import torch
+
+from ..colliders import Collider, HalfSpace
+from .body import RigidBody
+from .contact import ContactSettings, Plane, solve_contacts, wall_planes
+from .dynamics import position_update, velocity_update, world_inverse_inertia
+from .state import BodyState
+
+#: A body lighter than this many times the grid mass it touches in a step is warned about: the
+#: exchange treats the body as kinematic within a step.
+MASS_RATIO_WARNING = 10.0
+
+
+class LightBodyWarning(UserWarning):
+    """A free body is light against the grid mass it touches: the exchange may gain energy."""
+
+
+class RigidBodies:
+    """The free rigid bodies of a scene.
+
+    Args:
+        bodies: :class:`RigidBody` values (one dimension for all).
+        contact: how contacts between bodies, walls and colliders are solved.
+        warn_light: warn (:class:`LightBodyWarning`) when a body's mass is below
+            ``MASS_RATIO_WARNING`` times the grid mass it touched in a step.
+    """
+
+    def __init__(self, bodies: Sequence[RigidBody], *, contact: ContactSettings = ContactSettings(),
+                 warn_light: bool = True) -> None:
+        bodies = list(bodies)
+        if not bodies:
+            raise ValueError("RigidBodies needs at least one RigidBody")
+        for b in bodies:
+            if not isinstance(b, RigidBody):
+                raise TypeError(f"RigidBodies takes RigidBody values, got {type(b).__name__}")
+        dims = {b.dim for b in bodies}
+        if len(dims) > 1:
+            raise ValueError(f"RigidBodies: bodies of different dimensions {sorted(dims)}")
+        self.bodies = bodies
+        self.dim = dims.pop()
+        self.contact = contact
+        self.warn_light = warn_light
+
+    def __len__(self) -> int:
+        return len(self.bodies)
+
+    def masses(self, dtype: torch.dtype, device) -> torch.Tensor:
+        """``[nb]`` masses."""
+        return torch.stack([b.mass_tensor(dtype, device) for b in self.bodies])
+
+    def inertias(self, dtype: torch.dtype, device) -> torch.Tensor:
+        """``[nb, 1]`` (2D) or ``[nb, 3, 3]`` (3D) body-frame inertias."""
+        return torch.stack([b.inertia_tensor(dtype, device) for b in self.bodies])
+
+    def initial_state(self, batch_size: int = 1, dtype: torch.dtype = torch.float64, device=None) -> BodyState:
+        """The bodies' state from their shapes' poses and velocities, repeated over ``batch_size``."""
+        t, Q, u, w = [], [], [], []
+        for b in self.bodies:
+            bt, bQ, bu, bw = b.shape.pose_tensors(dtype, device or "cpu")
+            t.append(bt[0])
+            Q.append(bQ[0])
+            u.append(bu[0])
+            w.append(bw[0].reshape(-1))
+        rep = lambda xs: torch.stack(xs).unsqueeze(0).expand(batch_size, *torch.stack(xs).shape)  # noqa: E731
+        return BodyState(rep(t), rep(Q), rep(u), rep(w))
+
+    def check_state(self, state: BodyState) -> None:
+        """A ValueError unless ``state`` has these bodies' shapes."""
+        nb, d = len(self.bodies), self.dim
+        W = 1 if d == 2 else 3
+        want = {"t": (nb, d), "Q": (nb, d, d), "u": (nb, d), "w": (nb, W)}
+        for name, tail in want.items():
+            v = getattr(state, name)
+            if not isinstance(v, torch.Tensor) or v.dim() != len(tail) + 1 or tuple(v.shape[1:]) != tail:
+                raise ValueError(f"body state {name} must have shape [B, {', '.join(map(str, tail))}], got "
+                                 f"{list(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__}")
+
+    def colliders(self, state: BodyState) -> List[Collider]:
+        """The bodies as colliders of one step, at the state's pose and velocity (batched)."""
+        out = []
+        for k, b in enumerate(self.bodies):
+            w = state.w[:, k, 0] if self.dim == 2 else state.w[:, k]
+            out.append(b.shape.with_pose(position=state.t[:, k], rotation=state.Q[:, k], velocity=state.u[:, k],
+                                         angular_velocity=w, check_values=False))
+        return out
+
+    def advance(self, state: BodyState, impulse: torch.Tensor, *, dt: float, gravity: Sequence[float], dx: float,
+                grid_res: Sequence[int], bound: int, wall_friction: float,
+                obstacles: Sequence[Collider] = ()) -> BodyState:
+        """The bodies' state after a step whose grid gave them ``impulse`` ``[B, nb, 8]`` (the step's
+        impulse rows of these bodies: J at ``[0, dim)``, L at 3 (2D) or ``[3, 6)``, touched mass at 6).
+
+        ``obstacles``: the step's other colliders (static or scripted), which the bodies touch too.
+        """
+        d = self.dim
+        dtype, device = state.t.dtype, state.t.device
+        M = self.masses(dtype, device)
+        I_b = self.inertias(dtype, device)
+        if self.warn_light:
+            self._warn_if_light(M, impulse)
+        J = impulse[..., :d]
+        L = impulse[..., 3:4] if d == 2 else impulse[..., 3:6]
+        u, h = velocity_update(state, J, L, M, I_b, dt, gravity)
+        planes = wall_planes(dx, grid_res, bound, wall_friction, dtype, device)
+        others = []
+        for c in obstacles:
+            if isinstance(c, HalfSpace):
+                t = c.pose_tensors(dtype, device)[0]
+                n = torch.as_tensor(c.normal, dtype=dtype, device=device)
+                planes.append(Plane(t, n / n.norm(), c.friction, c))
+            else:
+                others.append(c)
+        Iinv = world_inverse_inertia(state.Q, I_b)
+        if d == 2:
+            Iinv = Iinv.unsqueeze(0).expand(state.batch_size, -1, -1)
+        u, h = solve_contacts(self.bodies, state, u, h, M, Iinv, dt, planes, others, self.contact, dx)
+        return position_update(state, u, h, I_b, dt)
+
+    def _warn_if_light(self, M: torch.Tensor, impulse: torch.Tensor) -> None:
+        with torch.no_grad():
+            touched = impulse[..., 6].amax(0)  # [nb]
+            light = (M.detach() < MASS_RATIO_WARNING * touched)
+            if bool(light.any()):
+                k = int(light.nonzero()[0, 0])
+                warnings.warn(
+                    f"free body {self.bodies[k].name!r} (mass {float(M[k]):.4g}) touched grid nodes of mass "
+                    f"{float(touched[k]):.4g} in one step; below {MASS_RATIO_WARNING:g} times that, the "
+                    f"exchange (the body kinematic within a step) may gain energy: make it heavier or the time "
+                    f"step smaller", LightBodyWarning, stacklevel=4)
+
+
+def coupled_step(step, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, bodies: RigidBodies,
+                 body_state: BodyState, *, colliders: Optional[Sequence[Collider]] = None,
+                 actuation: Optional[torch.Tensor] = None,
+                 Jp: Optional[torch.Tensor] = None) -> Tuple[tuple, BodyState]:
+    """One step of particles and free bodies together.
+
+    Args:
+        step: a :class:`torchmpm.step.PreparedStep` (or :func:`reference_step`'s): called as
+            ``step(x, v, C, F, actuation, colliders, impulses=True)``; its ``config`` gives dx, dt,
+            the grid, gravity and the walls.
+        x, v, C, F: the particle state (``[B, N, dim]``, ``[B, N, dim, dim]``).
+        bodies, body_state: the free bodies and their state (batch ``B``).
+        colliders: the scene's other colliders for this step (static or scripted; applied first,
+            in order, then the bodies).
+        actuation, Jp: as the step takes them.
+    Returns:
+        ``((x, v, C, F[, Jp]), body_state)`` after the step.
+    """
+    bodies.check_state(body_state)
+    if body_state.batch_size != x.shape[0]:
+        raise ValueError(f"body state has batch {body_state.batch_size} but the particles {x.shape[0]}")
+    others = list(colliders or [])
+    cols = others + bodies.colliders(body_state)
+    jp = {} if Jp is None else {"Jp": Jp}
+    out = step(x, v, C, F, actuation, cols, impulses=True, **jp)
+    particles, impulse = out[:-1], out[-1]
+    cfg = step.config
+    new_bodies = bodies.advance(body_state, impulse[:, len(others):], dt=cfg.dt, gravity=cfg.gravity, dx=cfg.dx,
+                                grid_res=cfg.grid_res, bound=cfg.bound, wall_friction=cfg.friction,
+                                obstacles=others)
+    return particles, new_bodies
+
+
+class ReferenceStep:
+    """The pure-PyTorch reference step (:func:`torchmpm.reference.mpm_step`) called like a
+    :class:`torchmpm.step.PreparedStep`, for :func:`coupled_step`: the oracle of the coupled kernels.
+
+    Args:
+        dim, batch, n_particles: the scene's sizes.
+        **kwargs: :func:`torchmpm.reference.mpm_step`'s keyword arguments except the state,
+            ``actuation``, ``colliders`` and ``Jp`` (mass, volume, mu, lam, dx, dt, grid_res, gravity,
+            bound, friction, material, ...).
+    """
+
+    def __init__(self, dim: int, batch: int, n_particles: int, **kwargs) -> None:
+        from .. import _validate
+
+        self.kwargs = kwargs
+        self.config = _validate.check_config(
+            dim, batch, n_particles, dx=kwargs["dx"], dt=kwargs["dt"], grid_res=kwargs["grid_res"],
+            gravity=kwargs["gravity"], bound=kwargs.get("bound", 3), friction=kwargs.get("friction", 0.0),
+            material="neo_hookean")
+
+    def __call__(self, x, v, C, F, actuation=None, colliders=None, Jp=None, impulses: bool = False):
+        from ..reference import mpm_step
+
+        jp = {} if Jp is None else {"Jp": Jp}
+        return mpm_step(x, v, C, F, actuation=actuation, colliders=colliders, impulses=impulses, **self.kwargs,
+                        **jp)
