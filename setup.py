@@ -11,7 +11,8 @@ from setuptools import find_packages, setup
 from torch.utils.cpp_extension import BuildExtension, CppExtension, CUDAExtension
 
 ROOT = Path(__file__).resolve().parent
-_spec = importlib.util.spec_from_file_location("_build_config", ROOT / "torchmpm" / "_build_config.py")
+# By path: setup.py runs before torchmpm is importable.
+_spec = importlib.util.spec_from_file_location("build_config", ROOT / "torchmpm" / "ops" / "build_config.py")
 cfg = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(cfg)
 

@@ -17,7 +17,7 @@ ARCHS=${CUDA_ARCHS:-"80 90"}
 command -v "$NVCC" >/dev/null || { echo "compile_cuda: nvcc not found (set NVCC)" >&2; exit 2; }
 
 # The release build's nvcc flags and include dirs, from their one home.
-mapfile -t FLAGS < <("$PYTHON" torchmpm/_build_config.py nvcc-check-flags)
+mapfile -t FLAGS < <("$PYTHON" torchmpm/ops/build_config.py nvcc-check-flags)
 for a in $ARCHS; do FLAGS+=(-gencode "arch=compute_${a},code=sm_${a}"); done
 # A CPU wheel lacks the generated c10/cuda/impl/cuda_cmake_macros.h; it only
 # holds export macros, which a compile-only check does not need.
@@ -31,10 +31,11 @@ TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
 
 mapfile -t SOURCES < <(find csrc -name '*.cu' | sort)
-# Every .cu must be one the build compiles (torchmpm/_build_config.py CUDA_SOURCES).
-BUILT=$("$PYTHON" torchmpm/_build_config.py cuda-sources)
+# Every .cu must be one the build compiles (torchmpm/ops/build_config.py CUDA_SOURCES).
+BUILT=$("$PYTHON" torchmpm/ops/build_config.py cuda-sources)
 for src in "${SOURCES[@]}"; do
-  grep -qx "$src" <<<"$BUILT" || { echo "compile_cuda: $src is not in _build_config.CUDA_SOURCES" >&2; exit 2; }
+  grep -qx "$src" <<<"$BUILT" || {
+    echo "compile_cuda: $src is not in CUDA_SOURCES (torchmpm/ops/build_config.py)" >&2; exit 2; }
 done
 if [ "${#SOURCES[@]}" -eq 0 ]; then echo "compile_cuda: no .cu files under csrc/" >&2; exit 2; fi
 echo "compile_cuda: $("$NVCC" --version | tail -1)"

@@ -125,8 +125,8 @@ def breakdown(sim: Simulator, ctrl, B: int, calls: int, repeats: int) -> Dict[st
         sk = sim.scene_kwargs()
         x, v, C, F = (t.contiguous() for t in state)
         op = torch.ops.torchmpm.mpm_step_forward
-        mat = torchmpm._validate.normalize_step(x, v, C, F, p["mass"], p["volume"], p["mu"], p["lam"], act,
-                                                **sk)[0].material_id  # what mpm_step hands the op
+        mat = torchmpm.ops.validate.normalize_step(x, v, C, F, p["mass"], p["volume"], p["mu"], p["lam"], act,
+                                                   **sk)[0].material_id  # what mpm_step hands the op
 
         def raw(res):
             return lambda: op(x, v, C, F, p["mass"], p["volume"], p["mu"], p["lam"], act, sk["dx"], sk["dt"],
@@ -293,7 +293,7 @@ def main(argv=None) -> None:
         print(one_core_rate(args._one_core))
         return
     if args.actuation == "aten":
-        torchmpm._actuation_op.actuation_stress = torchmpm.reference.actuation.actuation_stress
+        torchmpm.ops.actuation_op.actuation_stress = torchmpm.reference.actuation.actuation_stress
         args.rollout = "loop"  # the fused rollout calls the op itself
     if args.rollout == "loop":
         import torchmpm.simulator.simulator as simulator_module  # noqa: PLC0415

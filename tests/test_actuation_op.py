@@ -1,6 +1,6 @@
 """The compiled actuation-stress op (csrc/cpu/actuation_cpu.cpp) against its reference.
 
-``torchmpm._actuation_op.actuation_stress`` runs ``torch.ops.torchmpm.actuation_stress``
+``torchmpm.ops.actuation_op.actuation_stress`` runs ``torch.ops.torchmpm.actuation_stress``
 on the CPU and :func:`torchmpm.reference.actuation.actuation_stress` (ATen operations,
 the reference) elsewhere. Checked here: values and both gradients against the
 reference, float64 gradcheck and gradgradcheck (a double backward takes the
@@ -11,12 +11,12 @@ import pytest
 import torch
 
 from helpers import across_thread_counts
-from torchmpm import _actuation_op
-from torchmpm._actuation_op import actuation_stress
+from torchmpm.ops import actuation_op
+from torchmpm.ops.actuation_op import actuation_stress
 from torchmpm.actuation import pad_channels
 from torchmpm.reference.actuation import actuation_stress as actuation_stress_aten
 
-pytestmark = pytest.mark.skipif(not _actuation_op.available(), reason="the compiled extension is not built")
+pytestmark = pytest.mark.skipif(not actuation_op.available(), reason="the compiled extension is not built")
 
 CASES = [(2, 1, 3, 50, 4), (3, 3, 2, 40, 5), (2, 2, 1, 7, 1), (3, 1, 4, 9000, 3)]  # dim, m, B, N, n_act
 

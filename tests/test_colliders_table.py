@@ -74,13 +74,13 @@ def test_kernel_layout_equals_the_shape_classes():
 def test_a_layout_mismatch_fails_the_extension_load_naming_it(monkeypatch):
     if not torchmpm.available():
         pytest.skip("compiled extension unavailable")
-    from torchmpm import _ext
+    from torchmpm.ops import extension
 
     monkeypatch.setattr(C.Capsule, "fields", (("radius", 1), ("half_axis", 3)))
     with pytest.raises(torchmpm.ExtensionError, match=r"collider layout .*'field capsule radius 0 1'"):
-        _ext.check_collider_layout()
+        extension.check_collider_layout()
     monkeypatch.undo()
-    _ext.check_collider_layout()
+    extension.check_collider_layout()
 
 
 def test_packed_row_follows_the_class_fields():

@@ -12,8 +12,14 @@ Layers, bottom up:
 - the shared facts (``physics``, ``actuation``, ``domain``, and the small helpers
   ``observations``, ``progress``) import no other torchmpm module;
 - the reference formulas the op wrappers fall back to (``reference.actuation``) import
-  no torchmpm module either; the op modules (``_actuation_op``, ``_ops``) import the
-  reference, never the reverse;
+  no torchmpm module either;
+- the op wiring is one package, ``torchmpm.ops``, in two layers: its argument checks
+  (``ops.validate``, ``ops.viscosity_arg``) and build config import only the material
+  table, and the reference uses them; its extension loader and op modules
+  (``ops.extension``, ``ops.step_op``, ``ops.actuation_op``) import the reference, never
+  the reverse. The whole package imports only what sits below it (the material table,
+  the shared facts, ``geometry``, the collider shapes whose kernel layout the loader
+  checks, the reference), never the public step, the simulator, robots or pictures;
 - the ``Robot`` data class imports only the shared facts and the material table; the
   importers (``robot.mesh``, ``robot.image``, ...) build robots on top of it; the
   simulator takes a robot by duck typing and never imports ``torchmpm.robot``;
@@ -140,7 +146,7 @@ def test_the_graph_reads_function_level_and_relative_imports():
     # geometry.surface inside surface_points_3d) and a parent package an import runs first.
     assert "torchmpm.geometry.surface" in IMPORTS["torchmpm.viz.colliders"]
     assert "torchmpm.simulator.open_loop" in IMPORTS["torchmpm.simulator.simulator"]
-    assert {"torchmpm.reference", "torchmpm.reference.actuation"} <= GRAPH["torchmpm._actuation_op"]
+    assert {"torchmpm.reference", "torchmpm.reference.actuation"} <= GRAPH["torchmpm.ops.actuation_op"]
     assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
     assert _find_cycle({"a": {"b"}, "b": set()}) is None
 
@@ -165,13 +171,41 @@ def test_shared_facts_are_the_bottom_layer(name):
     assert GRAPH[name] == set(), GRAPH[name]
 
 
+#: The op wiring's layers (torchmpm/ops/): the argument checks and the build config sit below the
+#: reference, which uses the checks; the extension loader and the op modules sit above it.
+OP_ARGUMENT_CHECKS = {"torchmpm.ops.validate", "torchmpm.ops.viscosity_arg", "torchmpm.ops.build_config"}
+OP_MODULES = {"torchmpm.ops.extension", "torchmpm.ops.step_op", "torchmpm.ops.actuation_op"}
+#: What the op wiring may import: the layers below it (and its own modules).
+BELOW_THE_OP_WIRING = ("torchmpm.materials", "torchmpm.physics", "torchmpm.domain", "torchmpm.actuation",
+                       "torchmpm.geometry", "torchmpm.colliders", "torchmpm.reference", "torchmpm.ops")
+
+
+def _within(name: str, packages) -> bool:
+    return any(name == p or name.startswith(p + ".") for p in packages)
+
+
+def test_the_op_wiring_is_one_package_below_the_step_and_the_simulator():
+    ops = {name for name in MODULES if name.startswith("torchmpm.ops.")}
+    assert ops == OP_ARGUMENT_CHECKS | OP_MODULES, "a new module of torchmpm.ops: name its layer here"
+    assert GRAPH["torchmpm.ops"] == set()  # importing one op module loads no other
+    assert GRAPH["torchmpm.ops.build_config"] == set()  # setup.py loads it by path, before torchmpm imports
+    for name in ops:
+        above = {d for d in GRAPH[name] if not _within(d, BELOW_THE_OP_WIRING)}
+        assert not above, (name, above)
+    for name in OP_ARGUMENT_CHECKS:  # the reference uses these: they import neither it nor the op modules
+        assert not {d for d in GRAPH[name] if _within(d, ("torchmpm.reference",)) or d in OP_MODULES}, name
+    for name in ("torchmpm.step", "torchmpm.simulator.simulator"):  # the op wiring's users sit above it
+        assert GRAPH[name] & OP_MODULES, name
+
+
 def test_op_modules_import_the_reference_never_the_reverse():
-    ops = {"torchmpm._actuation_op", "torchmpm._ops", "torchmpm._ext", "torchmpm.step"}
-    assert "torchmpm.reference.actuation" in GRAPH["torchmpm._actuation_op"]
-    assert "torchmpm.actuation" not in GRAPH["torchmpm._actuation_op"]
+    ops = OP_MODULES | {"torchmpm.step"}
+    assert "torchmpm.reference.actuation" in GRAPH["torchmpm.ops.actuation_op"]
+    assert "torchmpm.actuation" not in GRAPH["torchmpm.ops.actuation_op"]
     for name, deps in GRAPH.items():
         if name.startswith("torchmpm.reference"):
             assert not deps & ops, (name, deps & ops)
+            assert {d for d in deps if d.startswith("torchmpm.ops.")} <= OP_ARGUMENT_CHECKS, name
 
 
 def test_robot_data_class_sits_below_its_importers():
@@ -190,7 +224,7 @@ def test_simulator_does_not_import_the_robot_package():
 def test_viz_colours_are_its_bottom_and_nothing_below_the_pictures_imports_viz():
     assert GRAPH["torchmpm.viz.colors"] <= {"torchmpm.materials", "torchmpm.viz._arrays"}, GRAPH["torchmpm.viz.colors"]
     below = ("torchmpm.physics", "torchmpm.step", "torchmpm.reference", "torchmpm.simulator", "torchmpm.colliders",
-             "torchmpm.materials", "torchmpm.actuation", "torchmpm._")
+             "torchmpm.materials", "torchmpm.actuation", "torchmpm.ops", "torchmpm._")
     for name, deps in GRAPH.items():
         if name.startswith(below):
             assert not any(d == "torchmpm.viz" or d.startswith("torchmpm.viz.") for d in deps), (name, deps)

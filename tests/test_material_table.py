@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import torchmpm
-from torchmpm import _ext
+from torchmpm.ops import extension
 from torchmpm.materials import (MATERIALS, MODELS, PARAMS, PLASTIC, PLASTIC_PARAMS, MaterialField, Sand, VonMises,
                                 as_material, parse_material)
 from helpers import random_inputs, step_kwargs
@@ -42,7 +42,7 @@ def test_ids_are_positions_and_parameters_have_complete_records():
 
 
 def test_the_kernels_table_equals_the_python_table():
-    _ext.check_material_table()  # raises on any column that differs
+    extension.check_material_table()  # raises on any column that differs
     assert tuple(torch.ops.torchmpm.material_names()) == MATERIALS
     assert tuple(torch.ops.torchmpm.plastic_param_names()) == PLASTIC_PARAMS
 
@@ -50,9 +50,9 @@ def test_the_kernels_table_equals_the_python_table():
 def test_a_differing_kernel_table_is_refused_naming_the_column(monkeypatch):
     from torchmpm.materials import table
 
-    monkeypatch.setattr(_ext, "MODELS", tuple(reversed(table.MODELS)))
-    with pytest.raises(_ext.ExtensionError, match="material kinds .* differ"):
-        _ext.check_material_table()
+    monkeypatch.setattr(extension, "MODELS", tuple(reversed(table.MODELS)))
+    with pytest.raises(extension.ExtensionError, match="material kinds .* differ"):
+        extension.check_material_table()
 
 
 @pytest.mark.parametrize("model", MODELS, ids=IDS)

@@ -9,12 +9,12 @@ import torch
 
 import torchmpm.simulator.open_loop as open_loop
 import torchmpm.simulator.simulator as simulator_module
-from torchmpm import _ext
+from torchmpm.ops import extension
 from torchmpm.controllers import ActuationTable, SinusoidController
 from torchmpm.simulator import Simulator, State
 from torchmpm.simulator import Grid
 
-pytestmark = pytest.mark.skipif(not _ext.available(), reason="needs the compiled CPU ops")
+pytestmark = pytest.mark.skipif(not extension.available(), reason="needs the compiled CPU ops")
 
 DX = 1.0 / 16
 

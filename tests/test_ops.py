@@ -3,7 +3,7 @@ import pytest
 import torch
 
 import torchmpm
-from torchmpm import _build_config, _ext
+from torchmpm.ops import build_config, extension
 from torchmpm.materials import MATERIALS
 from helpers import across_thread_counts, devices, random_inputs, step_kwargs
 
@@ -211,23 +211,23 @@ def test_shared_inputs_reach_the_op_as_broadcast_views():
     # measured before and after: git show 4eb5757:benchmarks/RESULTS.md, "Per-particle parameters without
     # PyTorch's copy"): numbers and [N] tensors stay stride-0 views over the batch,
     # shared plastic parameters are one stacked row, and the int32 ids are made once per ids tensor.
-    from torchmpm import _validate
+    from torchmpm.ops import validate
     from torchmpm.materials import step_args as _material_args
 
     B, N = 4, 6
     x = torch.rand(B, N, 2, dtype=torch.float64)
     for value in (0.5, torch.rand(N, dtype=torch.float64)):
-        assert _validate.per_particle("mass", value, x).stride(0) == 0
-    assert _validate.per_particle("mass", torch.rand(B, N, dtype=torch.float64), x).stride(0) == N
-    shared = _material_args.normalize_materials("sand", x, _validate.per_particle, friction_angle=30.0)
+        assert validate.per_particle("mass", value, x).stride(0) == 0
+    assert validate.per_particle("mass", torch.rand(B, N, dtype=torch.float64), x).stride(0) == N
+    shared = _material_args.normalize_materials("sand", x, validate.per_particle, friction_angle=30.0)
     assert shared.plastic(x).shape == (B, N, 5) and shared.plastic(x).stride(0) == 0
-    own = _material_args.normalize_materials("sand", x, _validate.per_particle,
+    own = _material_args.normalize_materials("sand", x, validate.per_particle,
                                              friction_angle=torch.full((B, N), 30.0, dtype=torch.float64))
     assert own.plastic(x).is_contiguous()
     ids = torch.arange(N) % len(MATERIALS)
-    first = _material_args.normalize_materials(ids, x, _validate.per_particle, yield_stress=0.3,
+    first = _material_args.normalize_materials(ids, x, validate.per_particle, yield_stress=0.3,
                                                friction_angle=30.0, Jp=torch.ones(N, dtype=torch.float64))
-    again = _material_args.normalize_materials(ids, x, _validate.per_particle, yield_stress=0.3,
+    again = _material_args.normalize_materials(ids, x, validate.per_particle, yield_stress=0.3,
                                                friction_angle=30.0, Jp=torch.ones(N, dtype=torch.float64))
     assert first.ids.dtype == torch.int32 and first.ids.shape == (B, N) and first.ids.stride(0) == 0
     assert first.ids.data_ptr() == again.ids.data_ptr()
@@ -260,9 +260,10 @@ def test_mpm_step_with_shared_parameters_equals_per_element_copies_bitwise():
 
 
 def test_stale_extension_is_refused(monkeypatch):
-    monkeypatch.setattr(_build_config, "source_hash", lambda with_cuda, root=None: "0000000000000000")
-    with pytest.raises(_ext.ExtensionError, match=r"(?s)torchmpm._C is stale.*pip install --no-build-isolation -e ."):
-        _ext.load()
+    monkeypatch.setattr(build_config, "source_hash", lambda with_cuda, root=None: "0000000000000000")
+    with pytest.raises(extension.ExtensionError,
+                       match=r"(?s)torchmpm._C is stale.*pip install --no-build-isolation -e ."):
+        extension.load()
 
 
 def test_missing_extension_says_how_to_build(monkeypatch):
@@ -276,8 +277,8 @@ def test_missing_extension_says_how_to_build(monkeypatch):
         return real(name, *a, **k)
 
     monkeypatch.setattr(importlib, "import_module", fake)
-    with pytest.raises(_ext.ExtensionError, match=r"(?s)not built.*pip install --no-build-isolation -e ."):
-        _ext.load()
+    with pytest.raises(extension.ExtensionError, match=r"(?s)not built.*pip install --no-build-isolation -e ."):
+        extension.load()
 
 
 @pytest.mark.parametrize("device", devices())
@@ -296,10 +297,10 @@ def test_elastic_step_carries_Jp_and_its_gradient_through_unchanged(device, dtyp
 
 
 def test_the_registered_schema_matches_the_op_wiring_by_name(monkeypatch):
-    from torchmpm import _ops
+    from torchmpm.ops import step_op
 
-    _ops.check_schema()
-    assert _ops.FORWARD_INPUTS[_ops._PLASTIC_AT] == "plastic" and _ops.FORWARD_INPUTS[_ops._JP_AT] == "Jp"
-    monkeypatch.setattr(_ops, "FORWARD_INPUTS", _ops.FORWARD_INPUTS[:-1])
-    with pytest.raises(_ext.ExtensionError, match="mpm_step_forward takes"):
-        _ops.check_schema()
+    step_op.check_schema()
+    assert step_op.FORWARD_INPUTS[step_op._PLASTIC_AT] == "plastic" and step_op.FORWARD_INPUTS[step_op._JP_AT] == "Jp"
+    monkeypatch.setattr(step_op, "FORWARD_INPUTS", step_op.FORWARD_INPUTS[:-1])
+    with pytest.raises(extension.ExtensionError, match="mpm_step_forward takes"):
+        step_op.check_schema()

@@ -8,7 +8,7 @@ from torch import nn
 
 import torchmpm.reference
 from torchmpm import physics
-from torchmpm._actuation_op import actuation_stress
+from torchmpm.ops.actuation_op import actuation_stress
 from torchmpm.actuation import (check_activation, fiber_basis, kind_basis, n_channels, pad_channels,
                                 particle_activation, probe_actuation, uniaxial_actuation)
 from torchmpm.robot import Robot, walker2d

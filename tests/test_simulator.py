@@ -436,11 +436,11 @@ def test_bad_configuration_errors(monkeypatch):
     with pytest.raises(ValueError, match=r"group entries must lie in \[-1, n_groups - 1\]"):
         Simulator(pos, **base, group=group, n_groups=1)
     assert Simulator(pos, **{**base, "step_fn": None}).step_fn is KERNEL
-    from torchmpm import _ext
+    from torchmpm.ops import extension
 
-    monkeypatch.setattr(_ext, "_loaded", False)
-    monkeypatch.setattr(_ext, "_load_error", _ext.ExtensionError("torchmpm._C is not built"))
-    with pytest.raises(_ext.ExtensionError, match=r"(?s)Simulator.*not built.*torchmpm.reference.mpm_step"):
+    monkeypatch.setattr(extension, "_loaded", False)
+    monkeypatch.setattr(extension, "_load_error", extension.ExtensionError("torchmpm._C is not built"))
+    with pytest.raises(extension.ExtensionError, match=r"(?s)Simulator.*not built.*torchmpm.reference.mpm_step"):
         Simulator(pos, **{**base, "step_fn": None})
 
 

@@ -2,7 +2,7 @@
 
 Each fast path skips per-step host work and must not change a bit:
 
-- ``torchmpm._ops.step_forward`` (a plain ``autograd.Function``) against the
+- ``torchmpm.ops.step_op.step_forward`` (a plain ``autograd.Function``) against the
   registered op ``torch.ops.torchmpm.mpm_step_forward`` (torch.library's autograd);
 - ``torchmpm.step.prepare_step`` (arguments checked once per rollout) against
   :func:`torchmpm.mpm_step` (checked every step);
@@ -15,8 +15,8 @@ import pytest
 import torch
 
 import torchmpm
-from torchmpm import _ops
-from torchmpm._actuation_op import actuation_stress
+from torchmpm.ops import step_op
+from torchmpm.ops.actuation_op import actuation_stress
 from torchmpm.actuation import pad_channels
 from torchmpm.controllers import ActuationTable, ClosedLoopController, SinusoidController
 from torchmpm.controllers import _phase_rows, _TanhLinearOverSteps
@@ -49,7 +49,7 @@ def test_step_forward_equals_registered_op(dim):
     scalars = [kw["dx"], kw["dt"], [kw["grid_res"]] * dim, list(kw["gravity"]), kw["bound"], kw["friction"],
                MATERIAL_IDS[kw["material"]]]
     results = []
-    for call in (torch.ops.torchmpm.mpm_step_forward, _ops.step_forward):
+    for call in (torch.ops.torchmpm.mpm_step_forward, step_op.step_forward):
         leaves = {k: t.clone().requires_grad_() for k, t in inp.items()}
         per = [leaves[k].expand(B, N).contiguous() for k in PARAMS]
         out = call(leaves["x"], leaves["v"], leaves["C"], leaves["F"], *per, leaves["actuation"], *scalars)
@@ -59,8 +59,8 @@ def test_step_forward_equals_registered_op(dim):
     _assert_equal(results[1][1], results[0][1], "gradient")
     # Without grad the fast path gives the same values and no graph.
     with torch.no_grad():
-        out = _ops.step_forward(inp["x"], inp["v"], inp["C"], inp["F"],
-                                *[inp[k].expand(B, N).contiguous() for k in PARAMS], inp["actuation"], *scalars)
+        out = step_op.step_forward(inp["x"], inp["v"], inp["C"], inp["F"],
+                                   *[inp[k].expand(B, N).contiguous() for k in PARAMS], inp["actuation"], *scalars)
     _assert_equal(out, results[0][0], "no-grad output")
     assert all(o.grad_fn is None for o in out)
 

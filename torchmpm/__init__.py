@@ -18,7 +18,7 @@
 import importlib
 
 from . import materials, physics, reference, viz
-from ._ext import ExtensionError, available, built_with_cuda
+from .ops.extension import ExtensionError, available, built_with_cuda
 from .cpu_threads import cpu_thread_policy, cpu_thread_stats, set_cpu_thread_policy
 from .step import mpm_step, set_check_finite
 from .robot import ActuatorGroup, Robot

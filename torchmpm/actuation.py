@@ -17,7 +17,7 @@ The per-particle form: particle ``p`` has ``m`` slots, each a channel index
 
 This module is the model only: the stress of the per-particle form is
 :func:`torchmpm.reference.actuation.actuation_stress` (ATen operations, the
-reference) and :func:`torchmpm._actuation_op.actuation_stress` (the compiled
+reference) and :func:`torchmpm.ops.actuation_op.actuation_stress` (the compiled
 CPU op where it applies, else the reference), which import this layer, never
 the reverse.
 """

@@ -22,7 +22,7 @@ from typing import Dict, List
 
 import torch
 
-from . import _ext
+from .ops import extension
 
 POLICIES = ("adaptive", "parallel", "serial")
 # The step kinds in csrc/cpu/adaptive_threads.h's order: step_kind(backward, dim, double).
@@ -44,13 +44,13 @@ def set_cpu_thread_policy(policy: str) -> None:
     """
     if policy not in POLICIES:
         raise ValueError(f"set_cpu_thread_policy: policy must be one of {POLICIES}, got {policy!r}")
-    _ext.require("torchmpm.set_cpu_thread_policy")
+    extension.require("torchmpm.set_cpu_thread_policy")
     torch.ops.torchmpm.set_cpu_thread_policy(policy)
 
 
 def cpu_thread_policy() -> str:
     """The current policy: ``"adaptive"``, ``"parallel"`` or ``"serial"``."""
-    _ext.require("torchmpm.cpu_thread_policy")
+    extension.require("torchmpm.cpu_thread_policy")
     return torch.ops.torchmpm.cpu_thread_policy()
 
 
@@ -72,7 +72,7 @@ def cpu_thread_stats() -> List[Dict[str, object]]:
     that ran element by element, timed or not). Forced policies time nothing,
     so under them only classes with element-by-element steps appear.
     """
-    _ext.require("torchmpm.cpu_thread_stats")
+    extension.require("torchmpm.cpu_thread_stats")
     flat = torch.ops.torchmpm.cpu_thread_stats()
     n = len(_FIELDS)
     out = []
@@ -105,6 +105,6 @@ def _record_injected_step(pass_: str, dim: int, dtype: str, particles: int, thre
     Returns:
         Whether the choice ran this step on the calling thread.
     """
-    _ext.require("torchmpm._cpu_thread_record_injected")
+    extension.require("torchmpm._cpu_thread_record_injected")
     kind = _KINDS.index((pass_, dim, dtype))
     return torch.ops.torchmpm._cpu_thread_record_injected(kind, particles, threads, parallel_ns, serial_ns)

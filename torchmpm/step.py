@@ -5,10 +5,10 @@ from typing import List, Optional, Sequence, Tuple, Union
 
 import torch
 
-from . import _ext, _ops, _validate  # noqa: F401 (_ops registers the op's autograd and fake kernels)
+from .ops import extension, step_op, validate  # step_op registers the op's autograd and fake kernels
 from . import colliders as _colliders
 from .materials.step_args import MaterialArgs, needs_positive_det, normalize_materials
-from ._viscosity import normalize_viscosity
+from .ops.viscosity_arg import normalize_viscosity
 from .materials import MATERIALS, MaterialLike
 from .materials.values import split_viscosity
 
@@ -154,28 +154,28 @@ def mpm_step(
     :func:`torchmpm.physics.check_stability` once before a rollout, as
     :class:`torchmpm.Simulator` does.
     """
-    if not _ext.available():
-        _ext.require("torchmpm.mpm_step")
+    if not extension.available():
+        extension.require("torchmpm.mpm_step")
     material, viscosity = split_viscosity(material, viscosity)  # a material value's own viscosity
-    cfg, mass, volume, mu, lam, actuation, mats = _validate.normalize_step(
+    cfg, mass, volume, mu, lam, actuation, mats = validate.normalize_step(
         x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
-    eta = normalize_viscosity(viscosity, x, _validate.per_particle)
+    eta = normalize_viscosity(viscosity, x, validate.per_particle)
     c = lambda t: None if t is None else t.contiguous()  # noqa: E731
     collider_params, collider_data = _colliders.pack_colliders(colliders, x)
     # The parameters go as they are (often [N] expanded over the batch): the op makes them dense on its own
     # thread (csrc/step_host.h, dense_per_particle) where torch's copy would wake its OpenMP team.
-    out = _results(_ops.step_forward(c(x), c(v), c(C), c(F), mass, volume, mu, lam, c(actuation),
-                                     *_op_scalars(cfg), collider_params, collider_data,
-                                     *_material_inputs(mats, x), eta), mats)
+    out = _results(step_op.step_forward(c(x), c(v), c(C), c(F), mass, volume, mu, lam, c(actuation),
+                                        *_op_scalars(cfg), collider_params, collider_data,
+                                        *_material_inputs(mats, x), eta), mats)
     if _check_finite:
         _finite_check(mats, *out)
     return out
 
 
-def _op_scalars(cfg: _validate.StepConfig) -> tuple:
-    """The op's non-tensor arguments (``_ops.SCALAR_INPUTS``) from a validated config."""
+def _op_scalars(cfg: validate.StepConfig) -> tuple:
+    """The op's non-tensor arguments (``step_op.SCALAR_INPUTS``) from a validated config."""
     return cfg.dx, cfg.dt, list(cfg.grid_res), list(cfg.gravity), cfg.bound, cfg.friction, cfg.material_id
 
 
@@ -200,23 +200,23 @@ class PreparedStep:
                  lam, material: Union[MaterialLike, torch.Tensor] = "neo_hookean", yield_stress=None,
                  friction_angle=None, theta_c=None, theta_s=None,
                  xi=None, Jp=None, viscosity=None, **scene) -> None:
-        if not _ext.available():
-            _ext.require("torchmpm.mpm_step")
-        B, N, dim = _validate.check_state(x, v, C, F)
+        if not extension.available():
+            extension.require("torchmpm.mpm_step")
+        B, N, dim = validate.check_state(x, v, C, F)
         material, viscosity = split_viscosity(material, viscosity)
         self._material_args = dict(yield_stress=yield_stress, friction_angle=friction_angle, theta_c=theta_c,
                                    theta_s=theta_s, xi=xi)
         self._material = material
-        self.materials: MaterialArgs = normalize_materials(material, x, _validate.per_particle, Jp=Jp,
+        self.materials: MaterialArgs = normalize_materials(material, x, validate.per_particle, Jp=Jp,
                                                            **self._material_args)
-        self.config = _validate.check_config(dim, B, N, material=self.materials.name, **scene)
+        self.config = validate.check_config(dim, B, N, material=self.materials.name, **scene)
         self._scalars = _op_scalars(self.config)
         # Per parameter: the [B, N] tensor the kernels get, or None to broadcast it every step
         # (a fresh broadcast per step, as mpm_step makes, keeps autograd's summation order).
         self._x = x
         self._per_particle = []
         for name, value in (("mass", mass), ("volume", volume), ("mu", mu), ("lam", lam)):
-            full = _validate.per_particle(name, value, x)
+            full = validate.per_particle(name, value, x)
             once = B == 1 or not full.requires_grad or full is value
             self._per_particle.append((name, value, full.contiguous() if once else None))
         # The plastic parameters: stacked once unless one of them needs a gradient (then every
@@ -228,7 +228,7 @@ class PreparedStep:
         self.carries_Jp = self.materials.Jp is not None
         # The viscosity: [B, N] once (as the parameters above), or None with a fresh broadcast per step.
         self._viscosity_arg = viscosity
-        eta = normalize_viscosity(viscosity, x, _validate.per_particle)
+        eta = normalize_viscosity(viscosity, x, validate.per_particle)
         self.has_viscosity = eta is not None
         self._viscosity = None if eta is None or not (B == 1 or not eta.requires_grad or eta is viscosity) \
             else eta.contiguous()
@@ -245,7 +245,7 @@ class PreparedStep:
         """
         params = [once for _, _, once in self._per_particle]
         if (any(p is None for p in params) or self.carries_Jp or self._plastic is not None or self._restack
-                or self.materials.ids is not None or _ops.has_trial(self._scalars[-1]) or _check_finite
+                or self.materials.ids is not None or step_op.has_trial(self._scalars[-1]) or _check_finite
                 or self.has_viscosity):
             return None
         return params, self._scalars
@@ -260,21 +260,21 @@ class PreparedStep:
         if (Jp is None) == self.carries_Jp:
             raise ValueError("Jp is required: this step was prepared with a Jp (snow's state)" if self.carries_Jp
                              else "Jp given, but this step was prepared without one (prepare_step(..., Jp=...))")
-        params = [once if once is not None else _validate.per_particle(name, value, self._x)
+        params = [once if once is not None else validate.per_particle(name, value, self._x)
                   for name, value, once in self._per_particle]
         mats = self.materials
         plastic = self._plastic
         if self._restack:
-            mats = normalize_materials(self._material, self._x, _validate.per_particle, Jp=Jp, **self._material_args)
+            mats = normalize_materials(self._material, self._x, validate.per_particle, Jp=Jp, **self._material_args)
             plastic = mats.plastic(x)
         if Jp is not None:
-            Jp = _validate.per_particle("Jp", Jp, x)
+            Jp = validate.per_particle("Jp", Jp, x)
         eta = self._viscosity
         if self._viscosity_per_step:
-            eta = normalize_viscosity(self._viscosity_arg, self._x, _validate.per_particle)
+            eta = normalize_viscosity(self._viscosity_arg, self._x, validate.per_particle)
         collider_params, collider_data = _colliders.pack_colliders(colliders, x)
-        out = _results(_ops.step_forward(x, v, C, F, *params, actuation, *self._scalars, collider_params,
-                                         collider_data, mats.ids, plastic, Jp, eta), mats)
+        out = _results(step_op.step_forward(x, v, C, F, *params, actuation, *self._scalars, collider_params,
+                                            collider_data, mats.ids, plastic, Jp, eta), mats)
         if _check_finite:
             _finite_check(mats, *out)
         return out

@@ -8,7 +8,7 @@ learnable). An instance is a material value: ``Sand(friction_angle=30)``.
 
 The kernels' copy of the table is the X-macro ``TORCHMPM_MATERIALS`` in
 ``csrc/include/torchmpm/materials.h``; loading the extension checks names, ids,
-kinds and parameter counts against this one (``torchmpm._ext.load``), and the
+kinds and parameter counts against this one (``torchmpm.ops.extension.load``), and the
 order of the op's packed plastic parameters against :data:`PLASTIC_PARAMS`.
 docs/physics.md "Material models" and "Plasticity" give the formulas.
 """

@@ -2,7 +2,7 @@
 
 It is also the path wherever the compiled op does not apply (CUDA, a tensor
 ``strength``, ``torch.compile``, functorch transforms) and the one a double
-backward differentiates; :mod:`torchmpm._actuation_op` chooses between them.
+backward differentiates; :mod:`torchmpm.ops.actuation_op` chooses between them.
 The model it evaluates (channels, basis matrices, :func:`torchmpm.actuation.pad_channels`)
 is :mod:`torchmpm.actuation`.
 """

@@ -9,10 +9,10 @@ from typing import Optional, Sequence, Union
 
 import torch
 
-from .. import _validate
+from ..ops import validate
 from ..materials.step_args import MaterialArgs
 from ..materials.values import split_viscosity
-from .._viscosity import normalize_viscosity
+from ..ops.viscosity_arg import normalize_viscosity
 from ..colliders import check_colliders
 from ..domain import outside_box
 from ..materials import MATERIALS, PLASTIC
@@ -110,11 +110,11 @@ def mpm_step(
         ``(x, v, C, F)`` after one step, same shapes; ``(x, v, C, F, Jp)`` when Jp is given.
     """
     material, viscosity = split_viscosity(material, viscosity)  # a material value's own viscosity
-    cfg, mass, volume, mu, lam, actuation, mats = _validate.normalize_step(
+    cfg, mass, volume, mu, lam, actuation, mats = validate.normalize_step(
         x, v, C, F, mass, volume, mu, lam, actuation, dx=dx, dt=dt, grid_res=grid_res, gravity=gravity,
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
-    eta = normalize_viscosity(viscosity, x, _validate.per_particle)
+    eta = normalize_viscosity(viscosity, x, validate.per_particle)
     collider_list = check_colliders(colliders, x)
     B, N, dim = x.shape
     res = cfg.grid_res
@@ -125,7 +125,7 @@ def mpm_step(
     bad = outside_box(x.detach(), cfg.dx, res)  # the kernels' rule (torchmpm.domain)
     if bool(bad.any()):
         flat = torch.nonzero(bad.reshape(-1))[0, 0].item()
-        raise ValueError(_validate.out_of_grid_message(int(bad.sum()), flat % N, flat // N, res))
+        raise ValueError(validate.out_of_grid_message(int(bad.sum()), flat % N, flat // N, res))
     base = torch.floor(x.detach() * inv_dx - 0.5).long()
     fx = x * inv_dx - base.to(x.dtype)
     w = bspline_weights(fx)  # [B,N,3,dim]

@@ -151,7 +151,7 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
     Raises:
         ValueError: ``prepared`` has a viscosity.
     """
-    from .. import _actuation_op  # noqa: PLC0415 (loads the extension)
+    from ..ops import actuation_op  # noqa: PLC0415 (loads the extension)
 
     if prepared.has_viscosity:
         raise ValueError("fused_rollout: the fused open-loop rollout op takes no viscosity; step a viscous scene "
@@ -161,7 +161,7 @@ def fused_rollout(prepared, state: State, make_table: Callable[[], Optional[torc
     x = state.x
     if (args is None or x.device.type != "cpu" or isinstance(strength, torch.Tensor) or state.Jp is not None
             or basis.requires_grad  # the node differentiates the activations only
-            or not _actuation_op.available() or torch.compiler.is_compiling()
+            or not actuation_op.available() or torch.compiler.is_compiling()
             or torch._C._are_functorch_transforms_active()):
         return None
     params, scalars = args

@@ -1,6 +1,6 @@
 """The grouped scene values a :class:`~torchmpm.Simulator` takes: the grid and the walls.
 
-Their values are checked where the step checks them (``torchmpm._validate.check_config``),
+Their values are checked where the step checks them (``torchmpm.ops.validate.check_config``),
 so a simulator and :func:`torchmpm.mpm_step` refuse the same scenes with the same words.
 """
 from __future__ import annotations

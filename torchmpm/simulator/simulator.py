@@ -25,7 +25,7 @@ from typing import Callable, Dict, Iterable, Optional, Sequence, Tuple, Union
 
 import torch
 
-from .. import _actuation_op
+from ..ops import actuation_op
 from .. import actuation as act
 from ..materials import MaterialLike
 from ..materials import per_particle as pm
@@ -51,11 +51,11 @@ def default_step_fn() -> StepFn:
         ExtensionError: they are not built (or stale), saying how to build them
             and that ``step_fn=torchmpm.reference.mpm_step`` runs without them.
     """
-    from .. import _ext
+    from ..ops import extension
     from ..step import mpm_step  # at call time: torchmpm imports this module
 
-    if not _ext.available():
-        _ext.require("Simulator (step_fn=None: torchmpm.mpm_step)")
+    if not extension.available():
+        extension.require("Simulator (step_fn=None: torchmpm.mpm_step)")
     return mpm_step
 
 
@@ -239,7 +239,7 @@ class Simulator(ParticleQuantities):
                  **deprecated) -> None:
         # **deprecated: dx, grid_res, bound, friction and the plastic keywords (scene.LEGACY_KEYWORDS),
         # accepted for one release with a DeprecationWarning.
-        from .. import _validate  # the kernel and the reference share these checks
+        from ..ops import validate  # the kernel and the reference share these checks
 
         grid, walls, legacy = legacy_keywords("Simulator", deprecated, grid, walls)
         material, viscosity = pm.split_viscosity(material, viscosity)  # a material value's own viscosity
@@ -272,7 +272,7 @@ class Simulator(ParticleQuantities):
             field = pm.MaterialField.of(material, N, **legacy)
         material_id = field.ids
         spec = pm.material_spec(material_id)
-        cfg = _validate.check_config(dim, 1, N, dx=grid.dx, dt=dt, grid_res=res, gravity=gravity, bound=walls.bound,
+        cfg = validate.check_config(dim, 1, N, dx=grid.dx, dt=dt, grid_res=res, gravity=gravity, bound=walls.bound,
                                      friction=walls.friction, material=spec if isinstance(spec, str) else None)
         plastic, readers = _plastic_values(material_id, field.params)
         jp0 = field.Jp if "snow" in pm.present_models(material_id) else None
@@ -530,7 +530,7 @@ class Simulator(ParticleQuantities):
         """
         B = activation.shape[0] if activation.dim() == 2 else -1
         act.check_activation(activation, B, self.n_actuators, "activation")
-        return _actuation_op.actuation_stress(activation, self.act_channel, self.act_basis, self.strength)
+        return actuation_op.actuation_stress(activation, self.act_channel, self.act_basis, self.strength)
 
     def particle_activation(self, activation: torch.Tensor) -> torch.Tensor:
         """Per-particle scalar activation ``[B, N]`` (mean over a particle's channels, 0 if passive), for rendering.
@@ -711,7 +711,7 @@ class Simulator(ParticleQuantities):
                 return RolloutResult(final, steps=steps)
 
         def step(t: int, s: State, a: Optional[torch.Tensor]) -> State:
-            S = None if a is None else _actuation_op.actuation_stress(a, channel, basis, strength)
+            S = None if a is None else actuation_op.actuation_stress(a, channel, basis, strength)
             return self._step(t, s, step_fn, S)
 
         return rollout(step, state, steps, controller=controller, observe=observe, check_action=check_action,

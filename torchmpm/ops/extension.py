@@ -11,8 +11,8 @@ from typing import Optional
 
 import torch
 
-from . import _build_config
-from .materials.table import MATERIALS, MODELS, PLASTIC_PARAMS
+from . import build_config
+from ..materials.table import MATERIALS, MODELS, PLASTIC_PARAMS
 
 BUILD_HINT = (
     "build it from the repository root with:\n"
@@ -45,8 +45,8 @@ def load() -> None:
     built = torch.ops.torchmpm.build_hash()
     # Only a source checkout has csrc/ next to the package; an installed wheel is
     # what it is.
-    if _build_config.CSRC.is_dir():
-        current = _build_config.source_hash(built_with_cuda())
+    if build_config.CSRC.is_dir():
+        current = build_config.source_hash(built_with_cuda())
         if built != current:
             raise ExtensionError(
                 f"torchmpm._C is stale: it was built from csrc/ sources with hash {built}, but csrc/ now "
@@ -78,7 +78,7 @@ def check_material_table() -> None:
 
 def check_collider_layout() -> None:
     """Raise ExtensionError where the kernels' collider layout differs from the shape classes'."""
-    from .colliders.packing import check_kernel_layout  # here: the package is not needed to import _ext
+    from ..colliders.packing import check_kernel_layout  # here: the package is not needed to import extension
 
     if not hasattr(torch.ops.torchmpm, "collider_layout"):
         raise ExtensionError(f"torchmpm._C is stale (it has no collider layout); rebuild it: {BUILD_HINT}")

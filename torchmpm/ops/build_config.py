@@ -1,8 +1,10 @@
 """Build flags and sources of the ``torchmpm._C`` extension.
 
-The single place setup.py (ahead-of-time) and :func:`torchmpm._ext.jit_build`
-read them from. Importable without torch's extension machinery having run and
-without importing the torchmpm package (setup.py loads it by path).
+The single place setup.py (ahead-of-time), ``.ci/compile_cuda.sh`` and
+:mod:`torchmpm.ops.extension` (the source hash of a loaded build) read them from.
+Importable without torch's extension machinery having run and without importing
+the torchmpm package: setup.py and the script load it by path
+(``torchmpm/ops/build_config.py``), so it imports nothing from torchmpm.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import platform
 import shutil
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository root: torchmpm/ops/build_config.py
 CSRC = ROOT / "csrc"
 
 CPU_SOURCES = ["csrc/ops.cpp", "csrc/cpu/step_cpu.cpp", "csrc/cpu/step_cpu_viscous.cpp",
@@ -110,4 +112,4 @@ if __name__ == "__main__":
     elif sys.argv[1:] == ["cuda-sources"]:
         print("\n".join(CUDA_SOURCES))
     else:
-        sys.exit("usage: python torchmpm/_build_config.py nvcc-check-flags | cuda-sources")
+        sys.exit("usage: python torchmpm/ops/build_config.py nvcc-check-flags | cuda-sources")

@@ -17,8 +17,8 @@ from typing import List, Optional
 
 import torch
 
-from . import _ext
-from .reference.actuation import actuation_stress as reference_actuation_stress
+from . import extension
+from ..reference.actuation import actuation_stress as reference_actuation_stress
 
 
 def _stress_fake(activation, channel, basis, strength):
@@ -77,7 +77,7 @@ def available() -> bool:
     """Whether the compiled op is there (the extension loaded and is current)."""
     global _available
     if _available is None:
-        _available = _ext.try_load() is None and hasattr(torch.ops.torchmpm, "actuation_stress")
+        _available = extension.try_load() is None and hasattr(torch.ops.torchmpm, "actuation_stress")
     return _available
 
 
@@ -139,7 +139,7 @@ def _no_double_backward(ctx, *grads) -> List[None]:
     # Only the raw backward op called with inputs that need gradients gets here: the library's
     # own backward takes the reference path under create_graph.
     raise RuntimeError("torchmpm: actuation_stress_backward has no derivative of its own; differentiate "
-                       "torchmpm._actuation_op.actuation_stress with create_graph=True instead (its gradient is "
+                       "torchmpm.ops.actuation_op.actuation_stress with create_graph=True instead (its gradient is "
                        "then taken through the twice-differentiable reference)")
 
 

@@ -19,9 +19,9 @@ from typing import List, Optional, Sequence
 
 import torch
 
-from . import _ext
-from .materials import MATERIALS
-from .materials.table import MATERIAL_PATH
+from . import extension
+from ..materials import MATERIALS
+from ..materials.table import MATERIAL_PATH
 
 #: The op's differentiable inputs, in schema order (what mpm_step_backward returns).
 GRAD_INPUTS = ("x", "v", "C", "F", "mass", "volume", "mu", "lam", "actuation")
@@ -115,14 +115,16 @@ def check_schema() -> None:
     """
     forward = tuple(a.name for a in torch.ops.torchmpm.mpm_step_forward.default._schema.arguments)
     if forward != FORWARD_INPUTS:
-        raise _ext.ExtensionError(f"torchmpm._C's mpm_step_forward takes {forward}, but torchmpm/_ops.py passes "
-                                  f"{FORWARD_INPUTS}; rebuild the extension ({_ext.BUILD_HINT})")
+        raise extension.ExtensionError(f"torchmpm._C's mpm_step_forward takes {forward}, but "
+                                       f"torchmpm/ops/step_op.py passes {FORWARD_INPUTS}; rebuild the extension "
+                                       f"({extension.BUILD_HINT})")
     backward = tuple(a.name for a in torch.ops.torchmpm.mpm_step_backward.default._schema.arguments)
     want = (tuple(f"grad_{k}" for k in GRAD_INPUTS[:4]) + FORWARD_INPUTS[:-len(VISCOSITY_INPUTS)]
             + ("F_trial", "grad_Jp", "needs_grad") + VISCOSITY_INPUTS)
     if backward != want:
-        raise _ext.ExtensionError(f"torchmpm._C's mpm_step_backward takes {backward}, but torchmpm/_ops.py passes "
-                                  f"{want}; rebuild the extension ({_ext.BUILD_HINT})")
+        raise extension.ExtensionError(f"torchmpm._C's mpm_step_backward takes {backward}, but "
+                                       f"torchmpm/ops/step_op.py passes {want}; rebuild the extension "
+                                       f"({extension.BUILD_HINT})")
 
 
 def _setup_context(ctx, inputs, output) -> None:
@@ -231,10 +233,10 @@ def register() -> None:
                                     setup_context=_double_backward_setup)
 
 
-if _ext.try_load() is None:
+if extension.try_load() is None:
     try:
         check_schema()
-    except _ext.ExtensionError as e:  # import torchmpm still works; the kernels say why they are unavailable
-        _ext.refuse(e)
+    except extension.ExtensionError as e:  # import torchmpm still works; the kernels say why not
+        extension.refuse(e)
     else:
         register()

@@ -12,8 +12,8 @@ from typing import Optional, Union
 
 import torch
 
-from .materials.step_args import _checked, _key, _remember, raise_first_bad
-from .materials.table import VISCOSITY
+from ..materials.step_args import _checked, _key, _remember, raise_first_bad
+from ..materials.table import VISCOSITY
 
 _RULE = f"{VISCOSITY.expected} (a viscosity in Pa s)"
 

@@ -11,8 +11,8 @@ from typing import Optional, Sequence, Union
 
 import torch
 
-from .materials.step_args import MaterialArgs, normalize_materials
-from .materials import material_id
+from ..materials.step_args import MaterialArgs, normalize_materials
+from ..materials import material_id
 
 
 @dataclass(frozen=True)
