@@ -106,7 +106,7 @@ def test_finite_check_names_an_inverted_particle(material, extra):
         with pytest.raises(FloatingPointError, match=rf"1 particle\(s\) have non-finite state or det F <= 0 .*"
                                                      rf"\(first: particle 3 of batch 0, material '{material}'\)"):
             torchmpm.mpm_step(*args, **kw)
-        ids = torch.tensor([0, 0, 0, torchmpm.reference.materials.MATERIALS.index(material), 2, 2])
+        ids = torch.tensor([0, 0, 0, torchmpm.materials.MATERIALS.index(material), 2, 2])
         with pytest.raises(FloatingPointError, match=rf"material '{material}'"):
             torchmpm.mpm_step(*args, **{**kw, "material": ids})
         # an inverted particle is fine where the model allows it (fixed corotated)

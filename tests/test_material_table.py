@@ -65,7 +65,7 @@ def test_every_model_has_a_frame_colour(model):
 
 @pytest.mark.parametrize("model", MODELS, ids=IDS)
 def test_every_model_has_a_reference_stress(model):
-    from torchmpm.reference.materials import pk1
+    from torchmpm.reference import pk1
 
     g = torch.Generator().manual_seed(model.id)
     F = torch.eye(3, dtype=f64) + 0.05 * torch.randn(4, 3, 3, generator=g, dtype=f64)

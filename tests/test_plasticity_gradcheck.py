@@ -12,8 +12,8 @@ import torch
 import torchmpm
 from torchmpm.materials import PARAM_DEFAULTS as SNOW_DEFAULTS
 from torchmpm.materials import MATERIALS, PLASTIC
-from torchmpm.reference.plasticity import (sand_log_strain, signed_singular_values, snow_singular_values,
-                                           von_mises_log_strain)
+from torchmpm.reference.plasticity import sand_log_strain, snow_singular_values, von_mises_log_strain
+from torchmpm.reference.svd import signed_singular_values
 from helpers import devices
 
 f64 = torch.float64

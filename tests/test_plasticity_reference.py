@@ -9,8 +9,11 @@ import pytest
 import torch
 
 import torchmpm
-from torchmpm.reference.materials import fixed_corotated_pk1, fluid_pk1, hencky_pk1, snow_pk1
-from torchmpm.reference.plasticity import return_map, sand_alpha, svd_rotations
+from torchmpm.reference.hencky import hencky_pk1
+from torchmpm.reference.materials import fixed_corotated_pk1, fluid_pk1
+from torchmpm.reference.particle_material import snow_pk1
+from torchmpm.reference.plasticity import return_map, sand_alpha
+from torchmpm.reference.svd import svd_rotations
 
 f64 = torch.float64
 
@@ -212,7 +215,7 @@ def test_mixed_scene_equals_each_model_alone(dim, other):
     """Two groups with disjoint stencils: the mixed step gives each group what its own model gives."""
     sc = _scene(dim)
     N = sc["x"].shape[1]
-    ids = torch.tensor([0] * (N // 2) + [torchmpm.reference.materials.MATERIALS.index(other)] * (N // 2))
+    ids = torch.tensor([0] * (N // 2) + [torchmpm.materials.MATERIALS.index(other)] * (N // 2))
     plastic = dict(yield_stress=0.5, friction_angle=30.0, Jp=torch.full((N,), 0.97, dtype=f64))
     ref = torchmpm.reference.mpm_step
     args = [sc[k] for k in "xvCF"]

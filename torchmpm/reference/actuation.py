@@ -1,4 +1,5 @@
-"""The actuation stress of the per-particle model in ATen operations: the reference.
+"""The actuation stress of the per-particle model in ATen operations: the reference of
+``csrc/include/torchmpm/actuation.h``.
 
 It is also the path wherever the compiled op does not apply (CUDA, a tensor
 ``strength``, ``torch.compile``, functorch transforms) and the one a double

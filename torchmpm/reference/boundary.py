@@ -1,5 +1,6 @@
 """The friction projection of docs/physics.md step 6 in plain PyTorch, and the walls that use it
-(the colliders use it too, :mod:`torchmpm.reference.colliders`)."""
+(the colliders use it too, :mod:`torchmpm.reference.colliders`): the reference of
+``csrc/include/torchmpm/boundary.h``."""
 from __future__ import annotations
 
 from typing import Sequence

@@ -1,4 +1,5 @@
-"""Colliders in plain PyTorch (docs/physics.md, "Colliders"): the oracle of the kernels.
+"""Colliders in plain PyTorch (docs/physics.md, "Colliders"): the oracle of the kernels,
+the reference of ``csrc/include/torchmpm/colliders.h``.
 
 The contact geometry (each shape's signed distance and normal is its own method,
 :meth:`torchmpm.colliders.Collider.distance_and_normal`), the collider velocity,

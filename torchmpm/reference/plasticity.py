@@ -1,9 +1,10 @@
-"""Return maps after G2P in plain PyTorch: the oracle for ``csrc/include/torchmpm/plasticity.h``.
+"""Return maps after G2P in plain PyTorch: the reference of ``csrc/include/torchmpm/plasticity.h``.
 
 docs/physics.md, "Plasticity: the return map after G2P". G2P's trial gradient
-``F*`` becomes ``F' = Z(F*) = U diag(z(s)) V^T`` (SVD with ``det U = det V = 1``),
-except for the fluid, ``F' = J*^(1/dim) I``. Every function is batched over
-leading dimensions: ``F`` is ``[..., dim, dim]``, per-particle parameters ``[...]``.
+``F*`` becomes ``F' = Z(F*) = U diag(z(s)) V^T`` (SVD with ``det U = det V = 1``,
+:mod:`torchmpm.reference.svd`), except for the fluid, ``F' = J*^(1/dim) I``. Every
+function is batched over leading dimensions: ``F`` is ``[..., dim, dim]``,
+per-particle parameters ``[...]``.
 
 Where the map leaves a particle unchanged (inside the yield surface, inside the
 snow clamp) ``F' = F*`` exactly; only the particles it changes go through
@@ -19,31 +20,9 @@ from typing import Optional, Tuple
 import torch
 
 from ..materials.table import MATERIALS, PLASTIC
-from .materials import determinant, polar_rotation
-
-
-def svd_rotations(F: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``F = U diag(s) V^T`` with ``det U = det V = +1``; ``[..., d, d], [..., d], [..., d, d]``.
-
-    The singular direction of the smallest singular value carries the sign, so
-    ``s[..., -1] < 0`` exactly when ``det F < 0`` (an inverted particle).
-    """
-    U, s, Vh = torch.linalg.svd(F)
-    V = Vh.mT
-    with torch.no_grad():
-        cu = torch.ones_like(s)
-        cv = torch.ones_like(s)
-        cu[..., -1] = torch.where(determinant(U) < 0, -1.0, 1.0)
-        cv[..., -1] = torch.where(determinant(V) < 0, -1.0, 1.0)
-    return U * cu[..., None, :], s * cu * cv, V * cv[..., None, :]
-
-
-def signed_singular_values(F: torch.Tensor) -> torch.Tensor:
-    """The ``s`` of :func:`svd_rotations` without the vectors (no gradient), ``[..., d]``."""
-    with torch.no_grad():
-        s = torch.linalg.svdvals(F).clone()
-        s[..., -1] = s[..., -1] * torch.where(determinant(F) < 0, -1.0, 1.0)
-    return s
+from .linalg import determinant
+from .polar import polar_rotation
+from .svd import signed_singular_values, svd_rotations
 
 
 def sand_alpha(friction_angle: torch.Tensor, dim: int) -> torch.Tensor:

@@ -1,69 +1,30 @@
 """One MLS-MPM step in plain PyTorch: the oracle every backend is tested against.
 
-Follows ``docs/physics.md`` line by line; autograd gives its gradient.
+Follows ``docs/physics.md`` line by line; autograd gives its gradient. :func:`mpm_step`
+validates the call as the kernels do (:mod:`torchmpm.ops.validate`) and composes the
+pieces, each in the module that mirrors its kernel header (docs/architecture.md, "The
+map"): the stencil (:mod:`~torchmpm.reference.stencil`), the stress
+(:mod:`~torchmpm.reference.particle_material`) and viscous stress
+(:mod:`~torchmpm.reference.viscosity`), P2G, the grid update and G2P
+(:mod:`~torchmpm.reference.step_math`), the colliders and walls
+(:mod:`~torchmpm.reference.colliders`, :mod:`~torchmpm.reference.boundary`) and the
+return map (:mod:`~torchmpm.reference.plasticity`).
 """
 from __future__ import annotations
 
-import itertools
 from typing import Optional, Sequence, Union
 
 import torch
 
-from ..ops import validate
-from ..materials.step_args import MaterialArgs
-from ..materials.values import split_viscosity
-from ..ops.viscosity_arg import normalize_viscosity
 from ..colliders import check_colliders
-from ..domain import outside_box
-from ..materials import MATERIALS, PLASTIC
+from ..materials.values import split_viscosity
+from ..ops import validate
+from ..ops.viscosity_arg import normalize_viscosity
 from .boundary import apply_boundary
 from .colliders import apply_colliders, node_positions
-from .materials import pk1
-from .plasticity import return_map
-
-
-def bspline_weights(fx: torch.Tensor) -> torch.Tensor:
-    """Quadratic B-spline weights of docs/physics.md step 1.
-
-    Args:
-        fx: ``[..., dim]``, ``x / dx - base``, each component in ``[0.5, 1.5)``.
-    Returns:
-        ``[..., 3, dim]``: entry ``[..., o, d]`` is the weight of stencil offset ``o`` on axis ``d``.
-    """
-    return torch.stack((0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2), -2)
-
-
-def _sel(t: Optional[torch.Tensor], mask: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
-    return t if t is None or mask is None else t[mask]
-
-
-def _masks(mats: MaterialArgs, names) -> list:
-    # (name, [B, N] bool mask or None for all) for the models of the scene among `names`.
-    if mats.ids is None:
-        return [(mats.name, None)] if mats.name in names else []
-    return [(n, mats.ids == MATERIALS.index(n)) for n in mats.present if n in names]
-
-
-def stress(mats: MaterialArgs, F: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
-    """Each particle's material stress P(F) ``[B, N, d, d]`` (docs/physics.md step 2, without actuation)."""
-    P = torch.zeros_like(F)
-    for name, m in _masks(mats, MATERIALS):
-        Pm = pk1(name, _sel(F, m), _sel(mu, m), _sel(lam, m), Jp=_sel(mats.Jp, m), xi=_sel(mats.xi, m))
-        P = Pm if m is None else P.index_put((m,), Pm)
-    return P
-
-
-def plastic_return(mats: MaterialArgs, F: torch.Tensor, mu: torch.Tensor, lam: torch.Tensor) -> tuple:
-    """``(F', Jp')`` after G2P: each plastic particle's return map of the trial ``F`` ``[B, N, d, d]``."""
-    Jp = mats.Jp
-    for name, m in _masks(mats, PLASTIC):
-        Fm, Jpm = return_map(name, _sel(F, m), mu=_sel(mu, m), lam=_sel(lam, m),
-                             yield_stress=_sel(mats.yield_stress, m), friction_angle=_sel(mats.friction_angle, m),
-                             theta_c=_sel(mats.theta_c, m), theta_s=_sel(mats.theta_s, m), Jp=_sel(Jp, m))
-        F = Fm if m is None else F.index_put((m,), Fm)
-        if name == "snow":
-            Jp = Jpm if m is None else Jp.index_put((m,), Jpm)
-    return F, Jp
+from .particle_material import plastic_return, total_pk1
+from .stencil import stencil
+from .step_math import affine_momentum, g2p, grid_update, p2g
 
 
 def mpm_step(
@@ -116,75 +77,35 @@ def mpm_step(
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
     eta = normalize_viscosity(viscosity, x, validate.per_particle)
     collider_list = check_colliders(colliders, x)
-    B, N, dim = x.shape
+    B, _, dim = x.shape
     res = cfg.grid_res
-    inv_dx = 1.0 / cfg.dx
-    dt = cfg.dt
 
-    # 1. stencil
-    bad = outside_box(x.detach(), cfg.dx, res)  # the kernels' rule (torchmpm.domain)
-    if bool(bad.any()):
-        flat = torch.nonzero(bad.reshape(-1))[0, 0].item()
-        raise ValueError(validate.out_of_grid_message(int(bad.sum()), flat % N, flat // N, res))
-    base = torch.floor(x.detach() * inv_dx - 0.5).long()
-    fx = x * inv_dx - base.to(x.dtype)
-    w = bspline_weights(fx)  # [B,N,3,dim]
-    offsets = torch.tensor(list(itertools.product(range(3), repeat=dim)), device=x.device)  # [K, dim]
-    K = offsets.shape[0]
-    weight = torch.ones(B, N, K, dtype=x.dtype, device=x.device)
-    for d in range(dim):
-        weight = weight * w[:, :, offsets[:, d], d]
-    dpos = (offsets.to(x.dtype) - fx.unsqueeze(2)) * cfg.dx  # [B,N,K,dim]
-    node = base.unsqueeze(2) + offsets  # [B,N,K,dim]
-    lin = torch.zeros(B, N, K, dtype=torch.long, device=x.device)
-    for d in range(dim):
-        lin = lin * res[d] + node[..., d]
-    n_nodes = 1
-    for r in res:
-        n_nodes *= r
-    lin = lin + (torch.arange(B, device=x.device) * n_nodes).view(B, 1, 1)
+    # 1. stencil (stencil.h)
+    s = stencil(x, cfg.dx, res)
 
-    # 2-3. stress and affine momentum
-    P = stress(mats, F, mu, lam)
-    if actuation is not None:
-        P = P + F @ actuation
-    kirchhoff = P @ F.mT
-    if eta is not None:
-        # Kelvin-Voigt (docs/physics.md): 2 eta J D, D = (C + C^T) / 2 from the step's input C.
-        D_rate = 0.5 * (C + C.mT)
-        kirchhoff = kirchhoff + (2.0 * eta * torch.linalg.det(F))[..., None, None] * D_rate
-    G = (-4.0 * inv_dx * inv_dx * dt) * volume[..., None, None] * kirchhoff + mass[..., None, None] * C
+    # 2-3. stress and affine momentum (particle_material.h, viscosity.h, step_math.h)
+    P = total_pk1(mats, F, mu, lam, actuation)
+    G = affine_momentum(P, F, C, mass, volume, cfg.dx, cfg.dt, eta)
 
     # 4. P2G
-    mv = mass.unsqueeze(-1) * v
-    mom = weight.unsqueeze(-1) * (mv.unsqueeze(2) + (G.unsqueeze(2) @ dpos.unsqueeze(-1)).squeeze(-1))
-    grid_m = torch.zeros(B * n_nodes, dtype=x.dtype, device=x.device).index_add(
-        0, lin.reshape(-1), (weight * mass.unsqueeze(-1)).reshape(-1))
-    grid_p = torch.zeros(B * n_nodes, dim, dtype=x.dtype, device=x.device).index_add(
-        0, lin.reshape(-1), mom.reshape(-1, dim))
+    grid_m, grid_p = p2g(s, mass, v, G)
 
     # 5. grid update
-    g = torch.tensor(cfg.gravity, dtype=x.dtype, device=x.device)
-    has_mass = grid_m > 0
-    safe_m = torch.where(has_mass, grid_m, torch.ones_like(grid_m))
-    grid_v = torch.where(has_mass.unsqueeze(-1), grid_p / safe_m.unsqueeze(-1) + dt * g, torch.zeros_like(grid_p))
+    grid_v, has_mass = grid_update(grid_m, grid_p, cfg.dt, cfg.gravity)
 
-    # colliders (between steps 5 and 6)
+    # colliders (between steps 5 and 6; colliders.h)
+    n_nodes = s.n_nodes
     if collider_list:
         xi = node_positions(res, cfg.dx, x.dtype, x.device)
         grid_v = apply_colliders(grid_v.view(B, n_nodes, dim), has_mass.view(B, n_nodes), collider_list,
                                  xi).reshape(B * n_nodes, dim)
 
-    # 6. boundary
+    # 6. boundary (boundary.h)
     grid_v = apply_boundary(grid_v.view(B, *res, dim), res, cfg.bound, cfg.friction).reshape(B * n_nodes, dim)
 
-    # 7. G2P
-    vi = grid_v[lin]  # [B,N,K,dim]
-    v_new = (weight.unsqueeze(-1) * vi).sum(2)
-    C_new = (4.0 * inv_dx * inv_dx) * (weight[..., None, None] * (vi.unsqueeze(-1) @ dpos.unsqueeze(-2))).sum(2)
-    eye = torch.eye(dim, dtype=x.dtype, device=x.device)
-    F_new, Jp_new = plastic_return(mats, (eye + dt * C_new) @ F, mu, lam)
-    x_new = x + dt * v_new
+    # 7. G2P, then the return map (plasticity.h)
+    x_new, v_new, C_new, F_trial = g2p(s, grid_v, x, F, cfg.dx, cfg.dt)
+    F_new, Jp_new = plastic_return(mats, F_trial, mu, lam)
     if mats.Jp is None:
         return x_new, v_new, C_new, F_new
     return x_new, v_new, C_new, F_new, Jp_new
