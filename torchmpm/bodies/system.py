@@ -187,10 +187,10 @@ class ReferenceStep:
     """
 
     def __init__(self, dim: int, batch: int, n_particles: int, **kwargs) -> None:
-        from .. import _validate
+        from ..ops import validate
 
         self.kwargs = kwargs
-        self.config = _validate.check_config(
+        self.config = validate.check_config(
             dim, batch, n_particles, dx=kwargs["dx"], dt=kwargs["dt"], grid_res=kwargs["grid_res"],
             gravity=kwargs["gravity"], bound=kwargs.get("bound", 3), friction=kwargs.get("friction", 0.0),
             material="neo_hookean")
