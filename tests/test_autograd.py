@@ -112,7 +112,7 @@ def test_fake_kernel_checks_shapes():
     with FakeTensorMode() as mode:
         fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
         out = torch.ops.torchmpm.mpm_step_forward(*fake)
-        assert [tuple(o.shape) for o in out] == [(2, 8, 2), (2, 8, 2), (2, 8, 2, 2), (2, 8, 2, 2), (0,), (0,)]
+        assert [tuple(o.shape) for o in out] == [(2, 8, 2), (2, 8, 2), (2, 8, 2, 2), (2, 8, 2, 2), (0,), (0,), (0,)]
         bad = list(fake)
         bad[4] = mode.from_tensor(torch.ones(2, 7, dtype=torch.float64))  # mass of the wrong length
         with pytest.raises(Exception, match=r"mass must have shape \[2, 8\]"):

@@ -50,7 +50,7 @@ class ContactSettings:
             thinned).
     """
 
-    iterations: int = 12
+    iterations: int = 8
     baumgarte: float = 0.2
     slop: Optional[float] = None
     max_points: int = 400
@@ -159,14 +159,15 @@ def _pair_friction(a: float, b: float) -> float:
 
 
 class _Contacts:
-    """The candidate contacts of one step, concatenated over groups: points, normals, gaps, the
-    velocity of the static side, the two bodies' indices (``nb``: static) and the friction."""
+    """The candidate contacts of one step, concatenated over the groups gathered: points, normals, gaps,
+    the velocity of the static side, the two bodies' indices (``nb``: static), the friction, and each
+    contact's slot in the step's full candidate list (the warm start's layout)."""
 
     def __init__(self):
         self.p, self.n, self.phi, self.v_other = [], [], [], []
-        self.first, self.second, self.mu = [], [], []
+        self.first, self.second, self.mu, self.slot = [], [], [], []
 
-    def add(self, p, n, phi, v_other, first: int, second: int, mu: float) -> None:
+    def add(self, p, n, phi, v_other, first: int, second: int, mu: float, offset: int) -> None:
         B = p.shape[0]
         P = p.shape[1]
         self.p.append(p)
@@ -176,55 +177,107 @@ class _Contacts:
         self.first += [first] * P
         self.second += [second] * P
         self.mu += [mu] * P
+        self.slot += list(range(offset, offset + P))
 
 
 def _broadcast_batch(t: torch.Tensor, B: int) -> torch.Tensor:
     return t.expand(B, *t.shape[1:]) if t.shape[0] == 1 else t
 
 
-def gather_contacts(bodies, state, planes: Sequence[Plane], obstacles: Sequence[Collider],
-                    settings: ContactSettings) -> _Contacts:
-    """Every candidate contact of the bodies at ``state`` (see the module docstring)."""
+def _n_support(shape: Collider) -> int:
+    sup = _support_centres(shape)
+    return 0 if sup is None else len(sup[0])
+
+
+def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, planes: Sequence[Plane],
+                    obstacles: Sequence[Collider], settings: ContactSettings, slop: float) -> Tuple[_Contacts, int]:
+    """The candidate contacts of the bodies at ``state`` that may touch within the step, and the length of
+    the full candidate list.
+
+    The full list has a fixed layout (per body: each plane, each obstacle, each other body), so a step's
+    impulses warm-start the next. A group is gathered only where the bodies' bounding balls, moved by
+    their velocities ``u``, ``w`` over ``dt``, come within ``slop`` of the other side (half-spaces and
+    other bodies; other obstacles are always gathered).
+    """
     B, nb, dim = state.t.shape
     dtype, device = state.t.dtype, state.t.device
-    cs = _Contacts()
-    world = []
-    for a, body in enumerate(bodies):
+    locals_, radius = [], []
+    for body in bodies:
         local = torch.as_tensor(surface_samples(body.shape, settings.max_points), dtype=dtype, device=device)
-        X = state.t[:, a].unsqueeze(1) + torch.einsum("bij,pj->bpi", state.Q[:, a], local)  # [B, P, dim]
-        world.append(X)
-        sup = _support_centres(body.shape)
+        locals_.append(local)
+        radius.append(float(local.norm(dim=-1).max()))
+    rad = torch.tensor(radius, dtype=dtype, device=device)
+    with torch.no_grad():  # how far each body's surface may move within the step
+        reach = dt * (u.norm(dim=-1) + w.norm(dim=-1) * rad) + slop  # [B, nb]
+    # The plan: (kind, a, other, size) in the full list's order, and a cull distance per group.
+    plan, gaps = [], []
+    for a, body in enumerate(bodies):
+        P = len(locals_[a])
+        n_sup = _n_support(body.shape)
         for pl in planes:
             n = pl.normal.to(dtype)
-            if sup is None:
-                pts = X
-            else:
-                cen = torch.as_tensor(sup[0], dtype=dtype, device=device)
-                pts = state.t[:, a].unsqueeze(1) + torch.einsum("bij,pj->bpi", state.Q[:, a], cen) - sup[1] * n
-            phi = ((pts - _broadcast_batch(pl.origin.to(dtype), B).unsqueeze(1)) * n).sum(-1)
-            v_o = torch.zeros_like(pts) if pl.velocity is None else _velocity_at(pl.velocity, pts)
-            cs.add(pts, n, phi, v_o, a, nb, _pair_friction(body.contact_friction, pl.friction))
+            with torch.no_grad():
+                d = ((state.t[:, a] - _broadcast_batch(pl.origin.to(dtype), B)) * n).sum(-1) - rad[a] - reach[:, a]
+                if pl.velocity is not None:
+                    d = d - dt * _velocity_at(pl.velocity, state.t[:, a].unsqueeze(1))[:, 0].norm(dim=-1)
+            plan.append(("plane", a, pl, n_sup or P))
+            gaps.append(d)
         for c in obstacles:
-            t, Q, _, _ = c.pose_tensors(dtype, device)
-            t, Q = _broadcast_batch(t, B), _broadcast_batch(Q, B)
-            phi, n = c.distance_and_normal(X - t.unsqueeze(1), Q)
-            cs.add(X, n, phi, _velocity_at(c, X), a, nb, _pair_friction(body.contact_friction, c.friction))
-    for a in range(nb):
+            plan.append(("obstacle", a, c, P))
+            gaps.append(torch.full((B,), -1.0, dtype=dtype, device=device))
         for b in range(nb):
-            if a == b:
-                continue
-            # Points of a against b's shape: the normal points out of b, pushing a along it.
-            sb = bodies[b].shape
-            phi, n = sb.distance_and_normal(world[a] - state.t[:, b].unsqueeze(1), state.Q[:, b])
-            cs.add(world[a], n, phi, torch.zeros_like(world[a]), a, b,
-                   _pair_friction(bodies[a].contact_friction, bodies[b].contact_friction))
-    return cs
+            if b != a:
+                with torch.no_grad():
+                    d = (state.t[:, a] - state.t[:, b]).norm(dim=-1) - rad[a] - rad[b] - reach[:, a] - reach[:, b]
+                plan.append(("body", a, b, P))
+                gaps.append(d)
+    keep = (torch.stack(gaps, -1) <= 0).any(0).tolist() if plan else []  # one host synchronisation
+    cs = _Contacts()
+    offset = 0
+    world = {}
+
+    def points(a):
+        if a not in world:
+            world[a] = state.t[:, a].unsqueeze(1) + torch.einsum("bij,pj->bpi", state.Q[:, a], locals_[a])
+        return world[a]
+
+    for (kind, a, other, size), k in zip(plan, keep):
+        if k:
+            body = bodies[a]
+            if kind == "plane":
+                n = other.normal.to(dtype)
+                sup = _support_centres(body.shape)
+                if sup is None:
+                    pts = points(a)
+                else:
+                    cen = torch.as_tensor(sup[0], dtype=dtype, device=device)
+                    pts = state.t[:, a].unsqueeze(1) + torch.einsum("bij,pj->bpi", state.Q[:, a], cen) - sup[1] * n
+                phi = ((pts - _broadcast_batch(other.origin.to(dtype), B).unsqueeze(1)) * n).sum(-1)
+                v_o = torch.zeros_like(pts) if other.velocity is None else _velocity_at(other.velocity, pts)
+                cs.add(pts, n, phi, v_o, a, nb, _pair_friction(body.contact_friction, other.friction), offset)
+            elif kind == "obstacle":
+                X = points(a)
+                t, Q, _, _ = other.pose_tensors(dtype, device)
+                t, Q = _broadcast_batch(t, B), _broadcast_batch(Q, B)
+                phi, n = other.distance_and_normal(X - t.unsqueeze(1), Q)
+                cs.add(X, n, phi, _velocity_at(other, X), a, nb,
+                       _pair_friction(body.contact_friction, other.friction), offset)
+            else:
+                # Points of a against b's shape: the normal points out of b, pushing a along it.
+                b = other
+                X = points(a)
+                phi, n = bodies[b].shape.distance_and_normal(X - state.t[:, b].unsqueeze(1), state.Q[:, b])
+                cs.add(X, n, phi, torch.zeros_like(X), a, b,
+                       _pair_friction(body.contact_friction, bodies[b].contact_friction), offset)
+        offset += size
+    return cs, offset
 
 
 def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Tensor, Iinv: torch.Tensor, dt: float,
                    planes: Sequence[Plane], obstacles: Sequence[Collider], settings: ContactSettings,
-                   dx: float) -> Tuple[torch.Tensor, torch.Tensor]:
-    """The velocities ``(u, h)`` after the contact impulses.
+                   dx: float) -> Tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+    """The velocities ``(u, h)`` after the contact impulses, and those impulses ``[B, Nc, 1 + dim]``
+    (normal, tangential; None without candidates), the next step's warm start.
 
     Args:
         bodies: the :class:`~torchmpm.bodies.RigidBody` list; state: their state at the step's start
@@ -234,10 +287,13 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         planes, obstacles: walls / half-spaces, and the other static or scripted colliders.
     """
     B, nb, dim = state.t.shape
-    cs = gather_contacts(bodies, state, planes, obstacles, settings)
-    if not cs.p:
-        return u, h
     dtype, device = u.dtype, u.device
+    slop = 0.01 * dx if settings.slop is None else float(settings.slop)
+    cs, n_full = gather_contacts(bodies, state, u, apply_inverse_inertia(Iinv, h), dt, planes, obstacles,
+                                 settings, slop)
+    lam_full = torch.zeros(B, n_full, 1 + dim, dtype=dtype, device=device)
+    if not cs.p:
+        return u, h, lam_full
     p = torch.cat(cs.p, 1)
     n = torch.cat(cs.n, 1)
     phi = torch.cat(cs.phi, 1)
@@ -245,6 +301,7 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
     first = torch.tensor(cs.first, device=device)
     second = torch.tensor(cs.second, device=device)
     mu = torch.tensor(cs.mu, dtype=dtype, device=device)
+    slot = torch.tensor(cs.slot, device=device)
     sticky = torch.isinf(mu)
     E_f = torch.nn.functional.one_hot(first, nb + 1).to(dtype)[:, :nb]  # [Nc, nb]
     E_s = torch.nn.functional.one_hot(second, nb + 1).to(dtype)[:, :nb]
@@ -265,30 +322,65 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         vs = u_e[:, second] + angular_cross(w_e[:, second], r_s) + v_other
         return vf - vs
 
-    def eff(d, split_f, split_s):
-        # k(d) = n_f (1/M_f + (r_f x d) . I_f^-1 (r_f x d)) + n_s (...) (zero for a static side).
-        cf, cq = cross(r_f, d), cross(r_s, d)
-        kf = inv_m[first] + (cf * apply_inverse_inertia(If, cf)).sum(-1)
-        ks = inv_m[second] + (cq * apply_inverse_inertia(Is, cq)).sum(-1)
-        return split_f * kf + split_s * ks
+    def response(r, Iinv_k, inv_mass):
+        # K with dv = K P at a contact point r from a body's centre of mass, for an impulse P there:
+        # K = I / M - [r]x Iinv [r]x (2D: I / M + (1 / I) (r_y, -r_x)(r_y, -r_x)^T).
+        eye = torch.eye(dim, dtype=dtype, device=device)
+        if dim == 2:
+            q = torch.stack((r[..., 1], -r[..., 0]), -1)
+            return inv_mass.view(1, -1, 1, 1) * eye + Iinv_k.unsqueeze(-1) * q.unsqueeze(-1) * q.unsqueeze(-2)
+        z = torch.zeros_like(r[..., 0])
+        X = torch.stack((torch.stack((z, -r[..., 2], r[..., 1]), -1), torch.stack((r[..., 2], z, -r[..., 0]), -1),
+                         torch.stack((-r[..., 1], r[..., 0], z), -1)), -2)
+        return inv_mass.view(1, -1, 1, 1) * eye - X @ Iinv_k @ X
 
-    slop = 0.01 * dx if settings.slop is None else float(settings.slop)
     with torch.no_grad():
         vn0 = (velocities(u, h) * n).sum(-1)
         active = (phi + dt * torch.clamp(vn0, max=0.0)) <= slop
+    # Only the contacts active somewhere in the batch take part (one host synchronisation).
+    live = active.any(0).nonzero()[:, 0]
+    if live.numel() == 0:
+        return u, h, lam_full
+    p, n, phi, v_other, active = p[:, live], n[:, live], phi[:, live], v_other[:, live], active[:, live]
+    first, second, mu, slot = first[live], second[live], mu[live], slot[live]
+    sticky, is_body, r_f, r_s = sticky[live], is_body[live], r_f[:, live], r_s[:, live]
+    E_f, E_s, If, Is = E_f[live], E_s[live], If[:, live], Is[:, live]
+    E_fs, E_ang = E_f - E_s, torch.cat((E_f, -E_s), 0)
+    with torch.no_grad():
         act = active.to(dtype)
         count = torch.einsum("bc,cn->bn", act, E_f) + torch.einsum("bc,cn->bn", act, E_s)  # [B, nb]
         count_e = torch.cat((count, torch.ones_like(count[:, :1])), 1).clamp(min=1.0)
-    if not bool(active.any()):
-        return u, h
     split_f, split_s = count_e[:, first], torch.where(is_body.view(1, -1), count_e[:, second],
                                                       torch.zeros_like(count_e[:, second]))
     beta = float(settings.baumgarte)
     bias = torch.where(phi > 0, -phi / dt, -beta * phi / dt)
-    k_n = eff(n, split_f, split_s)
+    # The contact's response to its own impulse, each body's share split over its n contacts: 1 / k(d)
+    # is the effective mass along a unit direction d, k(d) = d^T K d.
+    K = (split_f[..., None, None] * response(r_f, If, inv_m[first])
+         + split_s[..., None, None] * response(r_s, Is, inv_m[second]))
+    k_n = (n.unsqueeze(-2) @ K @ n.unsqueeze(-1))[..., 0, 0]
+    tiny = 1e-30 if dtype == torch.float64 else 1e-20
+
+    def apply(P, u, h):
+        # +P on each contact's first body at p, -P on its second.
+        u = u + torch.einsum("bcd,cn->bnd", P, E_fs) * (1.0 / M).view(1, -1, 1)
+        h = h + torch.einsum("bcd,cn->bnd", torch.cat((cross(r_f, P), cross(r_s, P)), 1), E_ang)
+        return u, h
+
     lam_n = torch.zeros_like(phi)
     lam_t = torch.zeros_like(p)
-    tiny = 1e-30 if dtype == torch.float64 else 1e-20
+    warm = state.contact
+    if warm is not None and tuple(warm.shape) == (B, n_full, 1 + dim):
+        warm = warm[:, slot]
+        # The last step's impulses of the contacts still active, inside the friction cone of the
+        # present normals, applied first (a warm start; the candidate list is the same each step
+        # while the scene's bodies and colliders are).
+        lam_n = torch.clamp(warm[..., 0], min=0.0) * act
+        lt = warm[..., 1:] - (warm[..., 1:] * n).sum(-1, keepdim=True) * n
+        lt_norm = torch.sqrt((lt * lt).sum(-1) + tiny)
+        cap = torch.where(sticky, lt_norm, mu.clamp(max=1e300) * lam_n)
+        lam_t = lt * (torch.clamp(cap / lt_norm, max=1.0) * act).unsqueeze(-1)
+        u, h = apply(lam_n.unsqueeze(-1) * n + lam_t, u, h)
     for _ in range(int(settings.iterations)):
         vrel = velocities(u, h)
         vn = (vrel * n).sum(-1)
@@ -297,15 +389,15 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         lam_n = ln_new
         vt = vrel - vn.unsqueeze(-1) * n
         vt_norm = torch.sqrt((vt * vt).sum(-1) + tiny)
-        k_t = eff(vt / vt_norm.unsqueeze(-1), split_f, split_s)
+        t_hat = vt / vt_norm.unsqueeze(-1)
+        k_t = (t_hat.unsqueeze(-2) @ K @ t_hat.unsqueeze(-1))[..., 0, 0]
+        # No slip (|t_hat| ~ 0, so k_t ~ 0): any positive k does, and never 0 / 0.
+        k_t = torch.where((t_hat * t_hat).sum(-1) > 0.25, k_t, k_n)
         lt_try = lam_t - vt / k_t.unsqueeze(-1)
         lt_norm = torch.sqrt((lt_try * lt_try).sum(-1) + tiny)
         cap = torch.where(sticky, lt_norm, mu.clamp(max=1e300) * ln_new)
         lt_new = lt_try * (torch.clamp(cap / lt_norm, max=1.0) * act).unsqueeze(-1)
         d_lt = lt_new - lam_t
         lam_t = lt_new
-        P = d_ln.unsqueeze(-1) * n + d_lt  # [B, Nc, dim], on the first body; minus on the second
-        dL_f, dL_s = cross(r_f, P), cross(r_s, P)
-        u = u + (torch.einsum("bcd,cn->bnd", P, E_f) - torch.einsum("bcd,cn->bnd", P, E_s)) * (1.0 / M).view(1, -1, 1)
-        h = h + torch.einsum("bcd,cn->bnd", dL_f, E_f) - torch.einsum("bcd,cn->bnd", dL_s, E_s)
-    return u, h
+        u, h = apply(d_ln.unsqueeze(-1) * n + d_lt, u, h)
+    return u, h, lam_full.index_copy(1, slot, torch.cat((lam_n.unsqueeze(-1), lam_t), -1))

@@ -8,7 +8,7 @@ Plain PyTorch on ``[B, nb, ...]`` tensors: autograd differentiates it.
 """
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import torch
 
@@ -65,15 +65,16 @@ def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch
     return u, h
 
 
-def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b: torch.Tensor, dt: float) -> BodyState:
+def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b: torch.Tensor, dt: float,
+                    contact: Optional[torch.Tensor] = None) -> BodyState:
     """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
     ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D: ``w' = h' / I``)."""
     t = state.t + dt * u
     if state.dim == 2:
         w = h / I_b
         Q = rotation_2d(dt * w[..., 0]).to(state.Q.dtype) @ state.Q
-        return BodyState(t, Q, u, w)
+        return BodyState(t, Q, u, w, contact)
     w_star = apply_inverse_inertia(world_inverse_inertia(state.Q, I_b), h)
     Q = axis_angle_to_matrix(dt * w_star) @ state.Q
     w = apply_inverse_inertia(world_inverse_inertia(Q, I_b), h)
-    return BodyState(t, Q, u, w)
+    return BodyState(t, Q, u, w, contact)

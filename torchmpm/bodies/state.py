@@ -1,7 +1,7 @@
 """The state of a scene's free rigid bodies: pose and velocity per body and batch element."""
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import torch
 
@@ -14,12 +14,16 @@ class BodyState(NamedTuple):
         Q: ``[B, nb, dim, dim]`` rotations (columns: the body axes in world coordinates).
         u: ``[B, nb, dim]`` linear velocities.
         w: ``[B, nb, 1]`` (2D) or ``[B, nb, 3]`` (3D) angular velocities (world).
+        contact: ``[B, Nc, 1 + dim]`` the last step's contact impulses (normal, then tangential), the
+            warm start of the next step's contact solve (docs/physics.md, "Contact"); None before
+            the first step.
     """
 
     t: torch.Tensor
     Q: torch.Tensor
     u: torch.Tensor
     w: torch.Tensor
+    contact: Optional[torch.Tensor] = None
 
     @property
     def batch_size(self) -> int:
@@ -35,7 +39,7 @@ class BodyState(NamedTuple):
 
     def map(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> "BodyState":
         """The state with ``fn`` applied to each field."""
-        return BodyState(*(fn(f) for f in self))
+        return BodyState(*(None if f is None else fn(f) for f in self))
 
     def detach(self) -> "BodyState":
         return self.map(torch.Tensor.detach)

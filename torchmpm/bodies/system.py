@@ -82,6 +82,8 @@ class RigidBodies:
         nb, d = len(self.bodies), self.dim
         W = 1 if d == 2 else 3
         want = {"t": (nb, d), "Q": (nb, d, d), "u": (nb, d), "w": (nb, W)}
+        if not isinstance(state, BodyState):
+            raise TypeError(f"body state must be a BodyState, got {type(state).__name__}")
         for name, tail in want.items():
             v = getattr(state, name)
             if not isinstance(v, torch.Tensor) or v.dim() != len(tail) + 1 or tuple(v.shape[1:]) != tail:
@@ -126,8 +128,8 @@ class RigidBodies:
         Iinv = world_inverse_inertia(state.Q, I_b)
         if d == 2:
             Iinv = Iinv.unsqueeze(0).expand(state.batch_size, -1, -1)
-        u, h = solve_contacts(self.bodies, state, u, h, M, Iinv, dt, planes, others, self.contact, dx)
-        return position_update(state, u, h, I_b, dt)
+        u, h, lam = solve_contacts(self.bodies, state, u, h, M, Iinv, dt, planes, others, self.contact, dx)
+        return position_update(state, u, h, I_b, dt, lam)
 
     def _warn_if_light(self, M: torch.Tensor, impulse: torch.Tensor) -> None:
         with torch.no_grad():
