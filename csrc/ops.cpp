@@ -1,6 +1,6 @@
 // Registers torchmpm's operators (schemas in schemas.h). Kernels register per
 // dispatch key in cpu/step_cpu.cpp and cuda/step_cuda.cu; fake (meta) kernels
-// and the autograd wiring live in torchmpm/_ops.py.
+// and the autograd wiring live in torchmpm/ops/step_op.py.
 #include <Python.h>
 #include <torch/library.h>
 

@@ -1,6 +1,6 @@
 // The operator schemas of torchmpm, defined once: csrc/ops.cpp registers them
 // under torchmpm::, the CUDA emulation (.ci/cuda_emu/emu_ops.cpp) under
-// torchmpm_emu::. Fake kernels and autograd: torchmpm/_ops.py.
+// torchmpm_emu::. Fake kernels and autograd: torchmpm/ops/step_op.py.
 #pragma once
 
 namespace torchmpm {

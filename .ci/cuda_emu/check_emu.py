@@ -11,7 +11,8 @@ out-of-grid error and its message, the skip-check NaN path, N = 0, batches,
 every material (and a mixed scene with a material per particle, the plastic
 parameters and snow's Jp, alone and against colliders), the Kelvin-Voigt viscosity and its gradient, dim 2 and 3,
 float32 and float64, needs_grad subsets, every
-collider shape and their gradients (owned-node tile sums, the tile-order reduce). What it
+collider shape and their gradients (owned-node tile sums, the tile-order reduce), the colliders'
+impulses (free bodies) and their cotangent. What it
 cannot cover: warp intrinsics (the emulation takes the plain-atomic branch),
 launch configuration limits, real GPU memory, performance.
 """
@@ -90,7 +91,7 @@ NEEDS = 13  # x, v, C, F, mass, volume, mu, lam, actuation, collider_params, pla
 
 
 def fwd(ns, s, c):
-    """(x, v, C, F, Jp, F_trial)."""
+    """(x, v, C, F, Jp, F_trial, impulse)."""
     return ns.mpm_step_forward(*(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"], c["gravity"],
                                c["bound"], c["friction"], c["material"], c.get("collider_params"),
                                c.get("collider_data"), *(s.get(k) for k in MATERIAL_INPUTS), s.get("viscosity"))
@@ -294,6 +295,61 @@ def check_colliders(dim, dtype, *, steps, batched=False, material="neo_hookean")
     expect(all(torch.equal(runs[0], r) for r in runs), f"{tag}: collider gradient not bitwise deterministic")
 
 
+def check_impulses(dim, dtype, *, batched=False):
+    """The impulse each collider receives from the grid (the forward's seventh output, free bodies) and
+    the backward with its cotangent (grad_impulse): every collider shape at once, each friction kind."""
+    from collider_cases import SHAPES, dims_of, make, pose  # tests/collider_cases.py
+    from torchmpm.colliders import pack_colliders
+
+    emu, cpu = EMU(), torch.ops.torchmpm
+    B = 2
+    s = inputs(dim, B, 200, dtype, act=True, lo=0.3, hi=0.6, seed=dim + 3)
+    frictions = (0.0, 0.5, float("inf"))
+    cs = []
+    for i, shape in enumerate(sh for sh in SHAPES if dim in dims_of(sh)):
+        p = {k: v.to(dtype) for k, v in pose(dim, True, batch=B if batched and i % 2 == 0 else 0).items()}
+        p["position"] = p["position"] + 0.01 * i
+        cs.append(make(shape, dim, frictions[i % 3], p))
+    cp, cd = pack_colliders(cs, s["x"])
+    c = dict(cfg(dim, grid=12, friction=0.3), collider_params=cp.detach(), collider_data=cd)
+    tol = 1e-11 if dtype == torch.float64 else 2e-4
+    tag = f"impulses dim={dim} {str(dtype)[6:]} batched={batched}"
+
+    def forward(ns):
+        return ns.mpm_step_forward(*(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"], c["gravity"],
+                                   c["bound"], c["friction"], c["material"], c["collider_params"],
+                                   c["collider_data"], None, None, None, None, collider_impulse=True)
+
+    ie, ic = forward(emu)[6], forward(cpu)[6]
+    expect(tuple(ie.shape) == (B, len(cs), 8), f"{tag}: impulse shape {tuple(ie.shape)}")
+    expect(float(ic[..., 6].min()) > 0, f"{tag}: a collider touches no node")
+    expect(rel(ie, ic) <= tol, f"{tag} forward: rel err {rel(ie, ic):.2e}")
+    g = torch.Generator().manual_seed(11)
+    cot = [torch.randn(s[k].shape, generator=g, dtype=torch.float64).to(dtype) for k in STATE]
+    g_imp = torch.randn(B, len(cs), 8, generator=g, dtype=torch.float64).to(dtype)
+    needs = [True] * 10 + [False] * 3
+
+    def backward(ns):
+        return ns.mpm_step_backward(*cot, *(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"],
+                                    c["gravity"], c["bound"], c["friction"], c["material"], c["collider_params"],
+                                    c["collider_data"], None, None, None, None, None, needs, None, g_imp)
+
+    ge, gc = backward(emu), backward(cpu)
+    plain = cpu.mpm_step_backward(*cot, *(s[k] for k in STATE + PARAMS), c["dx"], c["dt"], c["grid_res"],
+                                  c["gravity"], c["bound"], c["friction"], c["material"], c["collider_params"],
+                                  c["collider_data"], None, None, None, None, None, needs, None, None)
+    expect(rel(gc[9], plain[9]) > 1e-6, f"{tag}: grad_impulse changes no collider gradient")
+    compare(f"{tag} backward", ge, gc, tol * 10)
+    os.environ["TORCHMPM_CUDA_SKIP_GRID_CHECK"] = "1"
+    os.environ["TORCHMPM_EMU_TILE_BLOCKS"] = "2"
+    try:
+        again = forward(emu)[6]
+    finally:
+        os.environ.pop("TORCHMPM_CUDA_SKIP_GRID_CHECK", None)
+        os.environ.pop("TORCHMPM_EMU_TILE_BLOCKS", None)
+    expect(torch.equal(again, ie), f"{tag}: impulses not bitwise deterministic")
+
+
 def check_cube(dim, steps):
     """A falling-cube scene (docs/benchmarks.md (scenes), scaled down) over several steps."""
     emu, cpu = EMU(), torch.ops.torchmpm
@@ -376,6 +432,9 @@ def main():
         check_colliders(dim, torch.float64, steps=1, batched=True)
         check_colliders(dim, torch.float32, steps=1)
         check_colliders(dim, torch.float64, steps=1, material="mixed")
+        check_impulses(dim, torch.float64)
+        check_impulses(dim, torch.float64, batched=True)
+        check_impulses(dim, torch.float32)
         if not args.quick:
             check_cube(dim, steps=5)
     print(f"checks took {time.time() - t:.0f} s; launches: {EMU().n_launches()}")

@@ -744,8 +744,8 @@ TMPM_HD Vec<T, D> apply_colliders_vjp(int count, Get&& get, const Vec<T, D>& x, 
     if (g_impulse == nullptr) {
       g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
     } else {
-      Vec<T, D> n, vc, r;
-      collider_contact(c, x, n, vc);
+      Vec<T, D> n = Vec<T, D>::zero(), vc = Vec<T, D>::zero(), r;
+      collider_contact(c, x, n, vc);  // in contact: the forward loop above found it so
       const Vec<T, D> v_after = collider_project(c, n, vc, v_before);
       for (int d = 0; d < D; ++d) r[d] = x[d] - c.t[d];
       Vec<T, D> g_before = Vec<T, D>::zero();
