@@ -317,12 +317,15 @@ def test_open_loop_rollout_is_fused_only_without_a_viscosity(viscosity, monkeypa
                                     1.0)
 
 
-def _shear_wave_module():
-    spec = importlib.util.spec_from_file_location("shear_wave", os.path.join(HERE, "..", "benchmarks",
-                                                                              "shear_wave.py"))
+def _benchmark_module(name):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(HERE, "..", "benchmarks", f"{name}.py"))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def _shear_wave_module():
+    return _benchmark_module("shear_wave")
 
 
 def test_standing_shear_wave_decays_as_the_closed_form():
@@ -333,3 +336,30 @@ def test_standing_shear_wave_decays_as_the_closed_form():
         assert 0.015 < t < 0.045
         assert ratio < 0.99  # it is damped at all
         assert abs(ratio / closed - 1) < 0.03, (t, ratio, closed)
+
+
+def test_dropped_block_rebounds_less_and_rings_out_within_0_2_s_at_eta_0_15():
+    """benchmarks/drop_rebound.py: the rebound falls with eta; the ringing in the flight after the bounce is
+    below 5% of its first-cycle value 0.2 s after the impact at eta = 0.15, not at 0.1 nor undamped."""
+    mod = _benchmark_module("drop_rebound")
+    etas = (0.0, 0.1, 0.15)
+    runs = [mod.drop(eta, 4000) for eta in etas]
+    rebounds = [mod.rebound(com) for _, com, _ in runs]
+    assert rebounds[0] > rebounds[1] > rebounds[2] > 0.05, rebounds
+    rings = [mod.ringing(*run) for run in runs]
+    assert all(r.in_flight for r in rings), rings  # the 0.2 s lie in the flight: free ringing
+    assert rings[0].ratio > 0.5 and not rings[0].damped, rings[0].ratio
+    assert not rings[1].damped, rings[1].ratio
+    assert rings[2].damped and rings[2].ratio <= mod.LEVEL, rings[2].ratio
+
+
+def test_viscosity_stops_the_creep_of_a_ringing_block_on_a_slope_that_holds():
+    """benchmarks/incline_creep.py at c = 0.3, tan(theta) / c = 0.9 (about 30 s of CPU): undamped, the ringing ratchets
+    the block down at more than 1e-3 per second over 0.2-1.2 s; at eta = 0.15 it creeps at most 1e-3."""
+    mod = _benchmark_module("incline_creep")
+    theta, dt = math.atan(0.9 * 0.3), 5e-5
+    assert mod.stability_number(dt, 0.15) < 1.0
+    creep = {eta: mod.measure(*mod.run(theta, 0.3, eta, dt, mod.T_SETTLE + mod.T_CREEP), dt)["creep"]
+             for eta in (0.0, 0.15)}
+    assert creep[0.0] > mod.TARGET, creep
+    assert abs(creep[0.15]) <= mod.TARGET, creep
