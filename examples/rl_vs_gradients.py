@@ -356,8 +356,9 @@ def first_reaching(curve: Curve, level: float) -> Optional[int]:
 
 
 def plot(path: str, x_grad: np.ndarray, x_ppo: np.ndarray, grad: Curve, ppo: Curve, level: float,
-         x_name: str) -> None:
-    """Both median curves against ``x`` and PPO's best level as a line, labelled, in a PNG at ``path``."""
+         x_name: str, legend_row: int = 24) -> None:
+    """Both median curves against ``x`` and PPO's best level as a line, labelled (the legend's top at pixel row
+    ``legend_row``, right), in a PNG at ``path``."""
     from xy_plot import plot_xy
 
     from torchmpm.viz import draw_text
@@ -368,11 +369,11 @@ def plot(path: str, x_grad: np.ndarray, x_ppo: np.ndarray, grad: Curve, ppo: Cur
     pad = 0.05 * (y_hi - y_lo) or 0.01
     img = plot_xy(path, lines, x_range=(0.0, x_hi), y_range=(y_lo - pad, y_hi + pad),
                   size=(420, 640)).astype(float) / 255
-    left = 640 - 200  # the legend in the top right corner, where loss curves that fall rarely are
-    draw_text(img, f"LOSS VS {x_name}", 24, left)
-    draw_text(img, "BLUE: GRADIENTS", 40, left, color=(0.12, 0.47, 0.71))
-    draw_text(img, "RED: PPO", 56, left, color=(0.84, 0.15, 0.16))
-    draw_text(img, "GREEN: PPO BEST", 72, left, color=(0.17, 0.63, 0.17))
+    left = 640 - 200  # the legend on the right, by default at the top, where loss curves that fall rarely are
+    draw_text(img, f"LOSS VS {x_name}", legend_row, left)
+    draw_text(img, "BLUE: GRADIENTS", legend_row + 16, left, color=(0.12, 0.47, 0.71))
+    draw_text(img, "RED: PPO", legend_row + 32, left, color=(0.84, 0.15, 0.16))
+    draw_text(img, "GREEN: PPO BEST", legend_row + 48, left, color=(0.17, 0.63, 0.17))
     import imageio.v3 as iio
 
     iio.imwrite(path, (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), extension=".png")
@@ -409,8 +410,9 @@ def report(grad_runs: Sequence[Curve], ppo_runs: Sequence[Curve], args: argparse
               f"{ppo.steps[best] / grad.steps[hit]:.1f} (wall time: {ppo.wall[best] / grad.wall[hit]:.1f})")
     os.makedirs(args.out, exist_ok=True)
     steps_png, wall_png = plot_paths(args)
-    plot(steps_png, grad.steps, ppo.steps, grad, ppo, level, "SIMULATED STEPS")
-    plot(wall_png, grad.wall, ppo.wall, grad, ppo, level, "WALL SECONDS")
+    row = 24 if args.task == "finger" else 150  # the walker's PPO curve lies along the top
+    plot(steps_png, grad.steps, ppo.steps, grad, ppo, level, "SIMULATED STEPS", row)
+    plot(wall_png, grad.wall, ppo.wall, grad, ppo, level, "WALL SECONDS", row)
     print(f"plots: {steps_png}, {wall_png}")
 
 
