@@ -114,42 +114,37 @@ struct ColliderTable {
   }
 };
 
-// Where one step adds its collider gradients (or impulses): row(chunk, k) of its
-// node chunks, the step's chunk 0 being chunk `first` of a ColliderGradChunks.
-// Null acc: not needed.
-struct ColliderGradRows {
+// Where one step adds its collider gradients (S = ColliderLayout::kStride) or the
+// impulses its colliders receive (S = ImpulseLayout::kStride): row(chunk, k) of
+// its node chunks, the step's chunk 0 being chunk `first` of a ChunkSums. Null
+// acc: not needed.
+template <int S>
+struct ChunkRows {
   double* acc = nullptr;
   int count = 0;
-  int stride = ColliderLayout::kStride;
-  double* row(int64_t chunk, int k) const { return acc + (chunk * count + k) * stride; }
+  double* row(int64_t chunk, int k) const { return acc + (chunk * count + k) * S; }
 };
 
-// Per-chunk partial sums of the collider gradients ([chunk][count][kStride]
-// doubles) or of the impulses the colliders receive (stride
-// ImpulseLayout::kStride). Each chunk is filled by one thread in node order;
-// reduce() adds the chunks in chunk order, so the result does not depend on the
-// thread count.
-struct ColliderGradChunks {
+// Per-chunk partial sums, [chunk][count][S] doubles. Each chunk is filled by one
+// thread in node order; reduce() adds the chunks in chunk order, so the result
+// does not depend on the thread count.
+template <int S>
+struct ChunkSums {
   std::vector<double> acc;
   int count = 0;
   int64_t per_batch = 0;
-  int stride = ColliderLayout::kStride;
 
-  ColliderGradChunks(int64_t n_chunks, int64_t chunks_per_batch, int count_, int stride_ = ColliderLayout::kStride)
-      : acc(static_cast<size_t>(n_chunks * count_ * stride_), 0.0),
-        count(count_),
-        per_batch(chunks_per_batch),
-        stride(stride_) {}
+  ChunkSums(int64_t n_chunks, int64_t chunks_per_batch, int count_)
+      : acc(static_cast<size_t>(n_chunks * count_ * S), 0.0), count(count_), per_batch(chunks_per_batch) {}
   // From chunk `first` on (a batch element's chunks start at b * per_batch).
-  ColliderGradRows rows(int64_t first) {
-    if (acc.empty()) return ColliderGradRows{};
-    return ColliderGradRows{acc.data() + first * count * stride, count, stride};
+  ChunkRows<S> rows(int64_t first) {
+    if (acc.empty()) return ChunkRows<S>{};
+    return ChunkRows<S>{acc.data() + first * count * S, count};
   }
 
-  // Into out [param_batch][count][stride] (param_batch 1: summed over the batch).
+  // Into out [param_batch][count][S] (param_batch 1: summed over the batch).
   template <typename T>
   void reduce(T* out, int64_t param_batch) const {
-    const int64_t S = stride;
     const int64_t n_chunks = static_cast<int64_t>(acc.size()) / (count * S);
     std::vector<double> total(static_cast<size_t>(param_batch * count * S), 0.0);
     for (int64_t c = 0; c < n_chunks; ++c) {
@@ -159,6 +154,11 @@ struct ColliderGradChunks {
     for (size_t i = 0; i < total.size(); ++i) out[i] = T(total[i]);
   }
 };
+
+using ColliderGradRows = ChunkRows<ColliderLayout::kStride>;
+using ColliderGradChunks = ChunkSums<ColliderLayout::kStride>;
+using ImpulseRows = ChunkRows<ImpulseLayout::kStride>;
+using ImpulseChunks = ChunkSums<ImpulseLayout::kStride>;
 
 }  // namespace cpu
 }  // namespace torchmpm

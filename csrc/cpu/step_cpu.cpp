@@ -10,6 +10,7 @@
 
 #include "../step_host.h"
 #include "adaptive_threads.h"
+#include "impulse_step.h"
 #include "step_passes.h"
 #include "viscous_step.h"
 
@@ -46,14 +47,18 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
     const auto in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
                                           dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
-    if (p.has_viscosity) {
-      viscous_forward_batch<scalar_t>(D, p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)),
+    if (n_impulse > 0) {
+      impulse_forward_batch<scalar_t>(D, p.has_viscosity, p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)),
                                       ptr(std::get<2>(out)), ptr(std::get<3>(out)), ptr(std::get<5>(out)),
                                       ptr(std::get<4>(out)), ptr(std::get<6>(out)), threading.by_element());
+    } else if (p.has_viscosity) {
+      viscous_forward_batch<scalar_t>(D, p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)),
+                                      ptr(std::get<2>(out)), ptr(std::get<3>(out)), ptr(std::get<5>(out)),
+                                      ptr(std::get<4>(out)), threading.by_element());
     } else {
       auto run = D == 2 ? forward_batch<scalar_t, 2, false> : forward_batch<scalar_t, 3, false>;
       run(p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)), ptr(std::get<3>(out)),
-          ptr(std::get<5>(out)), ptr(std::get<4>(out)), ptr(std::get<6>(out)), threading.by_element());
+          ptr(std::get<5>(out)), ptr(std::get<4>(out)), threading.by_element());
     }
   });
   threading.done();
@@ -108,16 +113,22 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     } else if (need.Jp && with_grad_Jp) {
       copy_on_calling_thread(gJp, *grad_Jp);  // Jp' = Jp
     }
-    if (p.has_viscosity) {
+    if (gimp != nullptr) {
+      impulse_backward_batch<scalar_t>(D, p.has_viscosity, p, a, need, in, grad_x.data_ptr<scalar_t>(),
+                                       grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(), gFo, ptr(gx),
+                                       ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS),
+                                       ptr(gcol), ptr(gq), ptr(gJp), p.has_viscosity ? ptr(geta) : nullptr, gimp,
+                                       threading.by_element());
+    } else if (p.has_viscosity) {
       viscous_backward_batch<scalar_t>(D, p, a, need, in, grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(),
                                        grad_C.data_ptr<scalar_t>(), gFo, ptr(gx), ptr(gv), ptr(gC), ptr(gF), ptr(gm),
                                        ptr(gV), ptr(gmu), ptr(glam), ptr(gS), ptr(gcol), ptr(gq), ptr(gJp),
-                                       ptr(geta), gimp, threading.by_element());
+                                       ptr(geta), threading.by_element());
     } else {
       auto run = D == 2 ? backward_batch<scalar_t, 2, false> : backward_batch<scalar_t, 3, false>;
       run(p, a, need, in, grad_x.data_ptr<scalar_t>(), grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(),
           gFo, ptr(gx), ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS), ptr(gcol),
-          ptr(gq), ptr(gJp), nullptr, gimp, threading.by_element());
+          ptr(gq), ptr(gJp), nullptr, threading.by_element(), nullptr);
     }
   });
   threading.done();

@@ -1,9 +1,11 @@
 // The passes of the CPU step (the forward and the backward of one MLS-MPM step
 // over a batch), templated on kViscous: whether the step has a Kelvin-Voigt
-// viscosity (docs/physics.md). step_cpu.cpp compiles them without, exactly the
-// elastic step's code; step_cpu_viscous.cpp with, in its own translation unit,
-// so that the viscous instantiations leave the compiler's inlining (and so the
-// rounding) of the others as it was. Included by those two files only: the
+// viscosity (docs/physics.md), and kImpulse: whether it sums the impulse each
+// collider receives (free bodies; docs/physics.md). step_cpu.cpp compiles them
+// without either, exactly the elastic step's code; step_cpu_viscous.cpp with a
+// viscosity and step_cpu_impulse.cpp with impulses, each in its own translation
+// unit, so that those instantiations leave the compiler's inlining (and so the
+// rounding) of the others as it was. Included by those files only: the
 // templates keep internal linkage there, as in one file.
 //
 // Binning, scatter P2G (two phases of plane chunks, no atomics), the grid update
@@ -128,12 +130,11 @@ void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows
   });
 }
 
-// F_trial, Jp_out: G2P's F* and snow's new Jp (null when not wanted).
-// imp: where the colliders' impulses are summed per node chunk (null acc: not
-// wanted).
-template <typename T, int D, bool kViscous>
+// F_trial, Jp_out: G2P's F* and snow's new Jp (null when not wanted). kImpulse:
+// the colliders' impulses summed per node chunk into imp.
+template <typename T, int D, bool kViscous, bool kImpulse = false>
 void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, T* xo, T* vo, T* Co,
-                  T* Fo, T* F_trial, T* Jp_out, const ColliderGradRows& imp) {
+                  T* Fo, T* F_trial, T* Jp_out, const ImpulseRows& imp = ImpulseRows{}) {
   constexpr int W = kFwdW, L = kLanes<T>;
   using V = Lanes<T, L>;
   const Bins bins = bin_or_throw<T, D>(p, in.x, a);
@@ -156,14 +157,12 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
       v = node_velocity<T, D>(p, vhat);
       if (colliders.count > 0) {
         const NodeColliders<T, D> near = colliders.at(cull, chunk, node, lin, p.n_nodes);
-        if (near.k >= 0) {
-          const Vec<T, D> xi = node_position<T, D>(node, p.dx);
-          if (imp.acc == nullptr) {
-            v = apply_colliders<T, D>(colliders.count, near, xi, v);
-          } else {
-            v = apply_colliders_impulse<T, D>(colliders.count, near, xi, v, m,
+        if constexpr (kImpulse) {
+          if (near.k >= 0)
+            v = apply_colliders_impulse<T, D>(colliders.count, near, node_position<T, D>(node, p.dx), v, m,
                                               [&](int k) { return imp.row(chunk, k); });
-          }
+        } else {
+          if (near.k >= 0) v = apply_colliders<T, D>(colliders.count, near, node_position<T, D>(node, p.dx), v);
         }
       }
       v = apply_boundary<T, D>(v, node, p.boundary);
@@ -194,14 +193,14 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
   });
 }
 
-// geta: the viscosity's cotangent (kViscous; null when not wanted). gimp: the
-// cotangents of the colliders' impulses, [batch][count][ImpulseLayout::kStride]
-// (null: none).
-template <typename T, int D, bool kViscous>
+// geta: the viscosity's cotangent (kViscous; null when not wanted). kImpulse:
+// gimp holds the cotangents of the colliders' impulses,
+// [batch][count][ImpulseLayout::kStride].
+template <typename T, int D, bool kViscous, bool kImpulse = false>
 void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& need, const Inputs<T>& in,
                    const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF,
                    T* gmass, T* gvol, T* gmu, T* glam, T* gS, const ColliderGradRows& cgrad, T* gq, T* gJp,
-                   T* geta, const T* gimp) {
+                   T* geta, const T* gimp = nullptr) {
   const MaterialGradArrays<T> ga{gmu, glam, gq, gJp};
   constexpr int W = kBwdW, L = kLanes<T>;
   using V = Lanes<T, L>;
@@ -242,15 +241,23 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
       if (get.k >= 0) vcol = apply_colliders<T, D>(colliders.count, get, xi, vpre);
       v = apply_boundary<T, D>(vcol, node, p.boundary);
       Vec<T, D> gvpre = apply_boundary_vjp<T, D>(vcol, node, p.boundary, g_vstar);
-      T gm_impulse = T(0);
-      if (get.k >= 0)
-        gvpre = apply_colliders_vjp<T, D>(
-            colliders.count, get, xi, vpre, gvpre, need_colliders,
-            [&](int k, const ColliderGrad<T, D>& cg) { add_collider_grad(cgrad.row(chunk, k), cg); },
-            gimp == nullptr ? nullptr : gimp + (lin / p.n_nodes) * colliders.count * ImpulseLayout::kStride, m,
-            &gm_impulse);
-      grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
-      if (gimp != nullptr) gm += gm_impulse;
+      if constexpr (kImpulse) {
+        T gm_impulse = T(0);
+        if (get.k >= 0)
+          gvpre = apply_colliders_impulse_vjp<T, D>(
+              colliders.count, get, xi, vpre, gvpre, need_colliders,
+              [&](int k, const ColliderGrad<T, D>& cg) { add_collider_grad(cgrad.row(chunk, k), cg); },
+              gimp + (lin / p.n_nodes) * colliders.count * ImpulseLayout::kStride, m, gm_impulse);
+        grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
+        gm += gm_impulse;
+      } else {
+        if (get.k >= 0)
+          gvpre = apply_colliders_vjp<T, D>(colliders.count, get, xi, vpre, gvpre, need_colliders,
+                                            [&](int k, const ColliderGrad<T, D>& cg) {
+                                              add_collider_grad(cgrad.row(chunk, k), cg);
+                                            });
+        grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
+      }
     }
     g[4] = gm;
     for (int d = 0; d < D; ++d) {
@@ -309,44 +316,62 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
 
 // The step of the whole batch: forward_impl's passes over all elements, or with
 // by_element each element's whole step as one task (batch_parallel.h).
-// impulse: the colliders' impulses [batch][count][ImpulseLayout::kStride] (null:
-// not wanted), summed per node chunk and then in chunk order.
 template <typename T, int D, bool kViscous>
 void forward_batch(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, T* xo, T* vo, T* Co, T* Fo,
-                   T* F_trial, T* Jp_out, T* impulse, bool by_element) {
+                   T* F_trial, T* Jp_out, bool by_element) {
+  if (!by_element) return forward_impl<T, D, kViscous>(p, a, in, xo, vo, Co, Fo, F_trial, Jp_out);
+  check_cpu_limits(p, a);
+  const int64_t N = p.n_particles;
+  for_each_batch_element(
+      p.batch,
+      [&](int64_t b) {
+        forward_impl<T, D, kViscous>(element_params(p, b), a, element_inputs<T, D>(in, b, N), xo + b * N * D,
+                           vo + b * N * D, Co + b * N * D * D, Fo + b * N * D * D,
+                           particle_rows(F_trial, b * N, D * D), particle_rows(Jp_out, b * N, 1));
+      },
+      [&] { bin_or_throw<T, D>(p, in.x, a); });
+}
+
+// forward_batch that also sums the impulse each collider receives into impulse
+// [batch][count][ImpulseLayout::kStride]: per node chunk, then in chunk order
+// (the same for any thread count).
+template <typename T, int D, bool kViscous>
+void forward_batch_impulse(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, T* xo, T* vo, T* Co,
+                           T* Fo, T* F_trial, T* Jp_out, T* impulse, bool by_element) {
   const int64_t per_batch = chunks_per_batch(p.n_nodes / p.res[D - 1]);
-  ColliderGradChunks imp(impulse != nullptr ? p.batch * per_batch : 0, per_batch, p.colliders.count,
-                         ImpulseLayout::kStride);
+  ImpulseChunks imp(p.batch * per_batch, per_batch, p.colliders.count);
   if (!by_element) {
-    forward_impl<T, D, kViscous>(p, a, in, xo, vo, Co, Fo, F_trial, Jp_out, imp.rows(0));
+    forward_impl<T, D, kViscous, true>(p, a, in, xo, vo, Co, Fo, F_trial, Jp_out, imp.rows(0));
   } else {
     check_cpu_limits(p, a);
     const int64_t N = p.n_particles;
     for_each_batch_element(
         p.batch,
         [&](int64_t b) {
-          forward_impl<T, D, kViscous>(element_params(p, b), a, element_inputs<T, D>(in, b, N), xo + b * N * D,
-                                       vo + b * N * D, Co + b * N * D * D, Fo + b * N * D * D,
-                                       particle_rows(F_trial, b * N, D * D), particle_rows(Jp_out, b * N, 1),
-                                       imp.rows(b * per_batch));
+          forward_impl<T, D, kViscous, true>(element_params(p, b), a, element_inputs<T, D>(in, b, N),
+                                             xo + b * N * D, vo + b * N * D, Co + b * N * D * D, Fo + b * N * D * D,
+                                             particle_rows(F_trial, b * N, D * D), particle_rows(Jp_out, b * N, 1),
+                                             imp.rows(b * per_batch));
         },
         [&] { bin_or_throw<T, D>(p, in.x, a); });
   }
-  if (impulse != nullptr) imp.reduce(impulse, p.batch);
+  imp.reduce(impulse, p.batch);
 }
 
 // backward_impl over the batch, as forward_batch; adds the collider gradients'
 // chunks in chunk order into gcolliders (null: not needed).
-template <typename T, int D, bool kViscous>
+// kImpulse: with the cotangents gimpulse of the colliders' impulses
+// ([batch][count][ImpulseLayout::kStride]).
+template <typename T, int D, bool kViscous, bool kImpulse = false>
 void backward_batch(const StepParams<T>& p, const StepArgs& a, const GradMask& need, const Inputs<T>& in,
                     const T* gxo, const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF, T* gmass,
-                    T* gvol, T* gmu, T* glam, T* gS, T* gcolliders, T* gq, T* gJp, T* geta, const T* gimpulse,
-                    bool by_element) {
+                    T* gvol, T* gmu, T* glam, T* gS, T* gcolliders, T* gq, T* gJp, T* geta, bool by_element,
+                    const T* gimpulse = nullptr) {
   const int64_t per_batch = chunks_per_batch(p.n_nodes / p.res[D - 1]);
   ColliderGradChunks cgrad(gcolliders != nullptr ? p.batch * per_batch : 0, per_batch, p.colliders.count);
   if (!by_element) {
-    backward_impl<T, D, kViscous>(p, a, need, in, gxo, gvo, gCo, gFo, gx, gv, gC, gF, gmass, gvol, gmu, glam, gS,
-                                  cgrad.rows(0), gq, gJp, geta, gimpulse);
+    backward_impl<T, D, kViscous, kImpulse>(p, a, need, in, gxo, gvo, gCo, gFo, gx, gv, gC, gF, gmass, gvol, gmu,
+                                            glam, gS, cgrad.rows(0), gq, gJp, geta, gimpulse);
   } else {
     check_cpu_limits(p, a);
     const int64_t N = p.n_particles;
@@ -355,7 +380,7 @@ void backward_batch(const StepParams<T>& p, const StepArgs& a, const GradMask& n
         p.batch,
         [&](int64_t b) {
           const int64_t o = b * N;
-          backward_impl<T, D, kViscous>(element_params(p, b), a, need, element_inputs<T, D>(in, b, N),
+          backward_impl<T, D, kViscous, kImpulse>(element_params(p, b), a, need, element_inputs<T, D>(in, b, N),
                               particle_rows(gxo, o, D), particle_rows(gvo, o, D), particle_rows(gCo, o, DD),
                               particle_rows(gFo, o, DD), particle_rows(gx, o, D), particle_rows(gv, o, D),
                               particle_rows(gC, o, DD), particle_rows(gF, o, DD), particle_rows(gmass, o, 1),
@@ -363,8 +388,7 @@ void backward_batch(const StepParams<T>& p, const StepArgs& a, const GradMask& n
                               particle_rows(gS, o, DD), cgrad.rows(b * per_batch),
                               particle_rows(gq, o, PlasticParams<T>::kSize), particle_rows(gJp, o, 1),
                               particle_rows(geta, o, 1),
-                              gimpulse == nullptr ? nullptr
-                                                  : gimpulse + b * p.colliders.count * ImpulseLayout::kStride);
+                              kImpulse ? gimpulse + b * p.colliders.count * ImpulseLayout::kStride : nullptr);
         },
         [&] { bin_or_throw<T, D>(p, in.x, a); });
   }

@@ -489,14 +489,15 @@ __global__ void __launch_bounds__(kTileThreads)
           if (NC > 0) vcol = apply_colliders<T, D>(NC, get, xi, vpre);
           v = apply_boundary<T, D>(vcol, node, p.boundary);
           Vec<T, D> gvpre = apply_boundary_vjp<T, D>(vcol, node, p.boundary, Vec<T, D>::load(g + 1 + D));
+          auto sink = [&](int k, const ColliderGrad<T, D>& c) { add_collider_grad(cg_node + int64_t(k) * H * S, c); };
           T gm_impulse = T(0);
-          if (NC > 0)
-            gvpre = apply_colliders_vjp<T, D>(
-                NC, get, xi, vpre, gvpre, cg_node != nullptr,
-                [&](int k, const ColliderGrad<T, D>& c) { add_collider_grad(cg_node + int64_t(k) * H * S, c); },
-                gimp == nullptr ? nullptr : gimp + b * NC * ImpulseLayout::kStride, m, &gm_impulse);
+          if (NC > 0 && gimp != nullptr)
+            gvpre = apply_colliders_impulse_vjp<T, D>(NC, get, xi, vpre, gvpre, cg_node != nullptr, sink,
+                                                      gimp + b * NC * ImpulseLayout::kStride, m, gm_impulse);
+          else if (NC > 0)
+            gvpre = apply_colliders_vjp<T, D>(NC, get, xi, vpre, gvpre, cg_node != nullptr, sink);
           grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
-          if (gimp != nullptr) gm += gm_impulse;
+          gm += gm_impulse;
         }
       }
       v.store(tile_v + tid * D);

@@ -707,15 +707,9 @@ TMPM_HD Vec<T, D> apply_colliders_impulse(int count, Get&& get, const Vec<T, D>&
 
 // VJP of apply_colliders: returns dL/dv_in; with need_params, calls
 // sink(k, grad) with the pose/velocity cotangent of every collider in contact.
-//
-// With g_impulse non-null ([count][ImpulseLayout::kStride], this batch
-// element's impulse cotangents), also the VJP of the impulses the colliders
-// receive from this node (mass m): adds their dL/dm into g_m and their dL/dt
-// into each collider's cotangent.
 template <typename T, int D, typename Get, typename Sink>
 TMPM_HD Vec<T, D> apply_colliders_vjp(int count, Get&& get, const Vec<T, D>& x, const Vec<T, D>& v_in,
-                                      const Vec<T, D>& g_out, bool need_params, Sink&& sink,
-                                      const T* g_impulse = nullptr, T m = T(0), T* g_m = nullptr) {
+                                      const Vec<T, D>& g_out, bool need_params, Sink&& sink) {
   // The velocity before each contacting collider, for the first kCache of them;
   // a node inside more colliders recomputes them from v_in (O(count^2), rare).
   constexpr int kCache = 8;
@@ -741,19 +735,67 @@ TMPM_HD Vec<T, D> apply_colliders_vjp(int count, Get&& get, const Vec<T, D>& x, 
   Vec<T, D> g = g_out;
   auto step_back = [&](int k, const Collider<T, D>& c, const Vec<T, D>& v_before) {
     ColliderGrad<T, D> gp = ColliderGrad<T, D>::zero();
-    if (g_impulse == nullptr) {
-      g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
+    g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
+    if (need_params) sink(k, gp);
+  };
+  if (!overflow) {
+    for (int h = n_hit - 1; h >= 0; --h) step_back(hit[h], get(hit[h]), stage[h]);
+    return g;
+  }
+  for (int k = count - 1; k >= 0; --k) {
+    if (!get.near(k)) continue;
+    const auto& c = get(k);  // a reference on the CPU (decoded table), a value on the device
+    Vec<T, D> n, vc;
+    if (!collider_contact(c, x, n, vc)) continue;
+    step_back(k, c, apply_colliders<T, D>(k, get, x, v_in));
+  }
+  return g;
+}
+
+// apply_colliders_vjp with the cotangents g_impulse ([count][ImpulseLayout::kStride],
+// this batch element's) of the impulses the colliders receive from this node
+// (mass m) as well: their VJP (collider_impulse_vjp) enters each collider's
+// stage, their dL/dm is added into g_m and their dL/dt into the collider's
+// cotangent. A separate function, so that apply_colliders_vjp (the step
+// without free bodies) compiles and rounds exactly as it does alone.
+template <typename T, int D, typename Get, typename Sink>
+TMPM_HD Vec<T, D> apply_colliders_impulse_vjp(int count, Get&& get, const Vec<T, D>& x, const Vec<T, D>& v_in,
+                                              const Vec<T, D>& g_out, bool need_params, Sink&& sink,
+                                              const T* g_impulse, T m, T& g_m) {
+  // The velocity before each contacting collider, for the first kCache of them;
+  // a node inside more colliders recomputes them from v_in (O(count^2), rare).
+  constexpr int kCache = 8;
+  int hit[kCache];
+  Vec<T, D> stage[kCache];
+  int n_hit = 0;
+  bool overflow = false;
+  Vec<T, D> v = v_in;
+  for (int k = 0; k < count; ++k) {
+    if (!get.near(k)) continue;
+    const auto& c = get(k);  // a reference on the CPU (decoded table), a value on the device
+    Vec<T, D> n, vc;
+    if (!collider_contact(c, x, n, vc)) continue;
+    if (n_hit < kCache) {
+      hit[n_hit] = k;
+      stage[n_hit] = v;
+      ++n_hit;
     } else {
-      Vec<T, D> n = Vec<T, D>::zero(), vc = Vec<T, D>::zero(), r;
-      collider_contact(c, x, n, vc);  // in contact: the forward loop above found it so
-      const Vec<T, D> v_after = collider_project(c, n, vc, v_before);
-      for (int d = 0; d < D; ++d) r[d] = x[d] - c.t[d];
-      Vec<T, D> g_before = Vec<T, D>::zero();
-      collider_impulse_vjp(g_impulse + k * ImpulseLayout::kStride, m, r, v_before, v_after, g, g_before, *g_m,
-                           need_params ? &gp.t : nullptr);
-      g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
-      for (int d = 0; d < D; ++d) g[d] += g_before[d];
+      overflow = true;
     }
+    v = collider_project(c, n, vc, v);
+  }
+  Vec<T, D> g = g_out;
+  auto step_back = [&](int k, const Collider<T, D>& c, const Vec<T, D>& v_before) {
+    ColliderGrad<T, D> gp = ColliderGrad<T, D>::zero();
+    Vec<T, D> n = Vec<T, D>::zero(), vc = Vec<T, D>::zero(), r;
+    collider_contact(c, x, n, vc);  // in contact: the forward loop found it so
+    const Vec<T, D> v_after = collider_project(c, n, vc, v_before);
+    for (int d = 0; d < D; ++d) r[d] = x[d] - c.t[d];
+    Vec<T, D> g_before = Vec<T, D>::zero();
+    collider_impulse_vjp(g_impulse + k * ImpulseLayout::kStride, m, r, v_before, v_after, g, g_before, g_m,
+                         need_params ? &gp.t : nullptr);
+    g = collider_project_vjp(c, x, v_before, g, need_params ? &gp : nullptr);
+    for (int d = 0; d < D; ++d) g[d] += g_before[d];
     if (need_params) sink(k, gp);
   };
   if (!overflow) {
