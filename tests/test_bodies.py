@@ -387,3 +387,55 @@ def test_a_light_body_is_warned_about():
     with warnings.catch_warnings():
         warnings.simplefilter("error", LightBodyWarning)
         coupled_step(prepare_step(x, v, C, F, **kw), x, v, C, F, heavy, heavy.initial_state())
+
+
+def test_checkpointed_coupled_rollout_gives_bitwise_gradients():
+    from torchmpm.bodies import coupled_rollout
+
+    dim, n = 2, 120
+    x, v0, C, F = _particles(dim, n, seed=10, lo=0.3, hi=0.5)
+    kw = _kw(dim, n, R=24, dt=4e-4)
+    floor = HalfSpace([0.0, 1.0], position=[0.0, 0.25], friction=0.5)
+    mass = torch.tensor(0.05, dtype=torch.float64, requires_grad=True)
+    bodies = RigidBodies([RigidBody(Box([0.05, 0.04], position=[0.46, 0.33], angle=0.2, friction=0.5), mass=mass)])
+    step = prepare_step(x, v0, C, F, **kw)
+
+    def grads(every):
+        v = v0.clone().requires_grad_()
+        (xs, vs, Cs, Fs), bs = coupled_rollout(step, (x, v, C, F), bodies, bodies.initial_state(), 24,
+                                               colliders=[floor], checkpoint_every=every)
+        loss = xs.square().sum() + bs.t.square().sum() + bs.u.sum()
+        return torch.autograd.grad(loss, (v, mass))
+
+    plain, ckpt = grads(0), grads(8)
+    assert all(torch.equal(a, b) for a, b in zip(plain, ckpt))
+    assert float(plain[1].abs()) > 0
+
+
+def test_bodies_export_to_ply_at_their_pose(tmp_path):
+    from torchmpm.viz.export import export_rollout
+
+    dim = 2
+    x = torch.full((1, 1, dim), 0.85, dtype=torch.float64)
+    v, C = torch.zeros_like(x), torch.zeros(1, 1, dim, dim, dtype=torch.float64)
+    F = torch.eye(dim, dtype=torch.float64).expand(1, 1, dim, dim).clone()
+    kw = _kw(dim, 1, R=32, dt=1e-3, bound=3)
+    bodies = RigidBodies([RigidBody(Box([0.05, 0.03], position=[0.4, 0.3], angle=0.3), density=100.0)])
+    bs = bodies.initial_state()
+    step = prepare_step(x, v, C, F, **kw)
+    s, xs, states = (x, v, C, F), [], []
+    for _ in range(5):
+        s, bs = coupled_step(step, *s, bodies, bs)
+        xs.append(s[0][0])
+        states.append(bs)
+    paths = export_rollout(tmp_path, torch.stack(xs), colliders=lambda t: bodies.colliders(states[t]))
+    mesh = [p for p in paths if "colliders_00004" in p][0]
+    with open(mesh, "rb") as f:
+        head = f.read().split(b"end_header\n", 1)
+    assert b"element vertex" in head[0]
+    # The exported box's vertices are the body's corners at its last pose.
+    from torchmpm.viz.export import collider_mesh
+
+    verts, _ = collider_mesh(bodies.colliders(states[-1])[0])
+    centre = verts[:, :2].mean(0)
+    assert np.allclose(centre, states[-1].t[0, 0].numpy(), atol=1e-9)

@@ -10,7 +10,7 @@ from .body import RigidBody
 from .contact import ContactSettings
 from .dynamics import angular_momentum
 from .state import BodyState
-from .system import LightBodyWarning, ReferenceStep, RigidBodies, coupled_step
+from .system import LightBodyWarning, ReferenceStep, RigidBodies, coupled_rollout, coupled_step
 
 __all__ = ["RigidBody", "RigidBodies", "BodyState", "ContactSettings", "LightBodyWarning", "ReferenceStep",
-           "coupled_step", "angular_momentum"]
+           "coupled_step", "coupled_rollout", "angular_momentum"]

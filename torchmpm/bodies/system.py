@@ -203,3 +203,50 @@ class ReferenceStep:
         jp = {} if Jp is None else {"Jp": Jp}
         return mpm_step(x, v, C, F, actuation=actuation, colliders=colliders, impulses=impulses, **self.kwargs,
                         **jp)
+
+
+def coupled_rollout(step, state: tuple, bodies: RigidBodies, body_state: BodyState, steps: int, *,
+                    colliders=None, actuation=None, checkpoint_every: int = 0) -> Tuple[tuple, BodyState]:
+    """``steps`` coupled steps of particles and free bodies from ``(state, body_state)``.
+
+    Args:
+        step: as :func:`coupled_step`.
+        state: ``(x, v, C, F)`` (or with ``Jp``) of the particles.
+        bodies, body_state: the free bodies and their initial state.
+        steps: the number of steps.
+        colliders: the scene's other colliders: None, a list for every step, or a callable
+            ``t -> list`` (e.g. ``ColliderGroup.at`` after ``prepare``).
+        actuation: None, or a callable ``t -> [B, N, dim, dim]`` actuation stress.
+        checkpoint_every: with ``k > 0``, the rollout runs in segments of ``k`` steps under
+            ``torch.utils.checkpoint``: the backward recomputes each segment instead of keeping its
+            activations; the gradients are bitwise those of the plain rollout.
+    Returns:
+        ``(state, body_state)`` after the last step.
+    """
+    if steps < 0 or checkpoint_every < 0:
+        raise ValueError(f"steps and checkpoint_every must be >= 0, got {steps} and {checkpoint_every}")
+    cols = colliders if callable(colliders) else (lambda t: colliders)
+    act = actuation if callable(actuation) or actuation is None else (lambda t: actuation)
+    n_state = len(state)
+
+    def run(t0: int, t1: int, *flat):
+        s, b = tuple(flat[:n_state]), BodyState(*flat[n_state:n_state + 4], flat[n_state + 4])
+        for t in range(t0, t1):
+            jp = s[4] if len(s) > 4 else None
+            out, b = coupled_step(step, *s[:4], bodies, b, colliders=cols(t), actuation=None if act is None else act(t),
+                                  Jp=jp)
+            s = tuple(out)
+        return (*s, *b[:4], b.contact)
+
+    flat = (*state, *body_state[:4], body_state.contact)
+    t = 0
+    while t < steps:
+        t1 = steps if checkpoint_every == 0 else min(steps, t + checkpoint_every)
+        if checkpoint_every and torch.is_grad_enabled():
+            from torch.utils.checkpoint import checkpoint
+
+            flat = checkpoint(run, t, t1, *flat, use_reentrant=False)
+        else:
+            flat = run(t, t1, *flat)
+        t = t1
+    return tuple(flat[:n_state]), BodyState(*flat[n_state:n_state + 4], flat[n_state + 4])
