@@ -116,6 +116,21 @@ class RigidBody:
             raise ValueError(f"RigidBody {self.name!r}: inertia must be positive definite")
         return I
 
+    def contact_samples(self, max_points: int, dtype: torch.dtype, device) -> torch.Tensor:
+        """``[P, dim]`` the shape's contact sample points in its frame (:func:`~torchmpm.bodies.contact.surface_samples`),
+        made once per ``max_points``, dtype and device."""
+        key = (max_points, dtype, str(device))
+        cache = self.__dict__.setdefault("_samples", {})
+        if key not in cache:
+            from .contact import surface_samples
+
+            cache[key] = torch.as_tensor(surface_samples(self.shape, max_points), dtype=dtype, device=device)
+        return cache[key]
+
+    def bounding_radius(self, max_points: int) -> float:
+        """The largest distance of a contact sample from the centre of mass."""
+        return float(self.contact_samples(max_points, torch.float64, "cpu").norm(dim=-1).max())
+
     def mass_tensor(self, dtype: torch.dtype, device) -> torch.Tensor:
         """``M`` as a 0-d tensor of ``dtype`` on ``device`` (differentiable when ``mass`` is a tensor)."""
         m = self.mass

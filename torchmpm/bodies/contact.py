@@ -201,24 +201,26 @@ def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, 
     """
     B, nb, dim = state.t.shape
     dtype, device = state.t.dtype, state.t.device
-    locals_, radius = [], []
-    for body in bodies:
-        local = torch.as_tensor(surface_samples(body.shape, settings.max_points), dtype=dtype, device=device)
-        locals_.append(local)
-        radius.append(float(local.norm(dim=-1).max()))
-    rad = torch.tensor(radius, dtype=dtype, device=device)
+    locals_ = [body.contact_samples(settings.max_points, dtype, device) for body in bodies]
+    rad = torch.tensor([body.bounding_radius(settings.max_points) for body in bodies], dtype=dtype, device=device)
     with torch.no_grad():  # how far each body's surface may move within the step
         reach = dt * (u.norm(dim=-1) + w.norm(dim=-1) * rad) + slop  # [B, nb]
     # The plan: (kind, a, other, size) in the full list's order, and a cull distance per group.
     plan, gaps = [], []
+    with torch.no_grad():  # every body's distance to every plane at once: [B, nb, planes]
+        if planes:
+            normals = torch.stack([pl.normal.to(dtype) for pl in planes])
+            origins = torch.stack([_broadcast_batch(pl.origin.to(dtype), B) for pl in planes], 1)
+            offsets = (origins * normals).sum(-1)  # [B, planes]
+            plane_gap = (torch.einsum("bnd,pd->bnp", state.t, normals) - offsets.unsqueeze(1)
+                         - (rad.view(1, -1) + reach).unsqueeze(-1))
     for a, body in enumerate(bodies):
         P = len(locals_[a])
         n_sup = _n_support(body.shape)
-        for pl in planes:
-            n = pl.normal.to(dtype)
-            with torch.no_grad():
-                d = ((state.t[:, a] - _broadcast_batch(pl.origin.to(dtype), B)) * n).sum(-1) - rad[a] - reach[:, a]
-                if pl.velocity is not None:
+        for i, pl in enumerate(planes):
+            d = plane_gap[:, a, i]
+            if pl.velocity is not None:
+                with torch.no_grad():
                     d = d - dt * _velocity_at(pl.velocity, state.t[:, a].unsqueeze(1))[:, 0].norm(dim=-1)
             plan.append(("plane", a, pl, n_sup or P))
             gaps.append(d)

@@ -31,11 +31,17 @@ def angular_cross(w: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
     return torch.cross(w.expand_as(r), r, dim=-1)
 
 
-def world_inverse_inertia(Q: torch.Tensor, I_b: torch.Tensor) -> torch.Tensor:
-    """``Q I_b^-1 Q^T``: 2D ``1 / I`` ``[..., 1]``; 3D ``[..., 3, 3]`` (``I_b`` ``[nb, 3, 3]``, ``Q`` ``[B, nb, 3, 3]``)."""
+def inverse_inertia(I_b: torch.Tensor) -> torch.Tensor:
+    """The body-frame ``I_b^-1``: 2D ``1 / I`` ``[nb, 1]``, 3D ``[nb, 3, 3]``."""
+    return 1.0 / I_b if I_b.shape[-1] == 1 else torch.linalg.inv(I_b)
+
+
+def world_inverse_inertia(Q: torch.Tensor, I_b_inv: torch.Tensor) -> torch.Tensor:
+    """``Q I_b^-1 Q^T`` from the body-frame inverse (:func:`inverse_inertia`): 2D ``1 / I`` ``[..., 1]``; 3D
+    ``[..., 3, 3]`` (``I_b_inv`` ``[nb, 3, 3]``, ``Q`` ``[B, nb, 3, 3]``)."""
     if Q.shape[-1] == 2:
-        return 1.0 / I_b
-    return Q @ torch.linalg.inv(I_b) @ Q.transpose(-1, -2)
+        return I_b_inv
+    return Q @ I_b_inv @ Q.transpose(-1, -2)
 
 
 def apply_inverse_inertia(Iinv: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
@@ -65,16 +71,17 @@ def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch
     return u, h
 
 
-def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b: torch.Tensor, dt: float,
+def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b_inv: torch.Tensor, dt: float,
                     contact: Optional[torch.Tensor] = None) -> BodyState:
     """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
-    ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D: ``w' = h' / I``)."""
+    ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D: ``w' = h' / I``); ``I_b_inv`` from
+    :func:`inverse_inertia`."""
     t = state.t + dt * u
     if state.dim == 2:
-        w = h / I_b
+        w = h * I_b_inv
         Q = rotation_2d(dt * w[..., 0]).to(state.Q.dtype) @ state.Q
         return BodyState(t, Q, u, w, contact)
-    w_star = apply_inverse_inertia(world_inverse_inertia(state.Q, I_b), h)
+    w_star = apply_inverse_inertia(world_inverse_inertia(state.Q, I_b_inv), h)
     Q = axis_angle_to_matrix(dt * w_star) @ state.Q
-    w = apply_inverse_inertia(world_inverse_inertia(Q, I_b), h)
+    w = apply_inverse_inertia(world_inverse_inertia(Q, I_b_inv), h)
     return BodyState(t, Q, u, w, contact)

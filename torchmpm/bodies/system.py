@@ -16,7 +16,7 @@ import torch
 from ..colliders import Collider, HalfSpace
 from .body import RigidBody
 from .contact import ContactSettings, Plane, solve_contacts, wall_planes
-from .dynamics import position_update, velocity_update, world_inverse_inertia
+from .dynamics import inverse_inertia, position_update, velocity_update, world_inverse_inertia
 from .state import BodyState
 
 #: A body lighter than this many times the grid mass it touches in a step is warned about: the
@@ -125,11 +125,12 @@ class RigidBodies:
                 planes.append(Plane(t, n / n.norm(), c.friction, c))
             else:
                 others.append(c)
-        Iinv = world_inverse_inertia(state.Q, I_b)
+        I_b_inv = inverse_inertia(I_b)
+        Iinv = world_inverse_inertia(state.Q, I_b_inv)
         if d == 2:
             Iinv = Iinv.unsqueeze(0).expand(state.batch_size, -1, -1)
         u, h, lam = solve_contacts(self.bodies, state, u, h, M, Iinv, dt, planes, others, self.contact, dx)
-        return position_update(state, u, h, I_b, dt, lam)
+        return position_update(state, u, h, I_b_inv, dt, lam)
 
     def _warn_if_light(self, M: torch.Tensor, impulse: torch.Tensor) -> None:
         with torch.no_grad():
