@@ -2,7 +2,7 @@
 
 The cube: a free rigid body (``torchmpm.bodies``), a box of half extent 0.035 and
 density 1.5 resting on the floor of a 64^2 grid (dx = 1/64, dt = 2e-4, gravity 9.8
-down). The gripper: two soft fingers (Neo-Hookean, E 3000, nu 0.3, density 1), each
+down). The gripper: two soft fingers (Neo-Hookean, E 1000, nu 0.3, density 1, Kelvin-Voigt viscosity 0.02), each
 held at its top by a sticky box whose velocity at every step is learnable
 (``LearnableTrajectory``). The fingers touch the cube through the grid (the cube's
 friction against the grid 1.0); the cube is moved only by the impulses the grid
@@ -37,7 +37,7 @@ DX, DT = 1 / 64, 2e-4
 FLOOR = 3 * DX
 HALF, CENTER_X = 0.035, 0.5
 LIFT = 0.06  # target: the cube's centre this much above where it starts
-FINGER_W, FINGER_H, HOLD = 0.024, 0.11, 0.03  # finger width, height, the top part the holder grips
+FINGER_W, FINGER_H, HOLD = 0.032, 0.11, 0.03  # finger width, height, the top part the holder grips
 
 
 def finger_particles(side: int) -> torch.Tensor:
@@ -61,16 +61,16 @@ def holder(side: int, steps: int) -> LearnableTrajectory:
 
 
 def main() -> None:
-    p = parser(__doc__, iters=20, steps=600, lr=0.05)
+    p = parser(__doc__, iters=10, steps=400, lr=0.05)
     args = p.parse_args()
     run = Run(args, "gripper_rigid_cube")
     x0 = torch.cat((finger_particles(-1), finger_particles(+1))).unsqueeze(0)
     N = x0.shape[1]
     h = DX / 2
-    mu, lam = lame_parameters(3000.0, 0.3)
+    mu, lam = lame_parameters(1000.0, 0.3)
     kw = dict(mass=torch.full((N,), h * h, dtype=torch.float64), volume=torch.full((N,), h * h, dtype=torch.float64),
               mu=torch.full((N,), mu, dtype=torch.float64), lam=torch.full((N,), lam, dtype=torch.float64), dx=DX,
-              dt=DT, grid_res=64, gravity=(0.0, -9.8), bound=3, friction=0.5, viscosity=0.5)
+              dt=DT, grid_res=64, gravity=(0.0, -9.8), bound=3, friction=0.5, viscosity=0.02)
     v0 = torch.zeros_like(x0)
     Cm = torch.zeros(1, N, 2, 2, dtype=torch.float64)
     F0 = torch.eye(2, dtype=torch.float64).expand(1, N, 2, 2).clone()
@@ -106,7 +106,7 @@ def main() -> None:
         loss = loss_of(bs)
         loss.backward()
         opt.step()
-        run.log(it, loss, height=float(bs.t[0, 0, 1]))
+        run.log(it, loss, height=float(bs.t[0, 0, 1].detach()))
 
     keep = set(pick_steps(args.steps, args.frames))
     xs, poses = [], []
