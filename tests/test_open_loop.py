@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import torchmpm.simulator.open_loop as open_loop
+from torchmpm.ops import open_loop_op
 import torchmpm.simulator.simulator as simulator_module
 from torchmpm.ops import extension
 from torchmpm.controllers import ActuationTable, SinusoidController
@@ -129,7 +130,7 @@ def test_fused_gradcheck_float64():
 
     def run(table, x, v, mass, mu):
         plan = (channel, basis, float(sim.strength), tuple(scalars), True, 0)
-        out = open_loop._OpenLoopRollout.apply(plan, table, x, v, base.C, base.F, mass, params[1], mu, params[3])
+        out = open_loop_op.OpenLoopRollout.apply(plan, table, x, v, base.C, base.F, mass, params[1], mu, params[3])
         return tuple(o.sum(-1) if o.dim() == 3 else o.flatten(-2).sum(-1) for o in out)
 
     inputs = (table0.requires_grad_(), base.x.clone().requires_grad_(), base.v.clone().requires_grad_(),
