@@ -1,20 +1,24 @@
-"""Runout of collapsing planar granular columns (Drucker-Prager sand, 2D) against the scaling law of
-Balmforth and Kerswell (2005) (issue 14).
+"""Runout of collapsing planar granular columns (2D sand) against the law of Lube et al. (2005).
 
-A column of length L along the channel and height H = a L stands against the left wall and collapses onto a
-floor with Coulomb friction. Balmforth & Kerswell (J. Fluid Mech. 538, 399-428, 2005) measured, over aspect
-ratios of about 0.5 to 10 in rectangular channels, (l_inf - L) / L ~ a^(0.9 +- 0.1) in wide channels and
-~ a^(0.65 +- 0.05) in narrow slots, with a material-dependent constant; l_inf is the final runout from the
-back wall. Here a plane-strain sand column is collapsed at a = 0.5, 1, 2, 3 onto a floor whose Coulomb
-coefficient is tan(phi) (basal and internal friction alike), and the exponent of a least-squares fit of
-log((l_inf - L) / L) against log a is compared with theirs. The runout is where the deposit, once the flow has
-stopped, thins below two particle layers (bins of dx along the floor); the largest particle x, which a few
-stray grains decide, is printed too. Writes benchmarks/media/granular_column.png (x: a, y: (l_inf - L) / L;
-lines: the fitted power law, then a^0.9 and a^0.65 with their constants fitted to the runs; crosses: the
-runs).
+Protocol. A column of length L0 along the channel and height H0 = a L0 (the same area a L0^2 = 0.04 at every a,
+in a 1 x 1 domain, so that short columns are resolved too) stands against a frictionless
+left wall on a sticky floor, two particles per cell per axis. It collapses under gravity until the
+fastest particle is below 0.003 sqrt(g H0) at three checks in a row (one check every 0.05 sqrt(H0/g))
+or until 10 sqrt(H0/g). The runout L is the end of the contiguous deposit: one-cell bins along the
+floor from the wall, L = the distance from the wall to the first empty bin. The floor is a sticky
+half-space collider on the floor's wall nodes, the domain walls are frictionless (so the left wall is).
 
-    python benchmarks/granular_column.py            # 64^2 grid
-    python benchmarks/granular_column.py --res 128
+Lube, Huppert, Sparks & Freundt (Phys. Rev. E 72, 041301, 2005), quasi-2D channel collapses of sands and
+other granular materials: (L - L0) / L0 = 1.2 a for a < 1.8 and 1.9 a^(2/3) for a > 2.8 (no branch in
+between). Balmforth & Kerswell (J. Fluid Mech. 538, 2005) found a^(0.9 +- 0.1) in wide channels.
+Printed per grid: the runs against the law, the exponent between a = 3 and a = 5 (Lube: 2/3), whether
+each column came to rest; with several grids, the convergence. Writes benchmarks/media/granular_column.png
+(x: a, y: (L - L0) / L0; blue and red: the law's two branches; crosses, one colour per grid in the order
+given: green, purple, orange).
+
+    python benchmarks/granular_column.py                        # grid 128, a = 0.5, 1, 3, 5
+    python benchmarks/granular_column.py --res 128 192 256
+    python benchmarks/granular_column.py --material sand --res 64
 """
 from __future__ import annotations
 
@@ -22,34 +26,46 @@ import argparse
 import math
 import os
 import time
+from typing import Callable, Dict, Optional
 
 import numpy as np
 import torch
 
 import torchmpm
+from torchmpm.colliders import HalfSpace
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-EXPONENTS = {"wide channels": (0.9, 0.1), "narrow slots": (0.65, 0.05)}  # Balmforth & Kerswell 2005
+TOLERANCE = 0.15  # of the law
+EXPONENT, EXPONENT_TOL = 2.0 / 3.0, 0.15
 
 
-def front(x: torch.Tensor, x0: float, dx: float, s: float) -> float:
-    """Where the deposit (positions [N], from the back wall x0) thins below two particle layers."""
+def lube(a: float) -> Optional[float]:
+    """Lube et al. (2005): (L - L0) / L0 at aspect ratio a, None between the branches."""
+    if a < 1.8:
+        return 1.2 * a
+    if a > 2.8:
+        return 1.9 * a ** (2.0 / 3.0)
+    return None
+
+
+def runout(x: torch.Tensor, x0: float, dx: float) -> float:
+    """The end of the contiguous deposit: from the wall x0, one-cell bins up to the first empty one."""
     per_bin = torch.bincount(((x - x0) / dx).floor().long().clamp_min(0))
-    thick = torch.nonzero(per_bin >= 2 * dx / s).flatten()  # a layer holds dx / s particles per bin
-    return float(thick.max() + 1) * dx if thick.numel() else 0.0
+    empty = torch.nonzero(per_bin == 0).flatten()
+    return float(empty[0] if empty.numel() else per_bin.numel()) * dx
 
 
-def collapse(res: int, L: float, a: float, friction_angle: float = 30.0, floor_friction: float = None,
+def collapse(res: int, a: float, L: float, material="sand", friction_angle: float = 30.0,
              E: float = 2000.0, nu: float = 0.3, rho: float = 1.0, g: float = 9.8, bound: int = 3,
-             t_max: float = 2.0) -> tuple:
-    """(runout from the back wall, largest particle x, the column's L as laid on the lattice, particles,
-    steps). floor_friction: tan(friction_angle) by default."""
-    if floor_friction is None:
-        floor_friction = math.tan(math.radians(friction_angle))
+             t_end: float = 10.0, rest: float = 0.003, step: Optional[Callable] = None) -> Dict[str, float]:
+    """One collapse by the protocol. ``material``: a model name or material value of the step;
+    ``step``: the step function (``torchmpm.mpm_step`` by default; experiments pass their own).
+    Returns the runout L, L0, H0, particles, steps, the time at rest in sqrt(H0/g) (nan if still
+    moving at ``t_end``), the final max |v| / sqrt(g H0) and the largest particle x from the wall."""
+    step = step or torchmpm.mpm_step
     dx = 1.0 / res
     s = dx / 2
-    nx = int(round(L / s))
-    ny = int(round(a * L / s))
+    nx, ny = int(round(L / s)), int(round(a * L / s))
     x0 = bound * dx
     i, j = torch.meshgrid(torch.arange(nx), torch.arange(ny), indexing="ij")
     x = torch.stack([x0 + (i.flatten() + 0.5) * s, x0 + (j.flatten() + 0.5) * s], -1).to(torch.float32)[None]
@@ -57,63 +73,116 @@ def collapse(res: int, L: float, a: float, friction_angle: float = 30.0, floor_f
     v = torch.zeros_like(x)
     C = torch.zeros(1, N, 2, 2)
     F = torch.eye(2).expand(1, N, 2, 2).contiguous()
-    mu, lam = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
+    mu, lam = torchmpm.physics.lame_parameters(E, nu)
     c = math.sqrt((lam + 2 * mu) / rho)
-    H = ny * s
-    dt = 0.3 * dx / (c + math.sqrt(2 * g * H))
+    L0, H0 = nx * s, ny * s
+    dt = 0.3 * dx / (c + math.sqrt(2 * g * H0))
+    floor = HalfSpace((0.0, 1.0), position=(0.0, (bound - 0.5) * dx), friction=float("inf"))  # the floor's nodes
     kw = dict(mass=rho * s * s, volume=s * s, mu=mu, lam=lam, dx=dx, dt=dt, grid_res=res, gravity=(0.0, -g),
-              bound=bound, friction=floor_friction, material="sand", friction_angle=friction_angle)
-    t_fall = math.sqrt(H / g)
-    check = max(1, int(0.05 * t_fall / dt))
-    n = 0
+              bound=bound, friction=0.0, material=material, colliders=[floor])
+    if friction_angle is not None:
+        kw["friction_angle"] = friction_angle
+    t_fall = math.sqrt(H0 / g)
+    check = max(1, int(round(0.05 * t_fall / dt)))
+    n, quiet, t_rest, vmax = 0, 0, float("nan"), float("nan")
     with torch.no_grad():
-        while n * dt < t_max:
-            x, v, C, F = torchmpm.mpm_step(x, v, C, F, **kw)
+        while n * dt < t_end * t_fall:
+            x, v, C, F = step(x, v, C, F, **kw)[:4]
             n += 1
-            # at rest: after a few fall times, the fastest grain below 1% of the free-fall speed
-            if n % check == 0 and n * dt > 3 * t_fall and float(v.norm(dim=-1).max()) < 0.01 * math.sqrt(g * H):
-                break
-    return front(x[0, :, 0], x0, dx, s), float(x[0, :, 0].max() - x0) + s / 2, nx * s, N, n
+            if n % check == 0:
+                vmax = float(v.norm(dim=-1).max()) / math.sqrt(g * H0)
+                quiet = quiet + 1 if vmax < rest else 0
+                if quiet == 3:
+                    t_rest = n * dt / t_fall
+                    break
+    return dict(a=a, L=runout(x[0, :, 0], x0, dx), L0=L0, H0=H0, N=N, steps=n, t_rest=t_rest, vmax=vmax,
+                tip=float(x[0, :, 0].max()) - x0 + s / 2)
+
+
+def exponent(rows) -> Optional[float]:
+    """The exponent of (L - L0) / L0 between the runs at a = 3 and a = 5 (None without both)."""
+    by_a = {r["a"]: (r["L"] - r["L0"]) / r["L0"] for r in rows}
+    if 3.0 not in by_a or 5.0 not in by_a or min(by_a[3.0], by_a[5.0]) <= 0:
+        return None
+    return math.log(by_a[5.0] / by_a[3.0]) / math.log(5.0 / 3.0)
+
+
+def table(res: int, rows, label: str) -> bool:
+    """Prints one grid's table; returns whether every target is met."""
+    print(f"{label}, grid {res}^2 (dx = 1/{res})")
+    print()
+    print("| a | L0 | H0 / dx | particles | steps | at rest at t / sqrt(H0/g) | runout L | (L - L0) / L0 | Lube et al. | "
+          "off the law | run s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    ok = True
+    for r in rows:
+        rel = (r["L"] - r["L0"]) / r["L0"]
+        law = lube(r["a"])
+        off = "" if law is None else f"{100 * (rel / law - 1):+.0f}%"
+        if law is not None:
+            ok &= abs(rel / law - 1) <= TOLERANCE
+        at_rest = math.isfinite(r["t_rest"])
+        ok &= at_rest
+        rest_txt = f"{r['t_rest']:.2f}" if at_rest else f"moving (max v = {r['vmax']:.4f} sqrt(g H0))"
+        print(f"| {r['a']:g} | {r['L0']:.4f} | {r['H0'] * res:.0f} | {r['N']} | {r['steps']} | {rest_txt} | {r['L']:.4f} | {rel:.3f} | "
+              f"{'-' if law is None else f'{law:.3f}'} | {off} | {r['wall']:.0f} |")
+    beta = exponent(rows)
+    if beta is not None:
+        inside = abs(beta - EXPONENT) <= EXPONENT_TOL
+        ok &= inside
+        print()
+        print(f"exponent between a = 3 and 5: {beta:.3f} (Lube et al.: 2/3 +- {EXPONENT_TOL}: "
+              f"{'inside' if inside else 'outside'})")
+    print()
+    return ok
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--res", type=int, default=64)
-    ap.add_argument("--L", type=float, default=0.1)
-    ap.add_argument("--aspect", type=float, nargs="+", default=[0.5, 1.0, 2.0, 3.0])
+    ap.add_argument("--res", type=int, nargs="+", default=[128])
+    ap.add_argument("--area", type=float, default=0.04,
+                    help="the column's area a L0^2 (domain 1 x 1): L0 = sqrt(area / a), the same mass at every a")
+    ap.add_argument("--aspect", type=float, nargs="+", default=[0.5, 1.0, 3.0, 5.0])
+    ap.add_argument("--material", default="sand", help="a model name of the step (default sand)")
     ap.add_argument("--friction-angle", type=float, default=30.0)
     ap.add_argument("--plot", default=os.path.join(HERE, "media", "granular_column.png"))
     args = ap.parse_args()
-    rows = []
-    for a in args.aspect:
-        t0 = time.perf_counter()
-        runout, tip, L, N, steps = collapse(args.res, args.L, a, args.friction_angle)
-        rows.append((a, L, runout, (runout - L) / L, N, steps, time.perf_counter() - t0, tip))
-    print(f"granular column collapse: sand phi = {args.friction_angle:g} deg, floor friction tan(phi), grid "
-          f"{args.res}^2, L = {rows[0][1]:.4f}")
-    print()
-    print("| a | particles | steps | runout l_inf | (l_inf - L) / L | largest particle x | run s |")
-    print("|---|---|---|---|---|---|---|")
-    for a, L, runout, rel, N, steps, wall, tip in rows:
-        print(f"| {a:g} | {N} | {steps} | {runout:.4f} | {rel:.3f} | {tip:.4f} | {wall:.0f} |")
-    la = np.log([r[0] for r in rows])
-    lr = np.log([r[3] for r in rows])
-    beta, logk = np.polyfit(la, lr, 1)
-    print()
-    print(f"fit: (l_inf - L) / L = {math.exp(logk):.3f} a^{beta:.3f}")
-    for name, (b, tol) in EXPONENTS.items():
-        inside = abs(beta - b) <= tol
-        print(f"Balmforth & Kerswell 2005, {name}: a^({b} +- {tol}): {'inside' if inside else 'outside'}")
+    torch.set_num_threads(1)
+    label = f"granular column collapse: {args.material}, phi = {args.friction_angle:g} deg, sticky floor, " \
+            f"frictionless wall"
+    results = {}
+    all_ok = True
+    for res in args.res:
+        rows = []
+        for a in args.aspect:
+            t0 = time.perf_counter()
+            r = collapse(res, a, math.sqrt(args.area / a), args.material, args.friction_angle)
+            r["wall"] = time.perf_counter() - t0
+            rows.append(r)
+        results[res] = rows
+        all_ok &= table(res, rows, label)
+    if len(args.res) > 1:
+        print("convergence: (L - L0) / L0 per grid")
+        print()
+        print("| a | " + " | ".join(f"grid {r}" for r in args.res) + " | Lube et al. |")
+        print("|---|" + "---|" * (len(args.res) + 1))
+        for k, a in enumerate(args.aspect):
+            rels = [(results[r][k]["L"] - results[r][k]["L0"]) / results[r][k]["L0"] for r in args.res]
+            law = lube(a)
+            print(f"| {a:g} | " + " | ".join(f"{x:.3f}" for x in rels) + f" | {'-' if law is None else f'{law:.3f}'} |")
+        print()
+    print(f"all targets met at every grid: {'yes' if all_ok else 'no'}")
     if args.plot:
         from xy_plot import plot_xy
 
-        aa = np.linspace(min(args.aspect), max(args.aspect), 50)
-        laws = [(aa, math.exp(logk) * aa ** beta)]
-        for b, _ in EXPONENTS.values():  # the constant is material dependent: least squares in log space
-            laws.append((aa, math.exp(float(np.mean(lr - b * la))) * aa ** b))
-        plot_xy(args.plot, lines=laws,
-                points=[([r[0] for r in rows], [r[3] for r in rows])], x_range=(0.0, max(args.aspect)),
-                y_range=(0.0, 1.2 * max(r[3] for r in rows)))
+        a_hi = max(args.aspect)
+        lo = np.linspace(0.0, 1.8, 20)
+        hi = np.linspace(2.8, max(a_hi, 2.9), 30)
+        lines = [(lo, 1.2 * lo), (hi, 1.9 * hi ** (2.0 / 3.0))]  # the law's two branches
+        points = [([r["a"] for r in results[res]], [(r["L"] - r["L0"]) / r["L0"] for r in results[res]])
+                  for res in args.res]
+        y_hi = 1.2 * max([float(np.max(ln[1])) for ln in lines] + [max(p[1]) for p in points])
+        plot_xy(args.plot, lines=lines, points=points, x_range=(0.0, a_hi + 0.2), y_range=(0.0, y_hi))
         print(f"wrote {args.plot}")
 
 
