@@ -67,7 +67,7 @@ def archimedes(args) -> None:
         C = torch.zeros(1, N, 2, 2, dtype=torch.float64)
         F = torch.eye(2, dtype=torch.float64).expand(1, N, 2, 2).clone()
         ball = Sphere(r, position=[0.5, surface0 + r + 0.01], friction=0.0)
-        bodies = RigidBodies([RigidBody(ball, density=ratio * rho_w)])
+        bodies = RigidBodies([RigidBody(ball, density=ratio * rho_w)], grid_skin=args.grid_skin)
         bs = bodies.initial_state()
         step = prepare_step(x, v, C, F, **{k: w for k, w in kw.items()})
         s = (x, v, C, F)
@@ -90,7 +90,8 @@ def archimedes(args) -> None:
         rows.append((ratio, want, measured, (measured - want) / want, float(np.std(ys[-int(0.25 * steps):])),
                      light, wall_s))
         traces[ratio] = np.asarray(ys) - top
-    print(f"grid {R}^2, {N} fluid particles, dt {dt}, eta {args.eta}, {args.time} s; disc radius {r}")
+    print(f"grid {R}^2, {N} fluid particles, dt {dt}, eta {args.eta}, {args.time} s; disc radius {r}; "
+          f"grid_skin {args.grid_skin} cells")
     print("| body / water density | Archimedes depth | measured depth | deviation | centre std, last quarter "
           "| light-body warnings | wall s |")
     print("|---|---|---|---|---|---|---|")
@@ -203,6 +204,7 @@ def main() -> None:
     a.add_argument("--eta", type=float, default=0.02)
     a.add_argument("--time", type=float, default=2.0)
     a.add_argument("--ratios", type=float, nargs="+", default=[0.3, 0.6])
+    a.add_argument("--grid-skin", type=float, default=0.0, help="RigidBodies(grid_skin=...), in cells")
     sub.add_parser("push")
     c = sub.add_parser("cost")
     c.add_argument("--threads", type=int, default=2)

@@ -8,12 +8,14 @@ colliders and each other; then their poses move.
 """
 from __future__ import annotations
 
+import copy
+import math
 import warnings
 from typing import List, Optional, Sequence, Tuple
 
 import torch
 
-from ..colliders import Collider, HalfSpace
+from ..colliders import Box, Capsule, Collider, HalfSpace, SDFGrid, Sphere
 from .body import RigidBody
 from .contact import ContactSettings, Plane, solve_contacts, wall_planes
 from .dynamics import inverse_inertia, position_update, velocity_update, world_inverse_inertia
@@ -36,10 +38,17 @@ class RigidBodies:
         contact: how contacts between bodies, walls and colliders are solved.
         warn_light: warn (:class:`LightBodyWarning`) when a body's mass is below
             ``MASS_RATIO_WARNING`` times the grid mass it touched in a step.
+        grid_skin: how far (in grid cells) the bodies reach beyond their surface in the
+            exchange with the grid: their outline as the grid sees it is the shape grown by
+            ``grid_skin * dx`` (a sphere's or capsule's radius, a box's half extents, a sampled
+            distance lowered). 0 (the default) is the scheme of docs/physics.md; the particles
+            next to a body reach about a cell into its outline, and 0.5 makes a floating body's
+            displaced volume match Archimedes (docs/benchmarks.md). Mass, inertia and the
+            contact with walls, colliders and bodies always use the true shape.
     """
 
     def __init__(self, bodies: Sequence[RigidBody], *, contact: ContactSettings = ContactSettings(),
-                 warn_light: bool = True) -> None:
+                 warn_light: bool = True, grid_skin: float = 0.0) -> None:
         bodies = list(bodies)
         if not bodies:
             raise ValueError("RigidBodies needs at least one RigidBody")
@@ -53,6 +62,10 @@ class RigidBodies:
         self.dim = dims.pop()
         self.contact = contact
         self.warn_light = warn_light
+        if not (isinstance(grid_skin, (int, float)) and math.isfinite(grid_skin) and grid_skin >= 0):
+            raise ValueError(f"RigidBodies: grid_skin must be a finite number of cells >= 0, got {grid_skin!r}")
+        self.grid_skin = float(grid_skin)
+        self._grown: dict = {}
 
     def __len__(self) -> int:
         return len(self.bodies)
@@ -90,14 +103,32 @@ class RigidBodies:
                 raise ValueError(f"body state {name} must have shape [B, {', '.join(map(str, tail))}], got "
                                  f"{list(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__}")
 
-    def colliders(self, state: BodyState) -> List[Collider]:
-        """The bodies as colliders of one step, at the state's pose and velocity (batched)."""
+    def colliders(self, state: BodyState, dx: Optional[float] = None) -> List[Collider]:
+        """The bodies as colliders of one step, at the state's pose and velocity (batched); with ``dx``,
+        grown by ``grid_skin`` cells (the outline the grid sees, :func:`coupled_step`)."""
         out = []
         for k, b in enumerate(self.bodies):
             w = state.w[:, k, 0] if self.dim == 2 else state.w[:, k]
-            out.append(b.shape.with_pose(position=state.t[:, k], rotation=state.Q[:, k], velocity=state.u[:, k],
-                                         angular_velocity=w, check_values=False))
+            shape = b.shape if dx is None or self.grid_skin == 0 else self._grown_shape(k, self.grid_skin * dx)
+            out.append(shape.with_pose(position=state.t[:, k], rotation=state.Q[:, k], velocity=state.u[:, k],
+                                       angular_velocity=w, check_values=False))
         return out
+
+    def _grown_shape(self, k: int, d: float) -> Collider:
+        # The body's shape grown by d, made once per body and distance.
+        key = (k, d)
+        if key not in self._grown:
+            shape = copy.copy(self.bodies[k].shape)
+            if isinstance(shape, (Sphere, Capsule)):
+                shape.radius = shape.radius + d
+            elif isinstance(shape, Box):
+                shape.half_extents = tuple(h + d for h in shape.half_extents)
+            elif isinstance(shape, SDFGrid):
+                shape.values = shape.values - d
+            else:
+                raise ValueError(f"grid_skin: no grown outline for a {type(shape).__name__} body")
+            self._grown[key] = shape
+        return self._grown[key]
 
     def advance(self, state: BodyState, impulse: torch.Tensor, *, dt: float, gravity: Sequence[float], dx: float,
                 grid_res: Sequence[int], bound: int, wall_friction: float,
@@ -167,7 +198,7 @@ def coupled_step(step, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: tor
     if body_state.batch_size != x.shape[0]:
         raise ValueError(f"body state has batch {body_state.batch_size} but the particles {x.shape[0]}")
     others = list(colliders or [])
-    cols = others + bodies.colliders(body_state)
+    cols = others + bodies.colliders(body_state, step.config.dx)
     jp = {} if Jp is None else {"Jp": Jp}
     out = step(x, v, C, F, actuation, cols, impulses=True, **jp)
     particles, impulse = out[:-1], out[-1]
