@@ -445,22 +445,24 @@ def test_grid_skin_grows_the_outline_the_grid_sees_only():
     dim, n = 2, 200
     x, v, C, F = _particles(dim, n, seed=12, lo=0.35, hi=0.65)
     kw = _kw(dim, n, R=24)
-    shapes = [Sphere(0.06, position=[0.5, 0.5]), Box([0.05, 0.04], position=[0.5, 0.5]),
-              Capsule([0.03, 0.0], 0.03, position=[0.5, 0.5])]
+    # Each reaches 0.07 along x: the node at 0.5 + 2 dx = 0.583 lies only inside the grown outline.
+    shapes = [Sphere(0.07, position=[0.5, 0.5]), Box([0.07, 0.05], position=[0.5, 0.5]),
+              Capsule([0.03, 0.0], 0.04, position=[0.5, 0.5])]
     for shape in shapes:
         plain = RigidBodies([RigidBody(shape, mass=1.0)])
         skinned = RigidBodies([RigidBody(shape, mass=1.0)], grid_skin=0.5)
         bs = plain.initial_state()
         grown = skinned.colliders(bs, kw["dx"])[0]
-        probe = torch.tensor([[[0.5 + 0.06 + 0.25 * kw["dx"], 0.5]]], dtype=torch.float64)  # just outside
-        r = probe[0] - torch.tensor([[0.5, 0.5]], dtype=torch.float64)
+        probe = torch.tensor([[[0.5 + 0.07 + 0.25 * kw["dx"], 0.5]]], dtype=torch.float64)  # just outside
+        r = probe - torch.tensor([[[0.5, 0.5]]], dtype=torch.float64)
         phi_true = plain.colliders(bs)[0].distance_and_normal(r, bs.Q[:, 0])[0]
         phi_grown = grown.distance_and_normal(r, bs.Q[:, 0])[0]
         assert torch.allclose(phi_grown, phi_true - 0.5 * kw["dx"]), type(shape).__name__
         # The mass and inertia are the true shape's; the step's impulse sees the grown one.
         assert skinned.inertias(torch.float64, "cpu").equal(plain.inertias(torch.float64, "cpu"))
         step = prepare_step(x, v, C, F, **kw)
-        touched = [coupled_step(step, x, v, C, F, b, b.initial_state())[1] for b in (plain, skinned)]
-        assert not torch.equal(touched[0].u, touched[1].u)
+        touched = [float(step(x, v, C, F, None, b.colliders(bs, kw["dx"]), impulses=True)[-1][0, 0, 6])
+                   for b in (plain, skinned)]
+        assert touched[1] > touched[0] > 0, type(shape).__name__  # the grid sees more nodes inside
     with pytest.raises(ValueError, match="grid_skin"):
         RigidBodies([RigidBody(shapes[0], mass=1.0)], grid_skin=-1.0)

@@ -48,7 +48,7 @@ def unit_mass_properties(shape: Collider, lattice: int = LATTICE) -> Tuple[float
         pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d)
         phi, _ = shape.local_signed_distance(torch.as_tensor(pts))
         inside = pts[(phi <= 0).numpy()]
-        return _moments(inside, h ** d)
+        return _moments(inside, h ** d, symmetric=True)  # symmetric about its centre: c = 0 exactly
     if isinstance(shape, MeshSDF):
         tri = np.asarray(shape.mesh.triangles, np.float64)
         lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
@@ -62,11 +62,11 @@ def unit_mass_properties(shape: Collider, lattice: int = LATTICE) -> Tuple[float
                      f"{type(shape).__name__}")
 
 
-def _moments(points: np.ndarray, cell: float) -> Tuple[float, np.ndarray, np.ndarray]:
+def _moments(points: np.ndarray, cell: float, symmetric: bool = False) -> Tuple[float, np.ndarray, np.ndarray]:
     if len(points) == 0:
         raise ValueError("the body's shape holds no lattice point: it has no volume to give it a mass")
     vol = len(points) * cell
-    c = points.mean(0)
+    c = np.zeros(points.shape[1]) if symmetric else points.mean(0)
     y = points - c
     return vol, c, (y.T @ y) * cell
 

@@ -119,6 +119,7 @@ class RigidBodies:
         key = (k, d)
         if key not in self._grown:
             shape = copy.copy(self.bodies[k].shape)
+            shape.__dict__["_packed_constants"] = {}  # its own packed fields (copies share the cache)
             if isinstance(shape, (Sphere, Capsule)):
                 shape.radius = shape.radius + d
             elif isinstance(shape, Box):
