@@ -256,16 +256,14 @@ def check_edge_cases():
                    f"dim={dim} {material}: not bitwise deterministic")
 
 
-def check_colliders(dim, dtype, *, steps, batched=False, material="neo_hookean"):
-    """Every collider shape of the dimension at once (nodes inside several of them chain the
-    projections), moving, with each friction kind; forward over steps and the backward with the
-    collider gradients (and, material "mixed", the material gradients)."""
+def collider_scene(dim, dtype, B, batched, *, seed, material="neo_hookean"):
+    """``(inputs, colliders, cfg)``: 200 particles and every collider shape of the dimension at once
+    (nodes inside several of them chain the projections), moving, with each friction kind; with
+    ``batched``, every other shape's pose batched."""
     from collider_cases import SHAPES, dims_of, make, pose  # tests/collider_cases.py
     from torchmpm.colliders import pack_colliders
 
-    emu, cpu = EMU(), torch.ops.torchmpm
-    B = 2
-    s = inputs(dim, B, 200, dtype, act=True, lo=0.3, hi=0.6, seed=dim, material=material)
+    s = inputs(dim, B, 200, dtype, act=True, lo=0.3, hi=0.6, seed=seed, material=material)
     frictions = (0.0, 0.5, float("inf"))
     cs = []
     for i, shape in enumerate(sh for sh in SHAPES if dim in dims_of(sh)):
@@ -273,7 +271,17 @@ def check_colliders(dim, dtype, *, steps, batched=False, material="neo_hookean")
         p["position"] = p["position"] + 0.01 * i
         cs.append(make(shape, dim, frictions[i % 3], p))
     cp, cd = pack_colliders(cs, s["x"])
-    c = dict(cfg(dim, grid=12, friction=0.3, material=material), collider_params=cp.detach(), collider_data=cd)
+    return s, cs, dict(cfg(dim, grid=12, friction=0.3, material=material), collider_params=cp.detach(),
+                       collider_data=cd)
+
+
+def check_colliders(dim, dtype, *, steps, batched=False, material="neo_hookean"):
+    """Every collider shape of the dimension at once (nodes inside several of them chain the
+    projections), moving, with each friction kind; forward over steps and the backward with the
+    collider gradients (and, material "mixed", the material gradients)."""
+    emu, cpu = EMU(), torch.ops.torchmpm
+    B = 2
+    s, _, c = collider_scene(dim, dtype, B, batched, seed=dim, material=material)
     tol = 1e-11 if dtype == torch.float64 else 2e-4
     tag = f"colliders dim={dim} {str(dtype)[6:]} batched={batched} {material}"
     compare_steps(tag, s, c, steps, tol)
@@ -298,20 +306,9 @@ def check_colliders(dim, dtype, *, steps, batched=False, material="neo_hookean")
 def check_impulses(dim, dtype, *, batched=False):
     """The impulse each collider receives from the grid (the forward's seventh output, free bodies) and
     the backward with its cotangent (grad_impulse): every collider shape at once, each friction kind."""
-    from collider_cases import SHAPES, dims_of, make, pose  # tests/collider_cases.py
-    from torchmpm.colliders import pack_colliders
-
     emu, cpu = EMU(), torch.ops.torchmpm
     B = 2
-    s = inputs(dim, B, 200, dtype, act=True, lo=0.3, hi=0.6, seed=dim + 3)
-    frictions = (0.0, 0.5, float("inf"))
-    cs = []
-    for i, shape in enumerate(sh for sh in SHAPES if dim in dims_of(sh)):
-        p = {k: v.to(dtype) for k, v in pose(dim, True, batch=B if batched and i % 2 == 0 else 0).items()}
-        p["position"] = p["position"] + 0.01 * i
-        cs.append(make(shape, dim, frictions[i % 3], p))
-    cp, cd = pack_colliders(cs, s["x"])
-    c = dict(cfg(dim, grid=12, friction=0.3), collider_params=cp.detach(), collider_data=cd)
+    s, cs, c = collider_scene(dim, dtype, B, batched, seed=dim + 3)
     tol = 1e-11 if dtype == torch.float64 else 2e-4
     tag = f"impulses dim={dim} {str(dtype)[6:]} batched={batched}"
 
