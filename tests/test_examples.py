@@ -30,6 +30,7 @@ RUNS = {
     "walker2d_min": ["--iters", "1", "--steps", "20"],
     "gripper2d": TINY,
     "gripper_rigid_cube": TINY,
+    "walker_pushes_box": TINY,
     "walker_terrain": TINY,
     "crawler_terrain": TINY,
     "walker_sand": ["--iters", "2", "--steps", "30", "--frames", "4"],
