@@ -18,6 +18,7 @@ SNIPPETS = (
     ("docs/guide.md", "## Simulator"),
     ("docs/materials.md", "## Example: a sand column beside a tank of water"),
     ("docs/colliders.md", "## Example: a block falling onto a ball on an incline"),
+    ("docs/colliders.md", "## Free rigid bodies"),
 )
 # Snippets that take tens of seconds run elsewhere: benchmarks/readme_snippet.py runs and times this one.
 ELSEWHERE = (("README.md", "## Robots, simulators, training"),)
