@@ -5,7 +5,8 @@ The walker of ``walker2d.py`` (fixed corotated, mu = lam = 10, 2,976 particles o
 actuation strength 4) with a free rigid box (``torchmpm.bodies``; half extent 0.03,
 mass 1,500, friction 0.5 against the grid and 0.2 against the floor) standing just in
 front of it. The box moves only by the impulses the grid gives it and its contact
-with the floor. The loss is minus the box's x at the last step; plain SGD, learning
+with the floor. The loss is minus the box's x plus the walker's mean x at the last
+step (the walker's term gives a gradient before the two touch); plain SGD, learning
 rate 0.1. The gradients reach the controller through the box's Newton-Euler
 integration, its impulses from the grid and every step of the walker.
 
@@ -34,7 +35,7 @@ HALF = 0.03
 
 
 def main() -> None:
-    p = parser(__doc__, iters=10, steps=600, lr=0.1)
+    p = parser(__doc__, iters=20, steps=1024, lr=0.1)
     args = p.parse_args()
     run = Run(args, "walker_pushes_box")
     sim = Simulator.from_robot(walker2d(dx=DX), grid=Grid(DX, 128), walls=Walls(bound=3, friction=float("inf")),
@@ -63,8 +64,8 @@ def main() -> None:
 
     for it in run.iterations():
         opt.zero_grad()
-        _, bs = rollout(args.steps)
-        loss = -bs.t[0, 0, 0]
+        s, bs = rollout(args.steps)
+        loss = -(bs.t[0, 0, 0] + s[0][0, :, 0].mean())
         loss.backward()
         opt.step()
         run.log(it, loss, pushed=float(bs.t[0, 0, 0].detach()) - x_start)
@@ -78,12 +79,13 @@ def main() -> None:
             poses.append([box.with_pose(position=bs.t[0, 0].detach(), rotation=bs.Q[0, 0].detach())])
 
     with torch.no_grad():
-        _, bs = rollout(args.steps, record)
-    final = float(-bs.t[0, 0, 0])
+        s, bs = rollout(args.steps, record)
+    final = float(-(bs.t[0, 0, 0] + s[0][0, :, 0].mean()))
     frames = frames_2d(torch.stack(xs), domain=((0.0, 1.0), (0.0, 0.5)), floor=FLOOR, resolution=(512, 256),
                        radius=1.2, colliders=lambda k: poses[k])
     metrics = {"loss at iteration 0": run.losses[0] if run.losses else math.nan,
                "box pushed": float(bs.t[0, 0, 0]) - x_start,
+               "walker travelled": float(s[0][0, :, 0].mean() - state0.x[0, :, 0].mean()),
                "s/iteration (wall)": run.seconds_per_iteration().get("wall_mean", math.nan)}
     run.finish(final, frames, metrics)
 
