@@ -55,6 +55,50 @@ def runout(x: torch.Tensor, x0: float, dx: float) -> float:
     return float(empty[0] if empty.numel() else per_bin.numel()) * dx
 
 
+def granular_scene(x: torch.Tensor, res: int, H0: float, material, friction_angle: Optional[float], E: float,
+                   nu: float, rho: float, g: float, bound: int) -> dict:
+    """The step arguments of a granular benchmark for particles ``x`` ``[1, N, dim]`` at two per cell per
+    axis: the time step from the wave and free-fall speeds, frictionless walls, and a sticky floor (a
+    half-space collider on the floor's wall nodes)."""
+    dim = x.shape[-1]
+    dx = 1.0 / res
+    s = dx / 2
+    mu, lam = torchmpm.physics.lame_parameters(E, nu)
+    c = math.sqrt((lam + 2 * mu) / rho)
+    dt = 0.3 * dx / (c + math.sqrt(2 * g * H0))
+    up = tuple(1.0 if d == 1 else 0.0 for d in range(dim))
+    floor = HalfSpace(up, position=tuple((bound - 0.5) * dx if d == 1 else 0.0 for d in range(dim)),
+                      friction=float("inf"))
+    kw = dict(mass=rho * s ** dim, volume=s ** dim, mu=mu, lam=lam, dx=dx, dt=dt, grid_res=res,
+              gravity=tuple(-g if d == 1 else 0.0 for d in range(dim)), bound=bound, friction=0.0,
+              material=material, colliders=[floor])
+    if friction_angle is not None:
+        kw["friction_angle"] = friction_angle
+    return kw
+
+
+def settle(step: Callable, state: tuple, kw: dict, H0: float, g: float, t_end: float, rest: float):
+    """Steps until the fastest particle is below ``rest`` sqrt(g H0) at three checks in a row (one every
+    0.05 sqrt(H0 / g)) or until ``t_end`` sqrt(H0 / g). Returns ``(state, steps, t_rest in sqrt(H0/g) or nan,
+    the last max |v| / sqrt(g H0))``."""
+    x, v, C, F = state
+    dt = kw["dt"]
+    t_fall = math.sqrt(H0 / g)
+    check = max(1, int(round(0.05 * t_fall / dt)))
+    n, quiet, t_rest, vmax = 0, 0, float("nan"), float("nan")
+    with torch.no_grad():
+        while n * dt < t_end * t_fall:
+            x, v, C, F = step(x, v, C, F, **kw)[:4]
+            n += 1
+            if n % check == 0:
+                vmax = float(v.norm(dim=-1).max()) / math.sqrt(g * H0)
+                quiet = quiet + 1 if vmax < rest else 0
+                if quiet == 3:
+                    t_rest = n * dt / t_fall
+                    break
+    return (x, v, C, F), n, t_rest, vmax
+
+
 def collapse(res: int, a: float, L: float, material="sand", friction_angle: float = 30.0,
              E: float = 2000.0, nu: float = 0.3, rho: float = 1.0, g: float = 9.8, bound: int = 3,
              t_end: float = 10.0, rest: float = 0.003, step: Optional[Callable] = None) -> Dict[str, float]:
@@ -73,28 +117,9 @@ def collapse(res: int, a: float, L: float, material="sand", friction_angle: floa
     v = torch.zeros_like(x)
     C = torch.zeros(1, N, 2, 2)
     F = torch.eye(2).expand(1, N, 2, 2).contiguous()
-    mu, lam = torchmpm.physics.lame_parameters(E, nu)
-    c = math.sqrt((lam + 2 * mu) / rho)
     L0, H0 = nx * s, ny * s
-    dt = 0.3 * dx / (c + math.sqrt(2 * g * H0))
-    floor = HalfSpace((0.0, 1.0), position=(0.0, (bound - 0.5) * dx), friction=float("inf"))  # the floor's nodes
-    kw = dict(mass=rho * s * s, volume=s * s, mu=mu, lam=lam, dx=dx, dt=dt, grid_res=res, gravity=(0.0, -g),
-              bound=bound, friction=0.0, material=material, colliders=[floor])
-    if friction_angle is not None:
-        kw["friction_angle"] = friction_angle
-    t_fall = math.sqrt(H0 / g)
-    check = max(1, int(round(0.05 * t_fall / dt)))
-    n, quiet, t_rest, vmax = 0, 0, float("nan"), float("nan")
-    with torch.no_grad():
-        while n * dt < t_end * t_fall:
-            x, v, C, F = step(x, v, C, F, **kw)[:4]
-            n += 1
-            if n % check == 0:
-                vmax = float(v.norm(dim=-1).max()) / math.sqrt(g * H0)
-                quiet = quiet + 1 if vmax < rest else 0
-                if quiet == 3:
-                    t_rest = n * dt / t_fall
-                    break
+    kw = granular_scene(x, res, H0, material, friction_angle, E, nu, rho, g, bound)
+    (x, v, C, F), n, t_rest, vmax = settle(step, (x, v, C, F), kw, H0, g, t_end, rest)
     return dict(a=a, L=runout(x[0, :, 0], x0, dx), L0=L0, H0=H0, N=N, steps=n, t_rest=t_rest, vmax=vmax,
                 tip=float(x[0, :, 0].max()) - x0 + s / 2)
 

@@ -19,7 +19,7 @@ import time
 import torch
 
 import torchmpm
-from torchmpm.colliders import HalfSpace
+from granular_column import granular_scene, settle  # benchmarks/granular_column.py: the same protocol
 
 
 def pile(res: int, material="sand", friction_angle: float = 30.0, r0: float = 0.12, a: float = 2.0,
@@ -39,27 +39,8 @@ def pile(res: int, material="sand", friction_angle: float = 30.0, r0: float = 0.
     v = torch.zeros_like(x)
     C = torch.zeros(1, N, 3, 3)
     F = torch.eye(3).expand(1, N, 3, 3).contiguous()
-    mu, lam = torchmpm.physics.lame_parameters(E, nu)
-    c = math.sqrt((lam + 2 * mu) / rho)
-    dt = 0.3 * dx / (c + math.sqrt(2 * g * h0))
-    floor = HalfSpace((0.0, 1.0, 0.0), position=(0.0, (bound - 0.5) * dx, 0.0), friction=float("inf"))
-    kw = dict(mass=rho * s ** 3, volume=s ** 3, mu=mu, lam=lam, dx=dx, dt=dt, grid_res=res,
-              gravity=(0.0, -g, 0.0), bound=bound, friction=0.0, material=material, colliders=[floor])
-    if friction_angle is not None:
-        kw["friction_angle"] = friction_angle
-    t_fall = math.sqrt(h0 / g)
-    check = max(1, int(round(0.05 * t_fall / dt)))
-    steps, quiet, t_rest, vmax = 0, 0, float("nan"), float("nan")
-    with torch.no_grad():
-        while steps * dt < t_end * t_fall:
-            x, v, C, F = torchmpm.mpm_step(x, v, C, F, **kw)[:4]
-            steps += 1
-            if steps % check == 0:
-                vmax = float(v.norm(dim=-1).max()) / math.sqrt(g * h0)
-                quiet = quiet + 1 if vmax < rest else 0
-                if quiet == 3:
-                    t_rest = steps * dt / t_fall
-                    break
+    kw = granular_scene(x, res, h0, material, friction_angle, E, nu, rho, g, bound)
+    (x, v, C, F), steps, t_rest, vmax = settle(torchmpm.mpm_step, (x, v, C, F), kw, h0, g, t_end, rest)
     q = x[0].double()
     r = torch.sqrt((q[:, 0] - 0.5) ** 2 + (q[:, 2] - 0.5) ** 2)
     ring = (r / dx).floor().long()
