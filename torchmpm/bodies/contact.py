@@ -33,7 +33,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
-from ..colliders import Box, Capsule, Collider, HalfSpace, MeshSDF, Sphere
+from ..colliders import Box, Capsule, Collider, MeshSDF, Sphere
 from .dynamics import angular_cross, apply_inverse_inertia, cross
 
 
