@@ -45,7 +45,7 @@ import torchmpm  # noqa: E402
 from torchmpm import colliders as C  # noqa: E402
 from torchmpm.physics import lame_parameters  # noqa: E402
 
-from physics_colliders import DX, E, G, NU, R, RHO, _block  # noqa: E402
+from physics_colliders import DX, E, NU, R, RHO, _block, block_scene  # noqa: E402
 
 D64 = torch.float64
 T_SETTLE = 0.2  # s
@@ -71,12 +71,7 @@ def run(theta: float, c: float, eta: float, dt: float, seconds: float):
     half = (0.08, 0.03)
     center = anchor - 0.12 * down + (half[1] + DX / 4) * n  # bottom a quarter cell above the plane
     x0 = _block(center.tolist(), half, theta)
-    N = x0.shape[0]
-    mu, lam = lame_parameters(E, NU)
-    vol = (DX / 2) ** 2
-    state = (x0.unsqueeze(0).contiguous(), torch.zeros(1, N, 2, dtype=D64), torch.zeros(1, N, 2, 2, dtype=D64),
-             torch.eye(2, dtype=D64).expand(1, N, 2, 2).contiguous())
-    kw = dict(mass=RHO * vol, volume=vol, mu=mu, lam=lam, dx=DX, dt=dt, grid_res=R, gravity=(0.0, -G), bound=3)
+    state, kw = block_scene(x0, dt)
     if eta > 0:
         kw["viscosity"] = eta
     steps = int(round(seconds / dt))

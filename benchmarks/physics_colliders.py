@@ -47,13 +47,19 @@ def _block(center, half, theta, dim=2):
     return torch.tensor(local @ Rm.T + np.asarray(center), dtype=D64)
 
 
-def _run(x0, colliders, steps, dt, record_every=1):
+def block_scene(x0, dt):
+    """``(state, step kwargs)`` of the elastic block ``x0`` ``[N, 2]`` at rest, under gravity, time step ``dt``."""
     N = x0.shape[0]
     mu, lam = lame_parameters(E, NU)
     vol = (DX / 2) ** 2
     state = (x0.unsqueeze(0).contiguous(), torch.zeros(1, N, 2, dtype=D64), torch.zeros(1, N, 2, 2, dtype=D64),
              torch.eye(2, dtype=D64).expand(1, N, 2, 2).contiguous())
     kw = dict(mass=RHO * vol, volume=vol, mu=mu, lam=lam, dx=DX, dt=dt, grid_res=R, gravity=(0.0, -G), bound=3)
+    return state, kw
+
+
+def _run(x0, colliders, steps, dt, record_every=1):
+    state, kw = block_scene(x0, dt)
     xs, vs = [], []
     with torch.no_grad():
         for k in range(steps):

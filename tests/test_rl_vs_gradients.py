@@ -32,6 +32,19 @@ def _example():
     return module
 
 
+def _episode_return(env, ctrl, obs):
+    """``(summed reward, actions)`` of one episode of ``env`` from ``obs`` under ``ctrl``, which must end by
+    its time limit."""
+    total, length, done = 0.0, 0, False
+    with torch.no_grad():
+        while not done:
+            action = ctrl(length, torch.from_numpy(obs).unsqueeze(0))[0].numpy()
+            obs, reward, terminated, truncated, info = env.step(action)
+            total, length, done = total + reward, length + 1, terminated or truncated
+    assert info["truncation_reason"].startswith("time limit"), info
+    return total, length
+
+
 def test_gradient_loss_is_the_environments_loss():
     ex = _example()
     env = gymnasium.make(ex.ENV_ID)
@@ -43,13 +56,8 @@ def test_gradient_loss_is_the_environments_loss():
                                    generator=torch.Generator().manual_seed(3))
     goal = np.array([0.4, 0.36])
     obs, _ = env.reset(seed=0, options={"goal": goal})
-    total, length, done = 0.0, 0, False
+    total, length = _episode_return(env, ctrl, obs)
     with torch.no_grad():
-        while not done:
-            action = ctrl(length, torch.from_numpy(obs).unsqueeze(0))[0].numpy()
-            obs, reward, terminated, truncated, info = env.step(action)
-            total, length, done = total + reward, length + 1, terminated or truncated
-        assert info["truncation_reason"].startswith("time limit"), info
         mine = float(ex.episode_loss(sim, ctrl, torch.tensor(goal[None], dtype=torch.float32), episode))
     env.close()
     assert length == episode.actions
@@ -67,13 +75,8 @@ def test_walker_gradient_loss_is_the_environments_loss():
     ctrl = ex.ClosedLoopController(sim.observation_dim(), sim.n_actuators, init_scale=3.0,
                                    generator=torch.Generator().manual_seed(3))
     obs, _ = env.reset(seed=0)
-    total, length, done = 0.0, 0, False
+    total, length = _episode_return(env, ctrl, obs)
     with torch.no_grad():
-        while not done:
-            action = ctrl(length, torch.from_numpy(obs).unsqueeze(0))[0].numpy()
-            obs, reward, terminated, truncated, info = env.step(action)
-            total, length, done = total + reward, length + 1, terminated or truncated
-        assert info["truncation_reason"].startswith("time limit"), info
         mine = float(ex.episode_loss(sim, ctrl, None, episode, task))
     env.close()
     assert length == episode.actions
