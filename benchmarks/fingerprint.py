@@ -5,7 +5,8 @@ every collider shape, in 2D and 3D, float32 and float64, through
 :func:`torchmpm.mpm_step` and through a :class:`torchmpm.Simulator` built from a
 robot on a sand bed, and records the final state and the gradients of a scalar
 loss with respect to every input. ``--save FILE`` writes them; ``--compare FILE``
-reports every array that differs in any bit (exit 1 if one does).
+reports every array that differs in any bit, with its largest difference relative to
+the array's largest entry (exit 1 if one does).
 
     python benchmarks/fingerprint.py --save /tmp/before.npz
     ... refactor ...
@@ -112,6 +113,15 @@ def fingerprint() -> Dict[str, np.ndarray]:
     return out
 
 
+def _relative_difference(a, b) -> str:
+    """max |a - b| / max |a| of two recorded arrays, as text (what a rounding change moved)."""
+    if a is None or b is None or a.shape != b.shape:
+        return "(missing or reshaped)"
+    a64, b64 = a.astype(np.float64), b.astype(np.float64)
+    scale = np.abs(a64).max() if a64.size else 0.0
+    return f"(max relative {np.abs(a64 - b64).max() / scale if scale > 0 else float(np.abs(b64).max()):.1e})"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     g = ap.add_mutually_exclusive_group(required=True)
@@ -128,7 +138,7 @@ def main() -> int:
     bad += [k for k in sorted(set(ref) & set(fp))
             if ref[k].dtype != fp[k].dtype or ref[k].shape != fp[k].shape or ref[k].tobytes() != fp[k].tobytes()]
     for k in bad:
-        print("differs:", k)
+        print("differs:", k, _relative_difference(ref.get(k), fp.get(k)))
     print(f"{len(fp)} arrays, {len(bad)} differ from {args.compare}")
     return 1 if bad else 0
 

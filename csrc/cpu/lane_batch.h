@@ -85,9 +85,8 @@ Mat<Lanes<T, L>, D> lane_nan() {
   return M;
 }
 
-// Stress of a batch (P_mat(F) + F S). Neo-Hookean, linear and 2D fixed
-// corotated (its polar rotation is closed-form) run on the lanes; 3D fixed
-// corotated runs lane by lane, as its polar decomposition iterates and branches.
+// Stress of a batch (P_mat(F) + F S), on the lanes: fixed corotated's polar
+// rotation is closed-form in 2D and a branch-free lane iteration in 3D (polar.h).
 template <typename T, int D, int L>
 Mat<Lanes<T, L>, D> lane_total_pk1(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const Lanes<T, L>& mu,
                                    const Lanes<T, L>& lam, const Mat<Lanes<T, L>, D>* S) {
@@ -95,16 +94,7 @@ Mat<Lanes<T, L>, D> lane_total_pk1(const StepParams<T>& p, const Mat<Lanes<T, L>
   Mat<V, D> P = Mat<V, D>::zero();
   switch (static_cast<Material>(p.material)) {
     case kFixedCorotated:
-      if constexpr (D == 2) {
-        P = fixed_corotated_pk1<V, D>(F, mu, lam);
-      } else {
-        for (int l = 0; l < L; ++l) {
-          T Fl[D * D], Pl[D * D];
-          get_lane(F, l, Fl);
-          fixed_corotated_pk1<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l]).store(Pl);
-          set_lane(P, l, Pl);
-        }
-      }
+      P = fixed_corotated_pk1<V, D>(F, mu, lam);
       break;
     case kLinear:
       P = linear_pk1<V, D>(F, mu, lam);
@@ -133,23 +123,7 @@ void lane_pk1_vjp(const StepParams<T>& p, const Mat<Lanes<T, L>, D>& F, const La
                   Lanes<T, L>& glam) {
   switch (static_cast<Material>(p.material)) {
     case kFixedCorotated:
-      if constexpr (D == 2) {
-        fixed_corotated_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
-      } else {
-        for (int l = 0; l < L; ++l) {
-          T Fl[D * D], gPl[D * D], gFl[D * D];
-          get_lane(F, l, Fl);
-          get_lane(gP, l, gPl);
-          get_lane(gF, l, gFl);
-          Mat<T, D> gFm = Mat<T, D>::load(gFl);
-          T gm = gmu[l], gl = glam[l];
-          fixed_corotated_pk1_vjp<T, D>(Mat<T, D>::load(Fl), mu[l], lam[l], Mat<T, D>::load(gPl), gFm, gm, gl);
-          gFm.store(gFl);
-          set_lane(gF, l, gFl);
-          gmu.set(l, gm);
-          glam.set(l, gl);
-        }
-      }
+      fixed_corotated_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);
       break;
     case kLinear:
       linear_pk1_vjp<Lanes<T, L>, D>(F, mu, lam, gP, gF, gmu, glam);

@@ -7,8 +7,10 @@
 
 #include <cmath>
 #include <cstdint>
+#include <type_traits>
 
 #include "torchmpm/linalg.h"
+#include "torchmpm/select.h"
 
 #if defined(__AVX2__) || defined(__AVX512F__)
 #include <immintrin.h>
@@ -58,7 +60,83 @@ struct Lanes {
     v *= b.v;
     return *this;
   }
+  Lanes& operator/=(const Lanes& b) {
+    v /= b.v;
+    return *this;
+  }
 };
+
+// The per-lane result of a comparison: all bits set where it holds. The shared
+// iterative math (svd.h, polar.h) combines masks with &&, || and ! and picks
+// values with select, as the scalar code does with bool.
+template <typename T, int L>
+struct LaneMask {
+  typedef typename std::conditional<sizeof(T) == 8, int64_t, int32_t>::type int_t;
+  typedef int_t vec_t __attribute__((vector_size(sizeof(T) * L)));
+  vec_t v;
+  static LaneMask of(vec_t x) {
+    LaneMask r;
+    r.v = x;
+    return r;
+  }
+  LaneMask() = default;
+  LaneMask(bool b) : v(vec_t{} + (b ? int_t(-1) : int_t(0))) {}  // NOLINT: a scalar bool broadcasts
+  friend LaneMask operator&&(const LaneMask& a, const LaneMask& b) { return of(a.v & b.v); }
+  friend LaneMask operator||(const LaneMask& a, const LaneMask& b) { return of(a.v | b.v); }
+  friend LaneMask operator!(const LaneMask& a) { return of(~a.v); }
+};
+
+#define TORCHMPM_LANE_COMPARE(op)                                                          \
+  template <typename T, int L>                                                             \
+  inline LaneMask<T, L> operator op(const Lanes<T, L>& a, const Lanes<T, L>& b) {          \
+    return LaneMask<T, L>::of(a.v op b.v);                                                 \
+  }                                                                                        \
+  template <typename T, int L>                                                             \
+  inline LaneMask<T, L> operator op(const Lanes<T, L>& a, T b) { return a op Lanes<T, L>(b); } \
+  template <typename T, int L>                                                             \
+  inline LaneMask<T, L> operator op(T a, const Lanes<T, L>& b) { return Lanes<T, L>(a) op b; }
+TORCHMPM_LANE_COMPARE(<)
+TORCHMPM_LANE_COMPARE(>)
+TORCHMPM_LANE_COMPARE(<=)
+TORCHMPM_LANE_COMPARE(>=)
+TORCHMPM_LANE_COMPARE(==)
+TORCHMPM_LANE_COMPARE(!=)
+#undef TORCHMPM_LANE_COMPARE
+
+// Per lane: a where m holds, else b (a blend; exact).
+template <typename T, int L>
+inline Lanes<T, L> select(const LaneMask<T, L>& m, const Lanes<T, L>& a, const Lanes<T, L>& b) {
+  return Lanes<T, L>::of(m.v ? a.v : b.v);
+}
+template <typename T, int L>
+inline LaneMask<T, L> select(const LaneMask<T, L>& m, const LaneMask<T, L>& a, const LaneMask<T, L>& b) {
+  return LaneMask<T, L>::of((m.v & a.v) | (~m.v & b.v));
+}
+
+template <typename T, int L>
+inline bool any_lane(const LaneMask<T, L>& m) {
+  typename LaneMask<T, L>::int_t acc = 0;
+  for (int l = 0; l < L; ++l) acc |= m.v[l];
+  return acc != 0;
+}
+
+// |x| by clearing the sign bit: bitwise std::fabs.
+template <typename T, int L>
+inline Lanes<T, L> fabs(const Lanes<T, L>& x) {
+  using M = LaneMask<T, L>;
+  const typename M::vec_t bits = __builtin_bit_cast(typename M::vec_t, x.v);
+  const typename M::vec_t mag = bits & ~(typename M::vec_t{} + (typename M::int_t(1) << (8 * sizeof(T) - 1)));
+  return Lanes<T, L>::of(__builtin_bit_cast(typename Lanes<T, L>::vec_t, mag));
+}
+
+}  // namespace cpu
+
+template <typename T, int L>
+struct ScalarOf<cpu::Lanes<T, L>> {
+  using type = T;
+};
+
+namespace cpu {
 
 // Element-wise log, found by argument-dependent lookup from the shared material
 // code (neo-Hookean's log J). Lane by lane through std::log, so each lane
@@ -69,6 +147,24 @@ inline Lanes<T, L> log(const Lanes<T, L>& x) {
   for (int l = 0; l < L; ++l) r.set(l, std::log(x[l]));
   return r;
 }
+
+// The other element-wise functions the shared material code calls (the return
+// maps and Hencky stress), lane by lane through the scalar library for the
+// same reason.
+#define TORCHMPM_LANE_FUNCTION(fn)                  \
+  template <typename T, int L>                      \
+  inline Lanes<T, L> fn(const Lanes<T, L>& x) {     \
+    Lanes<T, L> r;                                  \
+    for (int l = 0; l < L; ++l) r.set(l, std::fn(x[l])); \
+    return r;                                       \
+  }
+TORCHMPM_LANE_FUNCTION(exp)
+TORCHMPM_LANE_FUNCTION(expm1)
+TORCHMPM_LANE_FUNCTION(log1p)
+TORCHMPM_LANE_FUNCTION(cbrt)
+TORCHMPM_LANE_FUNCTION(sin)
+TORCHMPM_LANE_FUNCTION(cos)
+#undef TORCHMPM_LANE_FUNCTION
 
 // Element-wise square root, found by argument-dependent lookup from the shared
 // code (the 2D polar rotation). IEEE sqrt rounds correctly, so each lane is

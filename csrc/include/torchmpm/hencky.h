@@ -25,9 +25,11 @@ TMPM_HD Vec<T, D> hencky_singular_stress(const Vec<T, D>& s, T mu, T lam, Vec<T,
   return p;
 }
 
+// `known`: F's SVD where the caller has it (the CPU lanes compute it for a
+// batch of particles at once), else null.
 template <typename T, int D>
-TMPM_HD Mat<T, D> hencky_pk1(const Mat<T, D>& F, T mu, T lam) {
-  const Svd<T, D> f = svd(F);
+TMPM_HD Mat<T, D> hencky_pk1(const Mat<T, D>& F, T mu, T lam, const Svd<T, D>* known = nullptr) {
+  const Svd<T, D> f = known != nullptr ? *known : svd(F);
   Vec<T, D> e;
   T tr;
   return svd_compose(f, hencky_singular_stress(f.s, mu, lam, e, tr));
@@ -36,8 +38,8 @@ TMPM_HD Mat<T, D> hencky_pk1(const Mat<T, D>& F, T mu, T lam) {
 // Adds the VJP of hencky_pk1 with cotangent gP into gF, gmu, glam.
 template <typename T, int D>
 TMPM_HD void hencky_pk1_vjp(const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP, Mat<T, D>& gF, T& gmu,
-                            T& glam) {
-  const Svd<T, D> f = svd(F);
+                            T& glam, const Svd<T, D>* known = nullptr) {
+  const Svd<T, D> f = known != nullptr ? *known : svd(F);
   const Vec<T, D>& s = f.s;
   Vec<T, D> e;
   T tr;

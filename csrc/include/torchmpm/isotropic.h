@@ -8,6 +8,7 @@
 #include <cmath>
 
 #include "linalg.h"
+#include "select.h"
 #include "svd.h"
 
 namespace torchmpm {
@@ -16,18 +17,17 @@ using std::expm1;
 using std::exp;
 using std::log1p;
 
-// (ln x - ln y) / (x - y) for x, y > 0; 1 / x at x = y.
+// (ln x - ln y) / (x - y) for x, y > 0; 1 / x at x = y. Both sides are
+// computed and one is selected (select.h), so that lanes share the code.
 template <typename T>
 TMPM_HD T divided_log(T x, T y) {
-  if (x == y) return T(1) / x;
-  return log1p((x - y) / y) / (x - y);
+  return select(x == y, T(1) / x, log1p((x - y) / y) / (x - y));
 }
 
 // (e^a - e^b) / (a - b); e^a at a = b.
 template <typename T>
 TMPM_HD T divided_exp(T a, T b) {
-  if (a == b) return exp(a);
-  return exp(b) * expm1(a - b) / (a - b);
+  return select(a == b, exp(a), exp(b) * expm1(a - b) / (a - b));
 }
 
 // U^T gZ V: the cotangent of Z in the singular frames. Its diagonal is the

@@ -112,20 +112,21 @@ TMPM_HD void volumetric_pk1_vjp(const Mat<T, D>& F, T lam, const Mat<T, D>& gP, 
   glam += (J - T(1)) * gPc;
 }
 
+// `known`: F's polar decomposition where the caller has it (the CPU lanes
+// compute it for a batch of particles at once), else null.
 template <typename T, int D>
-TMPM_HD Mat<T, D> fixed_corotated_pk1(const Mat<T, D>& F, T mu, T lam) {
-  T tr_s;
-  const Mat<T, D> R = polar_rotation(F, &tr_s);
+TMPM_HD Mat<T, D> fixed_corotated_pk1(const Mat<T, D>& F, T mu, T lam, const Polar<T, D>* known = nullptr) {
+  const Mat<T, D> R = known != nullptr ? known->R : polar(F).R;
   return (T(2) * mu) * (F - R) + volumetric_pk1(F, lam);
 }
 
 // P = 2 mu (F - R) + lam (J - 1) cof(F).
 template <typename T, int D>
 TMPM_HD void fixed_corotated_pk1_vjp(const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP,
-                                     Mat<T, D>& gF, T& gmu, T& glam) {
-  T tr_s;
-  const Mat<T, D> R = polar_rotation(F, &tr_s);
-  const Mat<T, D> gR = polar_rotation_vjp(F, R, tr_s, gP);  // VJP of R with cotangent gP
+                                     Mat<T, D>& gF, T& gmu, T& glam, const Polar<T, D>* known = nullptr) {
+  const Polar<T, D> pd = known != nullptr ? *known : polar(F);
+  const Mat<T, D>& R = pd.R;
+  const Mat<T, D> gR = polar_rotation_vjp(F, R, pd.tr_s, gP);  // VJP of R with cotangent gP
   for (int i = 0; i < D; ++i)
     for (int j = 0; j < D; ++j) gF(i, j) += T(2) * mu * (gP(i, j) - gR(i, j));
   gmu += T(2) * ddot(gP, F - R);
@@ -159,12 +160,12 @@ TMPM_HD void linear_pk1_vjp(const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP
 // The stress of an elastic model (the models with a lane path and the scalar
 // elastic path); the others' stress is material_pk1 (particle_material.h).
 template <typename T, int D>
-TMPM_HD Mat<T, D> pk1(int material, const Mat<T, D>& F, T mu, T lam) {
+TMPM_HD Mat<T, D> pk1(int material, const Mat<T, D>& F, T mu, T lam, const Polar<T, D>* known = nullptr) {
   switch (static_cast<Material>(material)) {
     case kNeoHookean:
       return neo_hookean_pk1(F, mu, lam);
     case kFixedCorotated:
-      return fixed_corotated_pk1(F, mu, lam);
+      return fixed_corotated_pk1(F, mu, lam, known);
     case kLinear:
       return linear_pk1(F, mu, lam);
     case kFluid:
@@ -179,13 +180,13 @@ TMPM_HD Mat<T, D> pk1(int material, const Mat<T, D>& F, T mu, T lam) {
 
 template <typename T, int D>
 TMPM_HD void pk1_vjp(int material, const Mat<T, D>& F, T mu, T lam, const Mat<T, D>& gP,
-                     Mat<T, D>& gF, T& gmu, T& glam) {
+                     Mat<T, D>& gF, T& gmu, T& glam, const Polar<T, D>* known = nullptr) {
   switch (static_cast<Material>(material)) {
     case kNeoHookean:
       neo_hookean_pk1_vjp(F, mu, lam, gP, gF, gmu, glam);
       return;
     case kFixedCorotated:
-      fixed_corotated_pk1_vjp(F, mu, lam, gP, gF, gmu, glam);
+      fixed_corotated_pk1_vjp(F, mu, lam, gP, gF, gmu, glam, known);
       return;
     case kLinear:
       linear_pk1_vjp(F, mu, lam, gP, gF, gmu, glam);

@@ -83,27 +83,27 @@ struct MaterialGrads {
 // is exactly plane-strain Mohr-Coulomb (docs/physics.md, "Sand").
 template <typename T, int D>
 TMPM_HD T sand_alpha(T phi_deg, T* dalpha) {
-  const T rad = T(3.14159265358979323846 / 180.0);
+  using S = scalar_of_t<T>;
+  const T rad = T(S(3.14159265358979323846 / 180.0));
   const T sp = sin(phi_deg * rad), cp = cos(phi_deg * rad);
   if (D == 2) {
-    const T k = T(0.70710678118654752440);  // 1 / sqrt(2)
+    const T k = T(S(0.70710678118654752440));  // 1 / sqrt(2)
     *dalpha = k * cp * rad;
     return k * sp;
   }
-  const T k = T(0.81649658092772603273);  // sqrt(2/3)
+  const T k = T(S(0.81649658092772603273));  // sqrt(2/3)
   *dalpha = k * T(6) * cp / ((T(3) - sp) * (T(3) - sp)) * rad;
   return k * T(2) * sp / (T(3) - sp);
 }
 
-enum LogBranch : int { kUnchanged = 0, kYield = 1, kTension = 2 };
-
 // The von Mises / sand return map on e = ln s, and what its VJP reuses. Yield:
 // e' = e - gamma dev e with gamma = dg / |dev e|, dg = |dev e| + beta tr e
-// + (terms without e).
+// + (terms without e). Over a value type V (select.h): the branches are masks,
+// `yield` and `tension` (sand's separating grains, z = 1); neither: unchanged.
 template <typename T, int D>
 struct LogReturn {
-  int branch;
-  Vec<T, D> e, dev, eh, z;  // e, dev e, e', z = exp(e')
+  mask_t<T> yield, tension;
+  Vec<T, D> e, dev, eh, z;  // e, dev e, e', z = exp(e') (1 under tension)
   T tr, norm, gamma, beta;
   T c, alpha, dalpha;  // sand: (d lam + 2 mu) / (2 mu), alpha, d alpha / d phi
 };
@@ -128,35 +128,30 @@ TMPM_HD LogReturn<T, D> log_return(const ParticleMaterial<T>& m, const Vec<T, D>
   if (m.id == kVonMises) {
     r.beta = T(0);
     dg = r.norm - m.q.yield_stress / (T(2) * m.mu);
-    r.branch = dg > T(0) ? kYield : kUnchanged;
-  } else if (r.tr >= T(0)) {  // sand, the grains separate: z = 1
-    r.branch = kTension;
-    for (int i = 0; i < D; ++i) r.z[i] = T(1);
-    return r;
+    r.tension = T(0) != T(0);
   } else {
+    r.tension = r.tr >= T(0);  // the grains separate
     r.alpha = sand_alpha<T, D>(m.q.friction_angle, &r.dalpha);
     r.c = (T(D) * m.lam + T(2) * m.mu) / (T(2) * m.mu);
     r.beta = r.c * r.alpha;
     dg = r.norm + r.c * r.tr * r.alpha;
-    r.branch = dg > T(0) ? kYield : kUnchanged;
   }
-  if (r.branch == kYield) {
-    r.gamma = dg / r.norm;
-    for (int i = 0; i < D; ++i) {
-      r.eh[i] = r.e[i] - r.gamma * r.dev[i];
-      r.z[i] = exp(r.eh[i]);
-    }
+  r.yield = !r.tension && dg > T(0);
+  r.gamma = dg / r.norm;  // used where yield holds (norm > 0 there)
+  for (int i = 0; i < D; ++i) {
+    r.eh[i] = r.e[i] - r.gamma * r.dev[i];
+    r.z[i] = select(r.tension, T(1), exp(r.eh[i]));
   }
   return r;
 }
 
-// Snow's clamp z = clamp(s, 1 - theta_c, 1 + theta_s); returns whether it moved any s.
+// Snow's clamp z = clamp(s, 1 - theta_c, 1 + theta_s); returns where it moved any s.
 template <typename T, int D>
-TMPM_HD bool snow_clamp(const ParticleMaterial<T>& m, const Vec<T, D>& s, Vec<T, D>& z) {
+TMPM_HD mask_t<T> snow_clamp(const ParticleMaterial<T>& m, const Vec<T, D>& s, Vec<T, D>& z) {
   const T lo = T(1) - m.q.theta_c, hi = T(1) + m.q.theta_s;
-  bool moved = false;
+  mask_t<T> moved = T(0) != T(0);
   for (int i = 0; i < D; ++i) {
-    z[i] = s[i] < lo ? lo : (s[i] > hi ? hi : s[i]);
+    z[i] = select(s[i] < lo, lo, select(s[i] > hi, hi, s[i]));
     moved = moved || z[i] != s[i];
   }
   return moved;
@@ -188,14 +183,23 @@ TMPM_HD constexpr ReturnMapFamily return_map_family(int id) {
 
 template <typename T, int D>
 TMPM_HD T fluid_root(T J) {
-  if (!(J > T(0))) return std::numeric_limits<T>::quiet_NaN();  // inverted
-  return D == 2 ? sqrt(J) : cbrt(J);
+  using S = scalar_of_t<T>;
+  // NaN where inverted
+  return select(J > T(0), D == 2 ? sqrt(J) : cbrt(J), T(std::numeric_limits<S>::quiet_NaN()));
+}
+
+// Whether the model's return map works on the SVD of F*.
+TMPM_HD constexpr bool return_map_uses_svd(int id) {
+  return return_map_family(id) == kSnowMap || return_map_family(id) == kLogMap;
 }
 
 // F' = Z(F*) and Jp' (in/out: Jp holds the particle's Jp, and snow's new one on
 // return). Elastic models and unchanged particles keep F' = F* exactly.
+// `known`: the SVD of F* where the caller has it, else null. Over a value type
+// (select.h) whose lanes share one model m.id.
 template <typename T, int D>
-TMPM_HD void return_map(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, Mat<T, D>& Fn, T& Jp) {
+TMPM_HD void return_map(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, Mat<T, D>& Fn, T& Jp,
+                        const Svd<T, D>* known = nullptr) {
   Fn = Fs;
   const ReturnMapFamily family = return_map_family(m.id);
   if (family == kUnknownMap) {
@@ -208,28 +212,31 @@ TMPM_HD void return_map(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, Mat<T
     return;
   }
   if (family == kNoMap) return;
-  const Svd<T, D> f = svd(Fs);
+  const Svd<T, D> f = known != nullptr ? *known : svd(Fs);
   if (family == kSnowMap) {
     Vec<T, D> z;
-    if (!snow_clamp(m, f.s, z)) return;
+    const mask_t<T> moved = snow_clamp(m, f.s, z);
+    if (!any_lane(moved)) return;
     T ps = T(1), pz = T(1);
     for (int i = 0; i < D; ++i) {
       ps *= f.s[i];
       pz *= z[i];
     }
-    Fn = svd_compose(f, z);
-    Jp = m.Jp * ps / pz;
+    Fn = blend(moved, svd_compose(f, z), Fs);
+    Jp = select(moved, m.Jp * ps / pz, Jp);
     return;
   }
   const LogReturn<T, D> r = log_return(m, f.s);
-  if (r.branch != kUnchanged) Fn = svd_compose(f, r.z);
+  const mask_t<T> changed = r.yield || r.tension;
+  if (any_lane(changed)) Fn = blend(changed, svd_compose(f, r.z), Fs);
 }
 
 // VJP of return_map: gFs = dL/dF* from gFn = dL/dF' and gJpn = dL/dJp'; the
-// parameters' cotangents are added to g.
+// parameters' cotangents are added to g. Every branch of the forward is a mask
+// here: a lane adds zero where its branch does not hold.
 template <typename T, int D>
 TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, const Mat<T, D>& gFn, T gJpn,
-                            Mat<T, D>& gFs, MaterialGrads<T>& g) {
+                            Mat<T, D>& gFs, MaterialGrads<T>& g, const Svd<T, D>* known = nullptr) {
   gFs = gFn;
   const ReturnMapFamily family = return_map_family(m.id);
   if (family == kUnknownMap) {
@@ -243,12 +250,13 @@ TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, c
   }
   if (family != kSnowMap) g.Jp += gJpn;  // Jp' = Jp
   if (family == kNoMap || family == kFluidMap) return;
-  const Svd<T, D> f = svd(Fs);
+  const Svd<T, D> f = known != nullptr ? *known : svd(Fs);
   Mat<T, D> sym = Mat<T, D>::zero(), anti = Mat<T, D>::zero();
   Vec<T, D> gs;
   if (family == kSnowMap) {
     Vec<T, D> z;
-    if (!snow_clamp(m, f.s, z)) {
+    const mask_t<T> moved = snow_clamp(m, f.s, z);
+    if (!any_lane(moved)) {
       g.Jp += gJpn;
       return;
     }
@@ -260,36 +268,29 @@ TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, c
     }
     const T Jpn = m.Jp * ps / pz, w = gJpn * Jpn;  // d Jp' = Jp' (sum ds/s - sum dz/z)
     const T lo = T(1) - m.q.theta_c;
-    g.Jp += gJpn * ps / pz;
+    g.Jp += select(moved, gJpn * ps / pz, gJpn);
     for (int i = 0; i < D; ++i) {
-      const bool inside = z[i] == f.s[i];
-      gs[i] = inside ? G(i, i) : w / f.s[i];
-      if (inside) continue;
-      if (z[i] == lo)
-        g.q.theta_c += w / z[i] - G(i, i);
-      else
-        g.q.theta_s += G(i, i) - w / z[i];
+      const mask_t<T> inside = z[i] == f.s[i];
+      gs[i] = select(inside, G(i, i), w / f.s[i]);
+      const mask_t<T> at_lo = !inside && z[i] == lo, at_hi = !inside && !(z[i] == lo);
+      g.q.theta_c += select(at_lo, w / z[i] - G(i, i), T(0));
+      g.q.theta_s += select(at_hi, G(i, i) - w / z[i], T(0));
     }
     for (int i = 0; i < D; ++i)
       for (int j = i + 1; j < D; ++j) {
-        sym(i, j) = f.s[i] != f.s[j] ? (z[i] - z[j]) / (f.s[i] - f.s[j]) : T(z[i] == f.s[i] ? 1 : 0);
+        sym(i, j) = select(f.s[i] != f.s[j], (z[i] - z[j]) / (f.s[i] - f.s[j]),
+                           select(z[i] == f.s[i], T(1), T(0)));
         anti(i, j) = (z[i] + z[j]) / (f.s[i] + f.s[j]);
       }
-    gFs = isotropic_vjp(f, G, gs, sym, anti);
+    gFs = blend(moved, isotropic_vjp(f, G, gs, sym, anti), gFn);
     return;
   }
   const LogReturn<T, D> r = log_return(m, f.s);
-  if (r.branch == kUnchanged) return;
+  const mask_t<T> changed = r.yield || r.tension;
+  if (!any_lane(changed)) return;
   const Mat<T, D> G = singular_frame(f, gFn);
-  if (r.branch == kTension) {  // z = 1: F' = U V^T
-    for (int i = 0; i < D; ++i) {
-      gs[i] = T(0);
-      for (int j = i + 1; j < D; ++j) anti(i, j) = T(2) / (f.s[i] + f.s[j]);
-    }
-    gFs = isotropic_vjp(f, G, gs, sym, anti);
-    return;
-  }
-  // gê = gz z; ge = gê - gamma (gê - mean gê) - (n.gê) ((1 - gamma) n + beta 1)
+  // Yield: gê = gz z; ge = gê - gamma (gê - mean gê) - (n.gê) ((1 - gamma) n + beta 1).
+  // Tension (z = 1: F' = U V^T): gs = 0, sym = 0.
   Vec<T, D> ge_hat;
   T mg = T(0), ng = T(0);
   for (int i = 0; i < D; ++i) {
@@ -301,23 +302,24 @@ TMPM_HD void return_map_vjp(const ParticleMaterial<T>& m, const Mat<T, D>& Fs, c
   ng /= r.norm;
   for (int i = 0; i < D; ++i) {
     const T ge = ge_hat[i] - r.gamma * (ge_hat[i] - mg) - ng * ((T(1) - r.gamma) * r.dev[i] / r.norm + r.beta);
-    gs[i] = ge / f.s[i];
+    gs[i] = select(r.yield, ge / f.s[i], T(0));
   }
   if (m.id == kVonMises) {
-    g.q.yield_stress += ng / (T(2) * m.mu);
-    g.mu -= ng * m.q.yield_stress / (T(2) * m.mu * m.mu);
+    g.q.yield_stress += select(r.yield, ng / (T(2) * m.mu), T(0));
+    g.mu -= select(r.yield, ng * m.q.yield_stress / (T(2) * m.mu * m.mu), T(0));
   } else {  // sand (kLogMap holds von Mises and sand only)
     const T galpha = -ng * r.c * r.tr, gc = -ng * r.alpha * r.tr;
-    g.q.friction_angle += galpha * r.dalpha;
-    g.lam += gc * T(D) / (T(2) * m.mu);
-    g.mu -= gc * T(D) * m.lam / (T(2) * m.mu * m.mu);
+    g.q.friction_angle += select(r.yield, galpha * r.dalpha, T(0));
+    g.lam += select(r.yield, gc * T(D) / (T(2) * m.mu), T(0));
+    g.mu -= select(r.yield, gc * T(D) * m.lam / (T(2) * m.mu * m.mu), T(0));
   }
   for (int i = 0; i < D; ++i)
     for (int j = i + 1; j < D; ++j) {
-      sym(i, j) = divided_exp(r.eh[i], r.eh[j]) * (T(1) - r.gamma) * divided_log(f.s[i], f.s[j]);
-      anti(i, j) = (r.z[i] + r.z[j]) / (f.s[i] + f.s[j]);
+      sym(i, j) = select(r.yield, divided_exp(r.eh[i], r.eh[j]) * (T(1) - r.gamma) * divided_log(f.s[i], f.s[j]),
+                         T(0));
+      anti(i, j) = (r.z[i] + r.z[j]) / (f.s[i] + f.s[j]);  // 2 / (s_i + s_j) under tension
     }
-  gFs = isotropic_vjp(f, G, gs, sym, anti);
+  gFs = blend(changed, isotropic_vjp(f, G, gs, sym, anti), gFn);
 }
 
 }  // namespace torchmpm

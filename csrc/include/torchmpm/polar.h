@@ -5,8 +5,16 @@
 #include <cmath>
 
 #include "linalg.h"
+#include "select.h"
 
 namespace torchmpm {
+
+// F = R S: the rotation and tr S = tr(R^T F), which the VJP divides by.
+template <typename T, int D>
+struct Polar {
+  Mat<T, D> R;
+  T tr_s;
+};
 
 // 2D: the rotation maximising tr(R^T F) in closed form. `tr_s` = tr(R^T F).
 template <typename T>
@@ -28,9 +36,13 @@ TMPM_HD Mat<T, 2> polar_rotation(const Mat<T, 2>& F, T* tr_s) {
 // closest proper rotation is the top eigenvector of the symmetric 4x4 K. This is
 // the SVD-with-sign-flip rotation for det F < 0 too, and needs no SVD. K is
 // diagonalised by cyclic Jacobi, which converges to rounding for every input.
-template <typename T>
-TMPM_HD Mat<T, 3> polar_rotation(const Mat<T, 3>& F, T* tr_s) {
-  T K[4][4];
+// Written over a value type V (select.h): on SIMD lanes a lane stops rotating at
+// the sweep where its own test says it has converged, so each lane computes
+// bitwise what the scalar code computes.
+template <typename V>
+TMPM_HD Mat<V, 3> polar_rotation(const Mat<V, 3>& F, V* tr_s) {
+  using T = scalar_of_t<V>;
+  V K[4][4];
   K[0][0] = F(0, 0) + F(1, 1) + F(2, 2);
   K[1][1] = F(0, 0) - F(1, 1) - F(2, 2);
   K[2][2] = -F(0, 0) + F(1, 1) - F(2, 2);
@@ -41,64 +53,80 @@ TMPM_HD Mat<T, 3> polar_rotation(const Mat<T, 3>& F, T* tr_s) {
   K[1][2] = K[2][1] = F(0, 1) + F(1, 0);
   K[1][3] = K[3][1] = F(0, 2) + F(2, 0);
   K[2][3] = K[3][2] = F(1, 2) + F(2, 1);
-  T V[4][4];
+  V Q[4][4];
   for (int i = 0; i < 4; ++i)
-    for (int j = 0; j < 4; ++j) V[i][j] = i == j ? T(1) : T(0);
+    for (int j = 0; j < 4; ++j) Q[i][j] = V(i == j ? T(1) : T(0));
+  auto active = V(0) == V(0);  // lanes still iterating
   for (int sweep = 0; sweep < 30; ++sweep) {
-    T off = T(0), diag = T(0);
+    V off = V(0), diag = V(0);
     for (int i = 0; i < 4; ++i) {
       diag += K[i][i] * K[i][i];
       for (int j = i + 1; j < 4; ++j) off += K[i][j] * K[i][j];
     }
     // Converged once the off-diagonal mass is below rounding of the diagonal.
-    const T eps = sizeof(T) == 8 ? T(2.2e-16) : T(1.2e-7);
-    if (!(off > T(0.01) * eps * eps * diag)) break;
+    const V eps = V(sizeof(T) == 8 ? T(2.2e-16) : T(1.2e-7));
+    active = active && off > V(0.01) * eps * eps * diag;
+    if (!any_lane(active)) break;
     for (int p = 0; p < 3; ++p)
       for (int q = p + 1; q < 4; ++q) {
-        const T apq = K[p][q];
-        if (apq == T(0)) continue;
-        const T theta = (K[q][q] - K[p][p]) / (T(2) * apq);
-        const T t = (theta >= T(0) ? T(1) : T(-1)) / (fabs(theta) + sqrt(theta * theta + T(1)));
-        const T c = T(1) / sqrt(t * t + T(1));
-        const T s = t * c;
+        const V apq = K[p][q];
+        const auto rotate = active && apq != V(0);
+        if (!any_lane(rotate)) continue;
+        const V theta = (K[q][q] - K[p][p]) / (V(2) * apq);
+        const V t = select(theta >= V(0), V(1), V(-1)) / (fabs(theta) + sqrt(theta * theta + V(1)));
+        const V c = V(1) / sqrt(t * t + V(1));
+        const V s = t * c;
         for (int k = 0; k < 4; ++k) {
-          const T kp = K[k][p], kq = K[k][q];
-          K[k][p] = c * kp - s * kq;
-          K[k][q] = s * kp + c * kq;
+          const V kp = K[k][p], kq = K[k][q];
+          K[k][p] = select(rotate, c * kp - s * kq, kp);
+          K[k][q] = select(rotate, s * kp + c * kq, kq);
         }
         for (int k = 0; k < 4; ++k) {
-          const T pk = K[p][k], qk = K[q][k];
-          K[p][k] = c * pk - s * qk;
-          K[q][k] = s * pk + c * qk;
+          const V pk = K[p][k], qk = K[q][k];
+          K[p][k] = select(rotate, c * pk - s * qk, pk);
+          K[q][k] = select(rotate, s * pk + c * qk, qk);
         }
         for (int k = 0; k < 4; ++k) {
-          const T vp = V[k][p], vq = V[k][q];
-          V[k][p] = c * vp - s * vq;
-          V[k][q] = s * vp + c * vq;
+          const V vp = Q[k][p], vq = Q[k][q];
+          Q[k][p] = select(rotate, c * vp - s * vq, vp);
+          Q[k][q] = select(rotate, s * vp + c * vq, vq);
         }
       }
   }
-  int top = 0;
-  for (int i = 1; i < 4; ++i)
-    if (K[i][i] > K[top][top]) top = i;
-  T w = V[0][top], x = V[1][top], y = V[2][top], z = V[3][top];
-  const T n = T(1) / sqrt(w * w + x * x + y * y + z * z);
+  // the eigenvector of the largest eigenvalue (the first of equals)
+  V top = K[0][0], w = Q[0][0], x = Q[1][0], y = Q[2][0], z = Q[3][0];
+  for (int i = 1; i < 4; ++i) {
+    const auto larger = K[i][i] > top;
+    top = select(larger, K[i][i], top);
+    w = select(larger, Q[0][i], w);
+    x = select(larger, Q[1][i], x);
+    y = select(larger, Q[2][i], y);
+    z = select(larger, Q[3][i], z);
+  }
+  const V n = V(1) / sqrt(w * w + x * x + y * y + z * z);
   w *= n;
   x *= n;
   y *= n;
   z *= n;
-  Mat<T, 3> R;
+  Mat<V, 3> R;
   R(0, 0) = w * w + x * x - y * y - z * z;
-  R(0, 1) = T(2) * (x * y - w * z);
-  R(0, 2) = T(2) * (x * z + w * y);
-  R(1, 0) = T(2) * (x * y + w * z);
+  R(0, 1) = V(2) * (x * y - w * z);
+  R(0, 2) = V(2) * (x * z + w * y);
+  R(1, 0) = V(2) * (x * y + w * z);
   R(1, 1) = w * w - x * x + y * y - z * z;
-  R(1, 2) = T(2) * (y * z - w * x);
-  R(2, 0) = T(2) * (x * z - w * y);
-  R(2, 1) = T(2) * (y * z + w * x);
+  R(1, 2) = V(2) * (y * z - w * x);
+  R(2, 0) = V(2) * (x * z - w * y);
+  R(2, 1) = V(2) * (y * z + w * x);
   R(2, 2) = w * w - x * x - y * y + z * z;
   *tr_s = ddot(R, F);
   return R;
+}
+
+template <typename T, int D>
+TMPM_HD Polar<T, D> polar(const Mat<T, D>& F) {
+  Polar<T, D> r;
+  r.R = polar_rotation(F, &r.tr_s);
+  return r;
 }
 
 // VJP of F -> R. With S = R^T F and Omega = R^T dR skew, the symmetric part
