@@ -117,6 +117,19 @@ TMPM_HD Vec<T, D> friction_project_vjp(const Vec<T, D>& v, const Vec<T, D>& n, T
   return gv;
 }
 
+// dL/dc of friction_project at (v, n, c) with cotangent g: l_t* = max(l_t + c min(l_n, 0), 0)
+// gives min(l_n, 0) (v_t / l_t) . g where l_t + c min(l_n, 0) >= 0 (the one-sided
+// choice of friction_project_vjp); 0 where sticky. For coefficients that are
+// differentiable (the pairs of fields, multi_field.h); walls and colliders have none.
+template <typename T, int D>
+TMPM_HD T friction_project_coefficient_vjp(const Vec<T, D>& v, const Vec<T, D>& n, T c, bool sticky,
+                                           const Vec<T, D>& g) {
+  if (sticky) return T(0);
+  const FrictionTerms<T, D> w = friction_terms(v, n, c);
+  if (!(w.r >= T(0))) return T(0);
+  return (w.ln < T(0) ? w.ln : T(0)) * dot(g, w.vt) / w.lt;
+}
+
 // One wall: the projection against n = sign * e_axis.
 template <typename T, int D>
 TMPM_HD Vec<T, D> wall_project(const Vec<T, D>& v, int axis, int sign, const BoundaryParams& p) {
