@@ -16,28 +16,35 @@ namespace schema {
 // include/torchmpm/plasticity.h), needed for snow, sand, von Mises and -1; Jp:
 // snow's [B, N] plastic volume ratio (docs/physics.md); viscosity: the
 // [B, N] Kelvin-Voigt viscosity eta_p >= 0 (docs/physics.md; None: none,
-// today's step bitwise). Returns (x, v, C, F, Jp, F_trial): the new Jp (empty
-// without Jp) and G2P's F* before the return map (empty for the elastic
-// models), which the backward takes back.
+// today's step bitwise). collider_impulse: also return the impulse each collider
+// receives from the grid [B, K, 8] (free bodies). field: [B, N] int32 field
+// index per particle, field_friction: [K, K] pair coefficients (inf: sticky),
+// field_contact_distance: the gap criterion's h (None: none), all three for
+// multi-field contact (docs/physics.md; field None: one grid, bitwise the step
+// without; K = 1 the same). Returns (x, v, C, F, Jp, F_trial, impulse): the new
+// Jp (empty without Jp), G2P's F* before the return map (empty for the elastic
+// models), which the backward takes back, and the impulses (empty without).
 inline constexpr const char* kStepForward =
     "mpm_step_forward(Tensor x, Tensor v, Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, "
     "Tensor lam, Tensor? actuation, float dx, float dt, int[] grid_res, float[] gravity, int bound, "
     "float friction, int material, Tensor? collider_params=None, Tensor? collider_data=None, "
     "Tensor? material_id=None, Tensor? plastic=None, Tensor? Jp=None, Tensor? viscosity=None, "
-    "bool collider_impulse=False) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)";
+    "bool collider_impulse=False, Tensor? field=None, Tensor? field_friction=None, "
+    "float? field_contact_distance=None) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)";
 
 // Hand-derived backward. Returns the cotangents of (x, v, C, F, mass, volume,
-// mu, lam, actuation, collider_params, plastic, Jp, viscosity); an entry whose
-// needs_grad (13 flags) is false is an empty tensor. F_trial: the forward's
-// sixth output; grad_Jp: the cotangent of its fifth (or None); viscosity: the
-// forward's.
+// mu, lam, actuation, collider_params, plastic, Jp, viscosity) and, with a
+// 14th flag, of field_friction; an entry whose needs_grad (13 or 14 flags) is
+// false is an empty tensor. F_trial: the forward's sixth output; grad_Jp: the
+// cotangent of its fifth (or None); grad_impulse: of its seventh (or None);
+// viscosity and the fields: the forward's.
 inline constexpr const char* kStepBackward =
     "mpm_step_backward(Tensor grad_x, Tensor grad_v, Tensor grad_C, Tensor grad_F, Tensor x, Tensor v, "
     "Tensor C, Tensor F, Tensor mass, Tensor volume, Tensor mu, Tensor lam, Tensor? actuation, float dx, "
     "float dt, int[] grid_res, float[] gravity, int bound, float friction, int material, "
     "Tensor? collider_params, Tensor? collider_data, Tensor? material_id, Tensor? plastic, Tensor? Jp, "
-    "Tensor? F_trial, Tensor? grad_Jp, bool[] needs_grad, Tensor? viscosity=None, Tensor? grad_impulse=None) "
-    "-> Tensor[]";
+    "Tensor? F_trial, Tensor? grad_Jp, bool[] needs_grad, Tensor? viscosity=None, Tensor? grad_impulse=None, "
+    "Tensor? field=None, Tensor? field_friction=None, float? field_contact_distance=None) -> Tensor[]";
 
 // The actuation stress the step takes: S [B, N, dim, dim] from activation
 // [B, n_actuators], channel [N, m] int64 (slot k of particle p drives

@@ -5,6 +5,7 @@
 
 #include <ATen/core/Tensor.h>
 #include <ATen/core/List.h>
+#include <ATen/ops/aminmax.h>
 #include <ATen/ops/empty.h>
 #include <ATen/ops/empty_like.h>
 #include <c10/util/Exception.h>
@@ -16,6 +17,7 @@
 #include <vector>
 
 #include "colliders_host.h"
+#include "torchmpm/multi_field.h"
 #include "torchmpm/particle_material.h"
 #include "torchmpm/step_math.h"
 #include "torchmpm/step_params.h"
@@ -273,7 +275,8 @@ inline GradMask backward_mask(const at::Tensor& grad_x, const at::Tensor& grad_v
     TORCH_CHECK(given(Jp), "torchmpm: grad_Jp given without Jp");
     check_tensor(*grad_Jp, "grad_Jp", x, {B, N});
   }
-  TORCH_CHECK(needs_grad.size() == 13, "torchmpm: needs_grad must have 13 entries, got ", needs_grad.size());
+  TORCH_CHECK(needs_grad.size() == 13 || needs_grad.size() == 14,
+              "torchmpm: needs_grad must have 13 entries (14 with field_friction), got ", needs_grad.size());
   return GradMask{needs_grad[0],
                   needs_grad[1],
                   needs_grad[2],
@@ -289,7 +292,68 @@ inline GradMask backward_mask(const at::Tensor& grad_x, const at::Tensor& grad_v
 }
 
 inline bool collider_grad_needed(const c10::List<bool>& needs_grad, const c10::optional<at::Tensor>& params) {
-  return needs_grad.size() == 13 && needs_grad[9] && has_colliders(params);
+  return needs_grad.size() >= 13 && needs_grad[9] && has_colliders(params);
+}
+
+// The fields of a step (schemas.h): field [B, N] int32 with indices in [0, K),
+// field_friction [K, K] of x's dtype and device (entries >= 0, inf: sticky; the
+// entries k < l are read), field_contact_distance None (no gap criterion) or
+// >= 0. Returns K, 1 without fields: one field is the step without them, and
+// runs its passes (bitwise the same).
+inline int check_fields(const at::Tensor& x, const c10::optional<at::Tensor>& field,
+                        const c10::optional<at::Tensor>& field_friction, c10::optional<double> distance) {
+  if (!given(field)) {
+    TORCH_CHECK_VALUE(!given(field_friction) && !distance.has_value(),
+                      "torchmpm: field_friction and field_contact_distance need field (a field index per particle)");
+    return 1;
+  }
+  const int64_t B = x.size(0), N = x.size(1);
+  const at::Tensor& f = *field;
+  TORCH_CHECK_VALUE(f.scalar_type() == at::kInt && f.sizes() == at::IntArrayRef({B, N}) && f.device() == x.device() &&
+                        f.is_contiguous(),
+                    "torchmpm: field must be a contiguous int32 tensor [", B, ", ", N, "] on ", x.device(), ", got ",
+                    f.scalar_type(), " ", f.sizes(), " on ", f.device());
+  TORCH_CHECK_VALUE(given(field_friction), "torchmpm: field needs field_friction, the [K, K] pair coefficients");
+  const at::Tensor& c = *field_friction;
+  TORCH_CHECK_VALUE(c.dim() == 2 && c.size(0) == c.size(1) && c.size(0) >= 1,
+                    "torchmpm: field_friction must be a [K, K] tensor of pair coefficients, got ", c.sizes());
+  check_tensor(c, "field_friction", x, {c.size(0), c.size(0)});
+  const int64_t K = c.size(0);
+  TORCH_CHECK_VALUE(K <= kMaxFields, "torchmpm: field_friction is [", K, ", ", K, "]: the kernels take at most ",
+                    kMaxFields, " fields (torchmpm.reference.mpm_step takes any number)");
+  TORCH_CHECK_VALUE(!distance.has_value() || *distance >= 0,
+                    "torchmpm: field_contact_distance must be a length >= 0 (None: no gap criterion), got ",
+                    distance.value_or(0.0));
+  const at::Tensor host = c.to(at::kCPU, at::kDouble).contiguous();
+  const double* cv = host.data_ptr<double>();
+  for (int64_t k = 0; k < K; ++k)
+    for (int64_t l = k + 1; l < K; ++l)
+      TORCH_CHECK_VALUE(cv[k * K + l] >= 0, "torchmpm: field_friction[", k, ", ", l,
+                        "] must be a coefficient >= 0 (inf: sticky), got ", cv[k * K + l]);
+  if (f.numel() > 0) {
+    const auto range = at::aminmax(f);
+    const int lo = std::get<0>(range).item<int>(), hi = std::get<1>(range).item<int>();
+    TORCH_CHECK_VALUE(lo >= 0 && hi < K, "torchmpm: field holds indices in [", lo, ", ", hi,
+                      "], but field_friction is [", K, ", ", K, "]: indices must be in [0, ", K, ")");
+  }
+  return static_cast<int>(K);
+}
+
+template <typename T>
+FieldContact<T> field_contact(const at::Tensor& field_friction, c10::optional<double> distance) {
+  return FieldContact<T>{static_cast<int>(field_friction.size(0)), field_friction.data_ptr<T>(),
+                         T(distance.value_or(0.0)), distance.has_value()};
+}
+
+// The backward's cotangent of field_friction (its 14th output, when needs_grad has
+// 14 flags): zeros to add to where it is wanted and there is a field_friction,
+// else empty.
+inline at::Tensor field_friction_grad_output(const c10::List<bool>& needs_grad, const at::Tensor& x,
+                                             const c10::optional<at::Tensor>& field_friction,
+                                             at::Tensor (*empty)(const at::Tensor&)) {
+  if (needs_grad.size() == 14 && needs_grad[13] && given(field_friction))
+    return zeros_on_calling_thread(*field_friction, empty);
+  return at::empty({0}, x.options());
 }
 
 // The backward's outputs in schema order, each made by empty(like); an unneeded

@@ -173,7 +173,8 @@ def test_shared_facts_are_the_bottom_layer(name):
 
 #: The op wiring's layers (torchmpm/ops/): the argument checks and the build config sit below the
 #: reference, which uses the checks; the extension loader and the op modules sit above it.
-OP_ARGUMENT_CHECKS = {"torchmpm.ops.validate", "torchmpm.ops.viscosity_arg", "torchmpm.ops.build_config"}
+OP_ARGUMENT_CHECKS = {"torchmpm.ops.validate", "torchmpm.ops.viscosity_arg", "torchmpm.ops.field_args",
+                      "torchmpm.ops.build_config"}
 OP_MODULES = {"torchmpm.ops.extension", "torchmpm.ops.step_op", "torchmpm.ops.actuation_op",
               "torchmpm.ops.open_loop_op"}
 #: What the op wiring may import: the layers below it (and its own modules).

@@ -8,6 +8,7 @@ import torch
 from .ops import extension, step_op, validate  # step_op registers the op's autograd and fake kernels
 from . import colliders as _colliders
 from .materials.step_args import MaterialArgs, needs_positive_det, normalize_materials
+from .ops.field_args import normalize_fields
 from .ops.viscosity_arg import normalize_viscosity
 from .materials import MATERIALS, MaterialLike
 from .materials.values import split_viscosity
@@ -84,6 +85,9 @@ def mpm_step(
     xi: Union[torch.Tensor, float, None] = None,
     Jp: Optional[torch.Tensor] = None,
     viscosity: Union[torch.Tensor, float, None] = None,
+    field: Optional[torch.Tensor] = None,
+    field_friction: Union[torch.Tensor, float, None] = None,
+    field_contact_distance: Optional[float] = None,
 ) -> Tuple[torch.Tensor, ...]:
     """One differentiable MLS-MPM step (docs/physics.md), on the CPU or CUDA.
 
@@ -133,6 +137,18 @@ def mpm_step(
             its bulk viscosity ``2 eta_p / dim``. It gets gradients like ``mu``.
             None (the default) is no viscous term; explicit viscosity tightens the
             time step (:func:`torchmpm.physics.check_stability` takes it).
+        field: ``[N]`` or ``[B, N]`` integer field index per particle in ``[0, K)``, at most 16
+            fields (docs/physics.md, "Multi-field contact"): each field (body) has a grid
+            velocity field of its own, and the fields meet through a Coulomb contact at the
+            nodes they share, with equal and opposite impulses. None (the default) is the
+            single-field step; one field (``K = 1``) is the same step, bitwise.
+        field_friction: the pairs' friction coefficients ``>= 0``: a number for every pair, a
+            0-dim tensor, or a ``[K, K]`` symmetric tensor (``inf`` entries: sticky; the diagonal
+            unused); tensors get gradients (``[K, K]``: in the entries ``[k, l]``, ``k < l``, that
+            the step reads). None is frictionless. Needs ``field``.
+        field_contact_distance: the gap criterion's distance ``h >= 0``: two fields touch at a
+            node only where their mass-weighted positions there are at most ``h`` apart along
+            the contact normal. Default ``dx``; ``inf`` turns the criterion off. Needs ``field``.
 
     Returns:
         ``(x, v, C, F)`` after the step, same shapes, and when ``Jp`` is given also
@@ -162,16 +178,22 @@ def mpm_step(
         bound=bound, friction=friction, material=material, yield_stress=yield_stress,
         friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s, xi=xi, Jp=Jp)
     eta = normalize_viscosity(viscosity, x, validate.per_particle)
+    fields = normalize_fields(field, field_friction, field_contact_distance, x, cfg.dx)
     c = lambda t: None if t is None else t.contiguous()  # noqa: E731
     collider_params, collider_data = _colliders.pack_colliders(colliders, x)
     # The parameters go as they are (often [N] expanded over the batch): the op makes them dense on its own
     # thread (csrc/step_host.h, dense_per_particle) where torch's copy would wake its OpenMP team.
     out = _results(step_op.step_forward(c(x), c(v), c(C), c(F), mass, volume, mu, lam, c(actuation),
                                         *_op_scalars(cfg), collider_params, collider_data,
-                                        *_material_inputs(mats, x), eta), mats)
+                                        *_material_inputs(mats, x), eta, False, *_field_inputs(fields)), mats)
     if _check_finite:
         _finite_check(mats, *out)
     return out
+
+
+def _field_inputs(fields) -> tuple:
+    """The op's ``(field, field_friction, field_contact_distance)``; all None for the single-field step."""
+    return (None, None, None) if fields is None else (fields.field, fields.friction, fields.distance)
 
 
 def _op_scalars(cfg: validate.StepConfig) -> tuple:

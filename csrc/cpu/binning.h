@@ -38,10 +38,14 @@ struct Bins {
 // Counters are bumped once per run of particles with the same key: consecutive
 // particles mostly share a plane and often a cell, and an increment through
 // memory per particle would chain each on the last one's store.
-template <typename T, int D>
-Bins bin_particles(const StepParams<T>& p, const T* x) {
+//
+// Particles are grouped by element: by default their batch element b (particle
+// i is of b = i / N); bin_particles_by takes element_of(i, b) instead, an
+// element in [0, n_elements) (the fields' grids of multi-field contact: b K + f_i).
+template <typename T, int D, typename ElementOf>
+Bins bin_particles_by(const StepParams<T>& p, const T* x, int64_t n_elements, ElementOf&& element_of) {
   const int64_t BN = p.batch * p.n_particles;
-  const int64_t n_planes = p.batch * p.res[0];
+  const int64_t n_planes = n_elements * p.res[0];
   const int64_t plane_cells = p.n_nodes / p.res[0];
   const int R_last = p.res[D - 1];
   const int64_t plane_rows = plane_cells / R_last;
@@ -80,7 +84,7 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
         next_b += p.n_particles;
       }
       if (stencil_base<T, D>(x + i * D, p.inv_dx, p.res, base)) {
-        const int32_t q = static_cast<int32_t>(b * p.res[0] + base[0]);
+        const int32_t q = static_cast<int32_t>(element_of(i, b) * p.res[0] + base[0]);
         plane[i] = q;
         row[i] = D == 3 ? base[1] : 0;
         cell[i] = D == 3 ? base[1] * R_last + base[D - 1] : base[D - 1];
@@ -131,9 +135,9 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   });
   // Second level: a counting sort of each plane's particles by cell, in cell
   // order over the occupied range of each occupied row.
-  int* rows = workspace<int>(kRows, 2 * p.batch * bins.n_rows);
+  int* rows = workspace<int>(kRows, 2 * n_elements * bins.n_rows);
   int* row_lo = rows;
-  int* row_hi = rows + p.batch * bins.n_rows;
+  int* row_hi = rows + n_elements * bins.n_rows;
   int64_t* order = workspace<int64_t>(kOrder, BN);
   step_parallel_for(0, n_planes, serial ? n_planes : 1, [&](int64_t q0, int64_t q1) {
     std::vector<int64_t> fill(plane_cells);
@@ -202,6 +206,11 @@ Bins bin_particles(const StepParams<T>& p, const T* x) {
   bins.row_lo = row_lo;
   bins.row_hi = row_hi;
   return bins;
+}
+
+template <typename T, int D>
+Bins bin_particles(const StepParams<T>& p, const T* x) {
+  return bin_particles_by<T, D>(p, x, p.batch, [](int64_t, int64_t b) { return b; });
 }
 
 }  // namespace cpu

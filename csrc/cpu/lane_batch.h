@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <limits>
+#include <vector>
 
 #include "binning.h"
 #include "lanes.h"
@@ -69,6 +70,37 @@ void for_each_lane_batch(const StepParams<T>& p, const Bins& bins, const T* x, i
       lb.b = t / per_b;
       lb.j0 = lb.b * N + (t % per_b) * L;
       lb.n = static_cast<int>(std::min<int64_t>(L, (lb.b + 1) * N - lb.j0));
+      load_lane_batch<T, D>(p, bins, x, lb);
+      fn(lb);
+    }
+  });
+}
+
+// for_each_lane_batch over the n_elements grids of bins (bin_particles_by:
+// with fields, each field's grid of each batch element), which hold different
+// numbers of particles: element e's are the sorted positions from
+// plane_start[e res[0]] on, and its batches have lb.b = e.
+template <typename T, int D, typename Fn>
+void for_each_lane_batch_by_element(const StepParams<T>& p, const Bins& bins, const T* x, int64_t n_elements,
+                                    int64_t grain_particles, Fn&& fn) {
+  constexpr int L = kLanes<T>;
+  const int64_t R0 = p.res[0];
+  std::vector<int64_t> first(static_cast<size_t>(n_elements + 1), 0);  // each element's first batch
+  for (int64_t e = 0; e < n_elements; ++e) {
+    const int64_t n = bins.plane_start[(e + 1) * R0] - bins.plane_start[e * R0];
+    first[e + 1] = first[e] + (n + L - 1) / L;
+  }
+  const int64_t total = first[n_elements];
+  const int64_t grain = bins.size < 2 * grain_particles ? total : std::max<int64_t>(grain_particles / L, 1);
+  step_parallel_for(0, total, grain, [&](int64_t lo, int64_t hi) {
+    LaneBatch<T, D> lb{};
+    int64_t e = std::upper_bound(first.begin(), first.end(), lo) - first.begin() - 1;
+    for (int64_t t = lo; t < hi; ++t) {
+      while (t >= first[e + 1]) ++e;
+      const int64_t end = bins.plane_start[(e + 1) * R0];
+      lb.b = e;
+      lb.j0 = bins.plane_start[e * R0] + (t - first[e]) * L;
+      lb.n = static_cast<int>(std::min<int64_t>(L, end - lb.j0));
       load_lane_batch<T, D>(p, bins, x, lb);
       fn(lb);
     }

@@ -91,13 +91,15 @@ void set_affine_records(const LaneBatch<T, D>& lb, ScatterRecord<T, D, W>* rec, 
 // phase-0 chunks, then all phase-1 ones.
 struct PlaneChunks {
   std::vector<int64_t> start;
+  std::vector<int64_t> element;  // [count]: the element (grid) of chunk c's particles
   std::vector<int64_t> by_phase[2];
   int64_t count() const { return static_cast<int64_t>(start.size()) - 1; }
 };
 
 // Per batch element about kChunks chunks of equal particle counts, whole
 // planes each, at least two planes thick. Chunks never span batch elements, so
-// an element's result does not depend on the others in the batch.
+// an element's result does not depend on the others in the batch. The elements
+// are p.batch grids of bins' planes (with fields: each field's grid).
 template <typename T, int D>
 PlaneChunks plane_chunks(const StepParams<T>& p, const Bins& bins) {
   constexpr int64_t kChunks = 32;
@@ -112,11 +114,13 @@ PlaneChunks plane_chunks(const StepParams<T>& p, const Bins& bins) {
       const int64_t end = bins.plane_start[b * R0 + pl + 1];
       if (pl + 1 - first_plane >= 2 && R0 - (pl + 1) >= 2 && end - ch.start.back() >= target) {
         ch.by_phase[local++ % 2].push_back(ch.count());
+        ch.element.push_back(b);
         ch.start.push_back(end);
         first_plane = pl + 1;
       }
     }
     ch.by_phase[local % 2].push_back(ch.count());
+    ch.element.push_back(b);
     ch.start.push_back(bins.plane_start[(b + 1) * R0]);
   }
   return ch;
@@ -137,7 +141,7 @@ void scatter_to_grid(const StepParams<T>& p, const Bins& bins, const PlaneChunks
     for (int64_t j0 = ch.start[c]; j0 < ch.start[c + 1]; j0 += L) {
       lb.j0 = j0;
       lb.n = static_cast<int>(std::min<int64_t>(L, ch.start[c + 1] - j0));
-      lb.b = bins.order[j0] / p.n_particles;
+      lb.b = ch.element[c];
       load_lane_batch<T, D>(p, bins, x, lb);
       init_records<T, D, W>(p, lb, rec);
       make_records(lb, rec);

@@ -130,13 +130,39 @@ void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows
   });
 }
 
+// G2P (step 7) and the return map of one lane batch from its grid grid_b
+// ([n_nodes][W]: m, v* of the batch's element).
+template <typename T, int D, int W>
+void g2p_lanes(const StepParams<T>& p, const Inputs<T>& in, const LaneBatch<T, D>& lb, const T* grid_b, T* xo,
+               T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out) {
+  constexpr int L = kLanes<T>;
+  using V = Lanes<T, L>;
+  const LaneIndex<L> base = lb.base * W;
+  Vec<V, D> x, xn, vn;
+  Mat<V, D> F, Cn, Fn;
+  gather_lanes(x, in.x, lb.i);
+  gather_lanes(F, in.F, lb.i);
+  g2p_gather<T, V, D>(
+      p, lb.s,
+      [&](int64_t off, V (&v)[D]) {
+        V rec[W];  // (m, v*) of each lane's node
+        load_records<W>(grid_b, base + static_cast<int32_t>(off * W), rec);
+        for (int c = 0; c < D; ++c) v[c] = rec[1 + c];
+      },
+      x, F, xn, vn, Cn, Fn);
+  if (uses_material_path(p)) lane_return_map<T, D>(p, in, lb, Fn, F_trial, Jp_out);
+  scatter_lanes(xo, lb.i, xn);
+  scatter_lanes(vo, lb.i, vn);
+  scatter_lanes(Co, lb.i, Cn);
+  scatter_lanes(Fo, lb.i, Fn);
+}
+
 // F_trial, Jp_out: G2P's F* and snow's new Jp (null when not wanted). kImpulse:
 // the colliders' impulses summed per node chunk into imp.
 template <typename T, int D, bool kViscous, bool kImpulse = false>
 void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, T* xo, T* vo, T* Co,
                   T* Fo, T* F_trial, T* Jp_out, const ImpulseRows& imp = ImpulseRows{}) {
-  constexpr int W = kFwdW, L = kLanes<T>;
-  using V = Lanes<T, L>;
+  constexpr int W = kFwdW;
   const Bins bins = bin_or_throw<T, D>(p, in.x, a);
   const NodeRows rows = touched_rows<T, D>(p, bins);
   const PlaneChunks ch = plane_chunks<T, D>(p, bins);
@@ -171,26 +197,63 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
   });
   // G2P (step 7), kLanes particles at a time.
   for_each_lane_batch<T, D>(p, bins, in.x, particle_grain<D>(), [&](const LaneBatch<T, D>& lb) {
-    const T* grid_b = grid + lb.b * p.n_nodes * W;
-    const LaneIndex<L> base = lb.base * W;
-    Vec<V, D> x, xn, vn;
-    Mat<V, D> F, Cn, Fn;
-    gather_lanes(x, in.x, lb.i);
-    gather_lanes(F, in.F, lb.i);
-    g2p_gather<T, V, D>(
-        p, lb.s,
-        [&](int64_t off, V (&v)[D]) {
-          V rec[W];  // (m, v*) of each lane's node
-          load_records<W>(grid_b, base + static_cast<int32_t>(off * W), rec);
-          for (int c = 0; c < D; ++c) v[c] = rec[1 + c];
-        },
-        x, F, xn, vn, Cn, Fn);
-    if (uses_material_path(p)) lane_return_map<T, D>(p, in, lb, Fn, F_trial, Jp_out);
-    scatter_lanes(xo, lb.i, xn);
-    scatter_lanes(vo, lb.i, vn);
-    scatter_lanes(Co, lb.i, Cn);
-    scatter_lanes(Fo, lb.i, Fn);
+    g2p_lanes<T, D, W>(p, in, lb, grid + lb.b * p.n_nodes * W, xo, vo, Co, Fo, F_trial, Jp_out);
   });
+}
+
+// The particle backward of one lane batch (supplement eqs 72-101 and the
+// material's VJP) from its grid grid_b ([n_nodes][W]: m, v* | dL/dm, dL/dp of
+// the batch's element) and the stresses P_sorted of the P2G pass.
+template <typename T, int D, int W, bool kViscous>
+void backward_lanes(const StepParams<T>& p, const GradMask& need, const Inputs<T>& in, const LaneBatch<T, D>& lb,
+                    const T* grid_b, const T* P_sorted, const T* gxo, const T* gvo, const T* gCo, const T* gFo,
+                    T* gx, T* gv, T* gC, T* gF, T* gmass, T* gvol, T* gmu, T* glam, T* gS, T* geta,
+                    const MaterialGradArrays<T>& ga) {
+  constexpr int L = kLanes<T>;
+  using V = Lanes<T, L>;
+  const LaneIndex<L> base = lb.base * W;
+  ParticleTape<V, D> t;
+  V mu, lam;
+  gather_state<T, L, D>(in, lb.i, t, mu, lam);
+  gather_lanes(t.P, P_sorted, lb.j);
+  gather_lanes(t.gx, gxo, lb.i);
+  gather_lanes(t.gv, gvo, lb.i);
+  gather_lanes(t.gC, gCo, lb.i);
+  gather_lanes(t.gF, gFo, lb.i);
+  auto at = [&](int64_t off) { return base + static_cast<int32_t>(off * W); };
+  ParticleGrads<V, D> g;
+  Mat<V, D> gP;
+  V eta = V(T(0)), g_eta = V(T(0));
+  if constexpr (kViscous) eta = gather(in.viscosity, lb.i);
+  particle_backward_stencil<T, V, D, kViscous>(
+      p, need, lb.s,
+      [&](int64_t off, V (&v)[D], V (&gp)[D], V& gm) {
+        V rec[W];  // (m, v*, pad | dL/dm, dL/dp, pad) of each lane's node
+        load_records<W>(grid_b, at(off), rec);
+        for (int c = 0; c < D; ++c) {
+          v[c] = rec[1 + c];
+          gp[c] = rec[5 + c];
+        }
+        gm = rec[4];
+      },
+      t, g, gP, eta, g_eta);
+  if (uses_material_path(p)) {
+    if (need.F || need.mu || need.lam || need.plastic || need.Jp)
+      lane_material_pk1_vjp<T, D>(p, need, in, lb, t.F, gP, g, ga);
+  } else if (need.F || need.mu || need.lam) {
+    lane_pk1_vjp<T, D, L>(p, t.F, mu, lam, gP, g.F, g.mu, g.lam);
+  }
+  if (need.x) scatter_lanes(gx, lb.i, g.x);
+  if (need.v) scatter_lanes(gv, lb.i, g.v);
+  if (need.C) scatter_lanes(gC, lb.i, g.C);
+  if (need.F) scatter_lanes(gF, lb.i, g.F);
+  if (need.mass) scatter(gmass, lb.i, g.mass);
+  if (need.volume) scatter(gvol, lb.i, g.volume);
+  if (need.mu) scatter(gmu, lb.i, g.mu);
+  if (need.lam) scatter(glam, lb.i, g.lam);
+  if (need.actuation) scatter_lanes(gS, lb.i, g.S);
+  if constexpr (kViscous)
+    if (need.viscosity) scatter(geta, lb.i, g_eta);
 }
 
 // geta: the viscosity's cotangent (kViscous; null when not wanted). kImpulse:
@@ -202,8 +265,7 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
                    T* gmass, T* gvol, T* gmu, T* glam, T* gS, const ColliderGradRows& cgrad, T* gq, T* gJp,
                    T* geta, const T* gimp = nullptr) {
   const MaterialGradArrays<T> ga{gmu, glam, gq, gJp};
-  constexpr int W = kBwdW, L = kLanes<T>;
-  using V = Lanes<T, L>;
+  constexpr int W = kBwdW;
   const Bins bins = bin_or_throw<T, D>(p, in.x, a);
   const NodeRows rows = touched_rows<T, D>(p, bins);
   const PlaneChunks ch = plane_chunks<T, D>(p, bins);
@@ -267,50 +329,8 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
   });
 
   for_each_lane_batch<T, D>(p, bins, in.x, backward_lane_grain<D>(), [&](const LaneBatch<T, D>& lb) {
-    const T* grid_b = grid + lb.b * p.n_nodes * W;
-    const LaneIndex<L> base = lb.base * W;
-    ParticleTape<V, D> t;
-    V mu, lam;
-    gather_state<T, L, D>(in, lb.i, t, mu, lam);
-    gather_lanes(t.P, P_sorted, lb.j);
-    gather_lanes(t.gx, gxo, lb.i);
-    gather_lanes(t.gv, gvo, lb.i);
-    gather_lanes(t.gC, gCo, lb.i);
-    gather_lanes(t.gF, gFo, lb.i);
-    auto at = [&](int64_t off) { return base + static_cast<int32_t>(off * W); };
-    ParticleGrads<V, D> g;
-    Mat<V, D> gP;
-    V eta = V(T(0)), g_eta = V(T(0));
-    if constexpr (kViscous) eta = gather(in.viscosity, lb.i);
-    particle_backward_stencil<T, V, D, kViscous>(
-        p, need, lb.s,
-        [&](int64_t off, V (&v)[D], V (&gp)[D], V& gm) {
-          V rec[W];  // (m, v*, pad | dL/dm, dL/dp, pad) of each lane's node
-          load_records<W>(grid_b, at(off), rec);
-          for (int c = 0; c < D; ++c) {
-            v[c] = rec[1 + c];
-            gp[c] = rec[5 + c];
-          }
-          gm = rec[4];
-        },
-        t, g, gP, eta, g_eta);
-    if (uses_material_path(p)) {
-      if (need.F || need.mu || need.lam || need.plastic || need.Jp)
-        lane_material_pk1_vjp<T, D>(p, need, in, lb, t.F, gP, g, ga);
-    } else if (need.F || need.mu || need.lam) {
-      lane_pk1_vjp<T, D, L>(p, t.F, mu, lam, gP, g.F, g.mu, g.lam);
-    }
-    if (need.x) scatter_lanes(gx, lb.i, g.x);
-    if (need.v) scatter_lanes(gv, lb.i, g.v);
-    if (need.C) scatter_lanes(gC, lb.i, g.C);
-    if (need.F) scatter_lanes(gF, lb.i, g.F);
-    if (need.mass) scatter(gmass, lb.i, g.mass);
-    if (need.volume) scatter(gvol, lb.i, g.volume);
-    if (need.mu) scatter(gmu, lb.i, g.mu);
-    if (need.lam) scatter(glam, lb.i, g.lam);
-    if (need.actuation) scatter_lanes(gS, lb.i, g.S);
-    if constexpr (kViscous)
-      if (need.viscosity) scatter(geta, lb.i, g_eta);
+    backward_lanes<T, D, W, kViscous>(p, need, in, lb, grid + lb.b * p.n_nodes * W, P_sorted, gxo, gvo, gCo, gFo,
+                                      gx, gv, gC, gF, gmass, gvol, gmu, glam, gS, geta, ga);
   });
 }
 

@@ -1,5 +1,5 @@
 """Multi-field contact in plain PyTorch (docs/physics.md, "Multi-field contact"): the reference of
-a future ``csrc/include/torchmpm/multi_field.h``.
+``csrc/include/torchmpm/multi_field.h``.
 
 Each particle belongs to one of ``K`` fields (bodies); each field has a grid of its own. At a
 node where two fields have mass, their velocities go through a Coulomb contact projection
@@ -9,105 +9,17 @@ fields, and the impulse is equal and opposite on the two fields. The grids are f
 ``[(b K + k) n_nodes, (b K + k + 1) n_nodes)``, so with ``K = 1`` the layout (and every
 scatter and gather) is the single-field one. Autograd gives the gradients (through the
 velocities, the masses, the normals and the pair coefficients; the contact set is piecewise
-constant).
+constant). The argument checks are :mod:`torchmpm.ops.field_args`' (shared with the kernels).
 """
 from __future__ import annotations
 
-from typing import Optional, Tuple, Union
+from typing import Optional
 
 import torch
 
-from ..ops.validate import _shape
+from ..ops.field_args import check_contact_distance, check_fields  # noqa: F401 (the reference's checks)
 from .boundary import _eps
 from .stencil import Stencil
-
-
-def check_fields(field: torch.Tensor, field_friction: Union[torch.Tensor, float, None],
-                 x: torch.Tensor) -> Tuple[torch.Tensor, int, torch.Tensor]:
-    """Validate the step's ``field`` and ``field_friction``.
-
-    Args:
-        field: ``[N]`` or ``[B, N]`` integer field index per particle, each in ``[0, K)``.
-        field_friction: a number ``>= 0`` (``inf`` allowed: sticky) for every pair, a 0-dim
-            tensor (differentiable), a ``[K, K]`` symmetric tensor of pair coefficients of x's
-            dtype and device (entries ``>= 0``, ``inf`` allowed; the diagonal is unused), or
-            None (frictionless, 0).
-        x: ``[B, N, dim]`` positions (fix ``B``, ``N``, dtype and device).
-    Returns:
-        ``(field [B, N] int64, K, friction [K, K])``; ``K`` is the matrix's size when a matrix is
-        given, else ``max(field) + 1``.
-    Raises:
-        TypeError, ValueError: naming the argument, its shape and what is expected.
-    """
-    B, N, _ = x.shape
-    if not isinstance(field, torch.Tensor):
-        raise TypeError(f"field must be an integer tensor of shape [N] or [B, N], got {type(field).__name__}")
-    if field.dtype.is_floating_point or field.dtype.is_complex or field.dtype == torch.bool:
-        raise TypeError(f"field must be an integer tensor (int64 or int32) of field indices, got {field.dtype}")
-    if field.device != x.device:
-        raise ValueError(f"field is on {field.device} but x is on {x.device}; all tensors must share one device")
-    if field.dim() == 1 and field.shape[0] == N:
-        field = field.unsqueeze(0).expand(B, N)
-    elif field.dim() == 2 and field.shape[1] == N and field.shape[0] in (1, B):
-        field = field.expand(B, N)
-    else:
-        raise ValueError(f"field must have shape [{N}] or [{B}, {N}] (N particles, B batch), got {_shape(field)}")
-    field = field.long()
-    lo, hi = int(field.min()), int(field.max())
-    if lo < 0:
-        raise ValueError(f"field must hold field indices >= 0, got {lo}")
-    if isinstance(field_friction, torch.Tensor) and field_friction.dim() == 2:
-        K = field_friction.shape[0]
-        if tuple(field_friction.shape) != (K, K):
-            raise ValueError(f"field_friction must be a number or a [K, K] tensor, got {_shape(field_friction)}")
-        if hi >= K:
-            raise ValueError(f"field holds index {hi} but field_friction is [{K}, {K}]: indices must be < {K}")
-    else:
-        K = hi + 1
-    if field_friction is None:
-        field_friction = 0.0
-    if isinstance(field_friction, bool) or not isinstance(field_friction, (int, float, torch.Tensor)):
-        raise TypeError(f"field_friction must be a number, a 0-dim or [K, K] tensor or None, "
-                        f"got {type(field_friction).__name__}")
-    if isinstance(field_friction, torch.Tensor):
-        if field_friction.dtype != x.dtype:
-            raise TypeError(f"field_friction has dtype {field_friction.dtype} but x has {x.dtype}; "
-                            "all tensors must share one dtype")
-        if field_friction.device != x.device:
-            raise ValueError(f"field_friction is on {field_friction.device} but x is on {x.device}; "
-                             "all tensors must share one device")
-        if field_friction.dim() == 0:
-            mat = field_friction.expand(K, K)
-        elif field_friction.dim() == 2:
-            mat = field_friction
-        else:
-            raise ValueError(f"field_friction must be a number or a 0-dim or [K, K] tensor, got {_shape(field_friction)}")
-    else:
-        mat = torch.full((K, K), float(field_friction), dtype=x.dtype, device=x.device)
-    with torch.no_grad():
-        m = mat.detach()
-        if bool(torch.isnan(m).any()) or bool((m < 0).any()):
-            raise ValueError("field_friction must hold coefficients >= 0 (inf allowed: sticky), got "
-                             f"{m.min().item() if not bool(torch.isnan(m).any()) else float('nan')}")
-        if not bool((m == m.T).all()):
-            raise ValueError("field_friction must be a symmetric [K, K] matrix (entry [k, l] is the pair's coefficient)")
-    return field, K, mat
-
-
-def check_contact_distance(distance: Optional[float], dx: float) -> Optional[float]:
-    """Validate ``field_contact_distance``: None gives the default ``dx``; ``inf`` gives None (no gap criterion).
-
-    Raises:
-        TypeError, ValueError: not a number, NaN or negative.
-    """
-    if distance is None:
-        return float(dx)
-    if isinstance(distance, bool) or not isinstance(distance, (int, float)):
-        raise TypeError(f"field_contact_distance must be a number (a length >= 0) or None, got {type(distance).__name__}")
-    distance = float(distance)
-    if not distance >= 0:
-        raise ValueError(f"field_contact_distance must be a length >= 0 (inf: no gap criterion), got {distance}")
-    return None if distance == float("inf") else distance
 
 
 def field_stencil(s: Stencil, field: torch.Tensor, K: int) -> Stencil:
