@@ -40,11 +40,14 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
                             const c10::optional<at::Tensor>& collider_data,
                             const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
                             const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& viscosity,
-                            bool collider_impulse) {
+                            bool collider_impulse, const c10::optional<at::Tensor>& field,
+                            const c10::optional<at::Tensor>& field_friction,
+                            c10::optional<double> field_contact_distance) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
   check_viscosity(x, viscosity);
+  const int K = check_fields(x, field, field_friction, field_contact_distance);
   const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp, viscosity);
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
@@ -64,6 +67,9 @@ ForwardOutputs step_forward(const at::Tensor& x, const at::Tensor& v, const at::
     io.out = StateOut<scalar_t>{ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
                                 ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out))};
     io.impulse = ptr(std::get<6>(out));
+    if (K > 1)
+      io.fields = FieldsIO<scalar_t>{field->data_ptr<int32_t>(),
+                                     field_contact<scalar_t>(*field_friction, field_contact_distance)};
     if (D == 2)
       Backend::template forward<scalar_t, 2>(p, a, io, x.options());
     else
@@ -83,9 +89,12 @@ std::vector<at::Tensor> step_backward(
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
     const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
-    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse) {
+    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse,
+    const c10::optional<at::Tensor>& field, const c10::optional<at::Tensor>& field_friction,
+    c10::optional<double> field_contact_distance) {
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
+  const int K = check_fields(x, field, field_friction, field_contact_distance);
   const bool with_grad_impulse = check_grad_impulse(grad_impulse, collider_params, x);
   Backend::check_device(x);
   typename Backend::Guard guard(x.device());
@@ -99,6 +108,8 @@ std::vector<at::Tensor> step_backward(
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
                        need_colliders, dense.plastic, dense.Jp, dense.viscosity);
+  if (needs_grad.size() == 14)
+    out.push_back(field_friction_grad_output(needs_grad, x, field_friction, plain_empty_like));
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11], &geta = out[12];
   if (N == 0) return out;
@@ -123,6 +134,11 @@ std::vector<at::Tensor> step_backward(
     io.F_trial = on_material_path ? F_trial->data_ptr<scalar_t>() : nullptr;
     io.gF_star = ptr(gF_star);
     io.g_impulse = with_grad_impulse ? grad_impulse->data_ptr<scalar_t>() : nullptr;
+    if (K > 1) {
+      io.fields = FieldsIO<scalar_t>{field->data_ptr<int32_t>(),
+                                     field_contact<scalar_t>(*field_friction, field_contact_distance)};
+      if (out.size() == 14) io.g_friction = ptr(out[13]);
+    }
     if (D == 2)
       Backend::template backward<scalar_t, 2>(p, a, io, x.options());
     else

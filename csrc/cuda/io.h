@@ -3,6 +3,9 @@
 // (pipeline.cuh). No CUDA headers: the glue includes it from plain host code.
 #pragma once
 
+#include <cstdint>
+
+#include "torchmpm/multi_field.h"
 #include "torchmpm/step_math.h"
 
 namespace torchmpm {
@@ -35,6 +38,14 @@ struct GradsOut {
   T *plastic, *Jp, *viscosity;
 };
 
+// The fields of a step (multi-field contact): field [B*N] int32 in [0, K) and
+// the contact (friction [K, K] on the device); field null: none.
+template <typename T>
+struct FieldsIO {
+  const int32_t* field = nullptr;
+  FieldContact<T> contact{1, nullptr, T(0), false};
+};
+
 // impulse: [B][count][ImpulseLayout::kStride], the impulse each collider
 // receives (null: not wanted).
 template <typename T>
@@ -42,6 +53,7 @@ struct ForwardIO {
   ParticleIn<T> in;
   StateOut<T> out;
   T* impulse = nullptr;
+  FieldsIO<T> fields;
 };
 
 // F_trial: the forward's G2P F* (null off the material path); gF_star: scratch
@@ -55,6 +67,8 @@ struct BackwardIO {
   const T* F_trial;
   T* gF_star;
   const T* g_impulse = nullptr;  // the impulses' cotangents, as ForwardIO::impulse (null: none)
+  FieldsIO<T> fields;
+  T* g_friction = nullptr;  // dL/d field_friction [K, K], entries k < l (null: not wanted)
 };
 
 }  // namespace gpu

@@ -49,6 +49,7 @@
 #include "torchmpm/boundary.h"
 #include "torchmpm/colliders.h"
 #include "torchmpm/material_step.h"
+#include "torchmpm/multi_field.h"
 #include "torchmpm/stencil.h"
 #include "torchmpm/step_math.h"
 
@@ -139,10 +140,13 @@ static __global__ void bin_init_kernel(int n_tiles, int* count, unsigned long lo
 
 // key[i]: tile of particle i (batch offset included), n_tiles when its stencil
 // leaves the grid (sorted last, never processed); idx[i] = i; count[tile] += 1.
-template <typename T, int D>
+// kFields: tiles of the field grids (multi-field contact), particle i in grid
+// (i / N) n_fields + field[i] of the batch of grids tl tiles; else field is unread.
+template <typename T, int D, bool kFields>
 __global__ void __launch_bounds__(kBinThreads)
     bin_kernel(const StepParams<T> p, const Tiling tl, const T* __restrict__ x, int* __restrict__ count,
-               unsigned* __restrict__ key, int* __restrict__ idx, unsigned long long* __restrict__ flags) {
+               unsigned* __restrict__ key, int* __restrict__ idx, unsigned long long* __restrict__ flags,
+               const int32_t* __restrict__ field, int n_fields) {
   const int64_t n = p.batch * p.n_particles;
   const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   int k = -1;  // tile to count, -1: none
@@ -151,7 +155,9 @@ __global__ void __launch_bounds__(kBinThreads)
     if (make_stencil<T, D>(x + i * D, p.inv_dx, p.res, s)) {
       int tc[D];
       for (int d = 0; d < D; ++d) tc[d] = s.base[d] / TileShape<D>::kCells;
-      k = static_cast<int>((i / p.n_particles) * tl.per_batch + node_index<D>(tc, tl.n));
+      int64_t grid = i / p.n_particles;
+      if constexpr (kFields) grid = grid * n_fields + field[i];
+      k = static_cast<int>(grid * tl.per_batch + node_index<D>(tc, tl.n));
     } else {
       atomicAdd(&flags[0], 1ull);
       atomicMin(&flags[1], static_cast<unsigned long long>(i));
@@ -201,9 +207,12 @@ struct alignas(16) StagedStencil {
   Stencil<T, D> s;
 };
 
-template <typename T, int D, bool kBackward>
+// kMoments (multi-field contact): D channels more, the mass moment
+// a_i = sum_p N m dpos (multi_field.h), after the others.
+template <typename T, int D, bool kBackward, bool kMoments = false>
 struct P2GStage {
-  static constexpr int K = kBackward ? 1 + 2 * D : 1 + D;
+  static constexpr int kMomentAt = kBackward ? 1 + 2 * D : 1 + D;
+  static constexpr int K = kMomentAt + (kMoments ? D : 0);
   static constexpr int kRecUsed = 1 + D + D * D + (kBackward ? D + D * D : 0);
   static constexpr int kPer16 = 16 / sizeof(T);
   static constexpr int kRec = (kRecUsed + kPer16 - 1) / kPer16 * kPer16;
@@ -211,12 +220,12 @@ struct P2GStage {
   static constexpr size_t kBytes = kStencilBytes + sizeof(T) * kRec * kTileThreads;
 };
 
-template <typename T, int D, bool kBackward>
+template <typename T, int D, bool kBackward, bool kMoments = false>
 __global__ void __launch_bounds__(kTileThreads)
     p2g_kernel(const StepParams<T> p, const Tiling tl, const ParticleIn<T> in, const Cotangents<T> gout,
                const BinView bins, T* __restrict__ halo) {
   using TS = TileShape<D>;
-  using Stage = P2GStage<T, D, kBackward>;
+  using Stage = P2GStage<T, D, kBackward, kMoments>;
   constexpr int K = Stage::K, R = Stage::kRec, H = TS::kHaloNodes;
   TMPM_SHARED_BYTES(smem);
   StagedStencil<T, D>* st = reinterpret_cast<StagedStencil<T, D>*>(smem);  // [kTileThreads]
@@ -281,6 +290,10 @@ __global__ void __launch_bounds__(kTileThreads)
           if constexpr (kBackward) {
             const Vec<T, D> gvs = affine_contribution<T, D>(nw, r + 1 + D + D * D, r + 1 + 2 * D + D * D, dpos);
             for (int d = 0; d < D; ++d) acc[1 + D + d] += gvs[d];
+          }
+          if constexpr (kMoments) {
+            const Vec<T, D> am = mass_moment_contribution<T, D>(nw, r[0], dpos);
+            for (int d = 0; d < D; ++d) acc[Stage::kMomentAt + d] += am[d];
           }
         }
       }

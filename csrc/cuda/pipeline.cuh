@@ -62,9 +62,11 @@ struct Bins {
   BinView view() const { return BinView{tile_start, active, tile_slot, order, flags}; }
 };
 
+// field (non-null, with fields): particle i goes to grid (i / N) n_fields + field[i]
+// of tl's batch of grids (multi-field contact).
 template <typename T, int D, typename Dev>
 Bins bin_particles(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Tiling& tl, const T* x,
-                   const at::TensorOptions& opts) {
+                   const at::TensorOptions& opts, const int32_t* field = nullptr, int n_fields = 1) {
   const int64_t n = p.batch * p.n_particles;
   const int64_t nt = tl.total;
   Bins b;
@@ -82,7 +84,12 @@ Bins bin_particles(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Ti
 
   dev.launch(bin_init_kernel, blocks_for(nt + 1, kBinThreads), kBinThreads, 0, static_cast<int>(nt), b.count,
              b.flags);
-  dev.launch(bin_kernel<T, D>, blocks_for(n, kBinThreads), kBinThreads, 0, p, tl, x, b.count, b.key, b.idx, b.flags);
+  if (field != nullptr)
+    dev.launch(bin_kernel<T, D, true>, blocks_for(n, kBinThreads), kBinThreads, 0, p, tl, x, b.count, b.key, b.idx,
+               b.flags, field, n_fields);
+  else
+    dev.launch(bin_kernel<T, D, false>, blocks_for(n, kBinThreads), kBinThreads, 0, p, tl, x, b.count, b.key, b.idx,
+               b.flags, field, n_fields);
   dev.exclusive_scan(b.count, b.tile_start, static_cast<int>(nt + 1), opts);
   dev.launch(bin_tiles_kernel, blocks_for(nt, kBinThreads), kBinThreads, 0, static_cast<int>(nt), b.count, b.active,
              b.tile_slot, b.flags);
@@ -124,9 +131,50 @@ void add_nan_target(NanTargets<T>& t, T* ptr, int width) {
   ++t.n;
 }
 
+// Without the out-of-grid check: NaN for the outputs of the particles that were
+// never binned (nan_out_of_grid_kernel).
+template <typename T, int D, typename Dev>
+void nan_forward_outputs(Dev& dev, const StateOut<T>& out, int64_t n, const Tiling& tl, const Bins& b) {
+  NanTargets<T> t{};
+  add_nan_target(t, out.x, D);
+  add_nan_target(t, out.v, D);
+  add_nan_target(t, out.C, D * D);
+  add_nan_target(t, out.F, D * D);
+  add_nan_target(t, out.F_trial, D * D);
+  add_nan_target(t, out.Jp, 1);
+  dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n,
+             static_cast<unsigned>(tl.total), static_cast<const unsigned*>(b.key), t);
+}
+
+template <typename T, int D, typename Dev>
+void nan_backward_outputs(Dev& dev, const GradsOut<T>& g, int64_t n, const Tiling& tl, const Bins& b) {
+  NanTargets<T> t{};
+  add_nan_target(t, g.x, D);
+  add_nan_target(t, g.v, D);
+  add_nan_target(t, g.C, D * D);
+  add_nan_target(t, g.F, D * D);
+  add_nan_target(t, g.mass, 1);
+  add_nan_target(t, g.volume, 1);
+  add_nan_target(t, g.mu, 1);
+  add_nan_target(t, g.lam, 1);
+  add_nan_target(t, g.S, D * D);
+  add_nan_target(t, g.plastic, PlasticParams<T>::kSize);
+  add_nan_target(t, g.Jp, 1);
+  dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n,
+             static_cast<unsigned>(tl.total), static_cast<const unsigned*>(b.key), t);
+}
+
+template <typename T, int D, typename Dev>
+void run_forward_fields(Dev& dev, const StepParams<T>& p, const StepArgs& a, const ForwardIO<T>& io,
+                        const at::TensorOptions& opts);
+template <typename T, int D, typename Dev>
+void run_backward_fields(Dev& dev, const StepParams<T>& p, const StepArgs& a, const BackwardIO<T>& io,
+                         const at::TensorOptions& opts);
+
 template <typename T, int D, typename Dev>
 void run_forward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const ForwardIO<T>& io,
                  const at::TensorOptions& opts) {
+  if (io.fields.field != nullptr) return run_forward_fields<T, D>(dev, p, a, io, opts);
   const int64_t n = p.batch * p.n_particles;
   const Tiling tl = make_tiling<D>(p.res, p.batch);
   const Bins b = bin_particles<T, D>(dev, p, a, tl, io.in.x, opts);
@@ -155,22 +203,13 @@ void run_forward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Forw
     dev.launch(collider_grad_reduce_kernel<T>, blocks_for(n_out, kBinThreads), kBinThreads, 0, tl, b.view(),
                static_cast<int>(NC), IS, p.batch, p.batch, static_cast<const double*>(imp.tile), io.impulse);
   }
-  if (!b.checked) {
-    NanTargets<T> t{};
-    add_nan_target(t, io.out.x, D);
-    add_nan_target(t, io.out.v, D);
-    add_nan_target(t, io.out.C, D * D);
-    add_nan_target(t, io.out.F, D * D);
-    add_nan_target(t, io.out.F_trial, D * D);
-    add_nan_target(t, io.out.Jp, 1);
-    dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n,
-               static_cast<unsigned>(tl.total), static_cast<const unsigned*>(b.key), t);
-  }
+  if (!b.checked) nan_forward_outputs<T, D>(dev, io.out, n, tl, b);
 }
 
 template <typename T, int D, typename Dev>
 void run_backward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const BackwardIO<T>& io,
                   const at::TensorOptions& opts) {
+  if (io.fields.field != nullptr) return run_backward_fields<T, D>(dev, p, a, io, opts);
   const int64_t n = p.batch * p.n_particles;
   const Tiling tl = make_tiling<D>(p.res, p.batch);
   const Bins b = bin_particles<T, D>(dev, p, a, tl, io.in.x, opts);
@@ -205,23 +244,10 @@ void run_backward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Bac
                static_cast<int>(NC), S, p.colliders.batch, p.batch, static_cast<const double*>(cg.tile),
                io.grads.colliders);
   }
-  if (!b.checked) {
-    NanTargets<T> t{};
-    add_nan_target(t, io.grads.x, D);
-    add_nan_target(t, io.grads.v, D);
-    add_nan_target(t, io.grads.C, D * D);
-    add_nan_target(t, io.grads.F, D * D);
-    add_nan_target(t, io.grads.mass, 1);
-    add_nan_target(t, io.grads.volume, 1);
-    add_nan_target(t, io.grads.mu, 1);
-    add_nan_target(t, io.grads.lam, 1);
-    add_nan_target(t, io.grads.S, D * D);
-    add_nan_target(t, io.grads.plastic, PlasticParams<T>::kSize);
-    add_nan_target(t, io.grads.Jp, 1);
-    dev.launch(nan_out_of_grid_kernel<T>, blocks_for(n, kBinThreads), kBinThreads, 0, n,
-               static_cast<unsigned>(tl.total), static_cast<const unsigned*>(b.key), t);
-  }
+  if (!b.checked) nan_backward_outputs<T, D>(dev, io.grads, n, tl, b);
 }
 
 }  // namespace gpu
 }  // namespace torchmpm
+
+#include "field_pipeline.cuh"

@@ -51,10 +51,13 @@ ForwardOutputs mpm_step_forward_cuda(const at::Tensor& x, const at::Tensor& v, c
                                      const c10::optional<at::Tensor>& collider_data,
                                      const c10::optional<at::Tensor>& material_id,
                                      const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp,
-                                     const c10::optional<at::Tensor>& viscosity, bool collider_impulse) {
+                                     const c10::optional<at::Tensor>& viscosity, bool collider_impulse,
+                                     const c10::optional<at::Tensor>& field,
+                                     const c10::optional<at::Tensor>& field_friction,
+                                     c10::optional<double> field_contact_distance) {
   return step_forward<CudaBackend>(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound,
                                    friction, material, collider_params, collider_data, material_id, plastic, Jp,
-                                   viscosity, collider_impulse);
+                                   viscosity, collider_impulse, field, field_friction, field_contact_distance);
 }
 
 std::vector<at::Tensor> mpm_step_backward_cuda(
@@ -67,11 +70,13 @@ std::vector<at::Tensor> mpm_step_backward_cuda(
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
     const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
-    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse) {
+    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse,
+    const c10::optional<at::Tensor>& field, const c10::optional<at::Tensor>& field_friction,
+    c10::optional<double> field_contact_distance) {
   return step_backward<CudaBackend>(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx,
                                     dt, grid_res, gravity, bound, friction, material, collider_params, collider_data,
                                     material_id, plastic, Jp, F_trial, grad_Jp, needs_grad, viscosity,
-                                    grad_impulse);
+                                    grad_impulse, field, field_friction, field_contact_distance);
 }
 
 }  // namespace
