@@ -14,7 +14,7 @@ Layers, bottom up:
 - the reference formulas the op wrappers fall back to (``reference.actuation``) import
   no torchmpm module either;
 - the op wiring is one package, ``torchmpm.ops``, in two layers: its argument checks
-  (``ops.validate``, ``ops.viscosity_arg``) and build config import only the material
+  (``ops.validate``, ``ops.viscosity_arg``, ``ops.field_args``) and build config import only the material
   table, and the reference uses them; its extension loader and op modules
   (``ops.extension``, ``ops.step_op``, ``ops.actuation_op``) import the reference, never
   the reverse. The whole package imports only what sits below it (the material table,

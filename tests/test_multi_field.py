@@ -1,4 +1,5 @@
-"""Multi-field contact (docs/physics.md, "Multi-field contact") in the reference step.
+"""Multi-field contact (docs/physics.md, "Multi-field contact") in the reference step, and its
+physics in the kernels too (``step``: the reference or :func:`torchmpm.mpm_step`).
 
 Checked here: one field is the single-field step bitwise; input validation; momentum is
 conserved to rounding in a collision without gravity or walls; sticky bodies that collide
@@ -6,16 +7,22 @@ separate again; float64 gradcheck through three steps of sliding contact with re
 particle velocities and the pair friction coefficient; and the physics: an elastic block on an
 elastic slab under tilted gravity slides with ``g (sin - c cos)`` within 2% and holds when
 ``tan < c``, and a block dropped onto the slab comes to rest within half a cell of touching
-(one field: about a cell).
+(one field: about a cell). The kernels against the reference, number by number:
+tests/test_multi_field_kernels.py.
 """
 import math
 
 import pytest
 import torch
 
+import torchmpm
 from torchmpm import reference
 
 f64 = torch.float64
+#: The steps the physics checks run on: the reference, and the kernels where they are built.
+STEPS = [pytest.param(reference.mpm_step, id="reference"),
+         pytest.param(torchmpm.mpm_step, id="kernels",
+                      marks=pytest.mark.skipif(not torchmpm.available(), reason="needs the compiled extension"))]
 
 
 def lattice(lo, hi, h):
@@ -79,20 +86,21 @@ def test_bad_field_arguments_are_refused_naming_them(kwargs, match):
                            gravity=(0.0, 0.0), **kwargs)
 
 
-def _collision(c, steps):
+def _collision(step, c, steps):
     dx, h = 1 / 32, 1 / 64
     state, params, field = bodies([((0.2, 0.4), (0.4, 0.6)), ((0.45, 0.4), (0.65, 0.6))], h, E=100.0,
                                   velocities=[[1.0, 0.2], [-1.0, -0.2]])
     kw = dict(dx=dx, dt=1e-3, grid_res=32, gravity=(0.0, 0.0), bound=3, field=field, field_friction=c)
     out = [state]
     for _ in range(steps):
-        state = reference.mpm_step(*state, **params, **kw)
+        state = step(*state, **params, **kw)
         out.append(state)
     return out, params, field, h
 
 
-def test_momentum_is_conserved_in_a_collision():
-    out, params, field, _ = _collision(0.5, 60)
+@pytest.mark.parametrize("step", STEPS)
+def test_momentum_is_conserved_in_a_collision(step):
+    out, params, field, _ = _collision(step, 0.5, 60)
     m = params["mass"].view(1, -1, 1)
     p0 = (m * out[0][1]).sum(1)
     for st in out[1:]:
@@ -101,8 +109,9 @@ def test_momentum_is_conserved_in_a_collision():
     assert (m[:, field == 0] * out[-1][1][:, field == 0]).sum(1)[0, 0] < 0
 
 
-def test_sticky_bodies_that_collide_separate_again():
-    out, params, field, h = _collision(float("inf"), 120)
+@pytest.mark.parametrize("step", STEPS)
+def test_sticky_bodies_that_collide_separate_again(step):
+    out, params, field, h = _collision(step, float("inf"), 120)
     gaps = [nearest_gap(st[0][0], field, h) for st in out]
     contact = min(range(len(gaps)), key=gaps.__getitem__)
     assert gaps[contact] < 0.25 / 32  # they met
@@ -131,7 +140,7 @@ def test_gradcheck_through_three_steps_of_sliding_contact():
     assert torch.autograd.gradcheck(f, (v, c), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
-def _incline(theta_deg, c, steps, every=20):
+def _incline(step, theta_deg, c, steps, every=20):
     """An elastic block (0.2 x 0.08) resting on an elastic slab clamped to the floor, gravity tilted by theta."""
     dx, h = 1 / 64, 1 / 128
     state, params, field = bodies([((0.1, 0.016), (0.9, 0.15)), ((0.3, 0.15), (0.5, 0.23))], h, E=1e4)
@@ -140,7 +149,7 @@ def _incline(theta_deg, c, steps, every=20):
               gravity=(9.8 * math.sin(th), -9.8 * math.cos(th)), field=field, field_friction=c)
     t, vx = [], []
     for n in range(steps):
-        state = reference.mpm_step(*state, **params, **kw)
+        state = step(*state, **params, **kw)
         if (n + 1) % every == 0:
             t.append((n + 1) * kw["dt"])
             vx.append(state[1][0, field == 1, 0].mean().item())
@@ -152,32 +161,35 @@ def _slope(t, y):
     return (((t - tm) * (y - ym)).sum() / ((t - tm) ** 2).sum()).item()
 
 
-def test_block_slides_down_the_slab_with_the_coulomb_law():
+@pytest.mark.parametrize("step", STEPS)
+def test_block_slides_down_the_slab_with_the_coulomb_law(step):
     theta, c = 30.0, 0.3
-    t, vx = _incline(theta, c, 1000)
+    t, vx = _incline(step, theta, c, 1000)
     law = 9.8 * (math.sin(math.radians(theta)) - c * math.cos(math.radians(theta)))
     a = _slope(t[t >= 0.05], vx[t >= 0.05])
     assert abs(a / law - 1) < 0.02, (a, law)
 
 
-def test_block_holds_on_the_slab_when_tan_is_below_c():
-    t, vx = _incline(15.0, 0.5, 500)
+@pytest.mark.parametrize("step", STEPS)
+def test_block_holds_on_the_slab_when_tan_is_below_c(step):
+    t, vx = _incline(step, 15.0, 0.5, 500)
     # frictionless it would be moving at g sin(15) t = 1.27 m/s by now
     assert vx[t >= 0.02].abs().max() < 0.01, vx
 
 
-def test_dropped_block_rests_within_half_a_cell_of_touching():
+@pytest.mark.parametrize("step", STEPS)
+def test_dropped_block_rests_within_half_a_cell_of_touching(step):
     dx, h = 1 / 64, 1 / 128
     boxes = [((0.1, 0.016), (0.9, 0.15)), ((0.3, 0.15 + dx), (0.5, 0.23 + dx))]  # a cell of air between them
     state, params, field = bodies(boxes, h, E=1e4)
     kw = dict(dx=dx, dt=1e-4, grid_res=64, bound=3, friction=float("inf"), viscosity=0.1, gravity=(0.0, -9.8))
     one = state
     for _ in range(300):
-        one = reference.mpm_step(*one, **params, **kw)
+        one = step(*one, **params, **kw)
     gap_one = nearest_gap(one[0][0], field, h) / dx
     gaps = []
     for n in range(1000):
-        state = reference.mpm_step(*state, **params, **kw, field=field, field_friction=0.3)
+        state = step(*state, **params, **kw, field=field, field_friction=0.3)
         if n >= 500 and n % 20 == 0:
             gaps.append(nearest_gap(state[0][0], field, h) / dx)
     mean_gap = sum(gaps) / len(gaps)

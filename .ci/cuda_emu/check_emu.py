@@ -12,7 +12,9 @@ every material (and a mixed scene with a material per particle, the plastic
 parameters and snow's Jp, alone and against colliders), the Kelvin-Voigt viscosity and its gradient, dim 2 and 3,
 float32 and float64, needs_grad subsets, every
 collider shape and their gradients (owned-node tile sums, the tile-order reduce), the colliders'
-impulses (free bodies) and their cotangent. What it
+impulses (free bodies) and their cotangent, multi-field contact (two and three fields, sticky and
+finite pair coefficients, with and without the gap criterion, with colliders and impulses, the
+gradient of the pair coefficients). What it
 cannot cover: warp intrinsics (the emulation takes the plain-atomic branch),
 launch configuration limits, real GPU memory, performance.
 """
@@ -347,6 +349,81 @@ def check_impulses(dim, dtype, *, batched=False):
     expect(torch.equal(again, ie), f"{tag}: impulses not bitwise deterministic")
 
 
+def field_scene(dim, dtype, *, K, B=2, N=240, seed=0, c=0.4, material="neo_hookean"):
+    """``(inputs, field [B, N] int32, friction [K, K])``: particles in a small cloud, each of a random
+    field, so that many nodes are shared by two or three fields; the pair (0, 1) sticky when c is inf."""
+    s = inputs(dim, B, N, dtype, act=True, seed=seed, lo=0.35, hi=0.6, material=material)
+    g = torch.Generator().manual_seed(seed + 100)
+    field = torch.randint(0, K, (B, N), generator=g, dtype=torch.int32)
+    fr = torch.full((K, K), 0.3, dtype=torch.float64)
+    fr[0, 1] = fr[1, 0] = c
+    fr += 0.1 * torch.arange(K * K, dtype=torch.float64).reshape(K, K).triu(2)
+    fr = (fr.triu(1) + fr.triu(1).T).to(dtype).contiguous()
+    return s, field, fr
+
+
+def check_fields(dim, dtype, *, K=2, c=0.4, h=None, steps=1, with_colliders=False, impulses=False,
+                 material="neo_hookean"):
+    """The step with multi-field contact: forward over steps and the backward (every gradient and the
+    pair coefficients'), against the CPU backend; bitwise the same for any number of tile blocks."""
+    emu, cpu = EMU(), torch.ops.torchmpm
+    s, field, fr = field_scene(dim, dtype, K=K, seed=dim + K, c=c, material=material)
+    c_ = cfg(dim, grid=12, friction=0.3, material=material)
+    if with_colliders:
+        _, _, cc = collider_scene(dim, dtype, 2, False, seed=dim + 7, material=material)
+        c_ = dict(c_, collider_params=cc["collider_params"], collider_data=cc["collider_data"])
+    tol = 1e-11 if dtype == torch.float64 else 2e-4
+    tag = (f"fields dim={dim} K={K} {str(dtype)[6:]} c={c} h={h} colliders={with_colliders} impulses={impulses} "
+           f"{material}")
+    extra = dict(field=field, field_friction=fr, field_contact_distance=h)
+
+    def forward(ns, st):
+        return ns.mpm_step_forward(*(st[k] for k in STATE + PARAMS), c_["dx"], c_["dt"], c_["grid_res"],
+                                   c_["gravity"], c_["bound"], c_["friction"], c_["material"],
+                                   c_.get("collider_params"), c_.get("collider_data"),
+                                   *(st.get(k) for k in MATERIAL_INPUTS), None, collider_impulse=impulses, **extra)
+
+    se, sc = dict(s), dict(s)
+    for k in range(steps):
+        oe, oc = forward(emu, se), forward(cpu, sc)
+        compare(f"{tag} forward step {k}", oe[:4], oc[:4], tol)
+        expect(rel(oe[6], oc[6]) <= tol, f"{tag} forward step {k} impulses")
+        se.update(zip(STATE, oe))
+        sc.update(zip(STATE, oc))
+        if s.get("Jp") is not None:
+            se["Jp"], sc["Jp"] = oe[4], oc[4]
+    g = torch.Generator().manual_seed(5)
+    cot = [torch.randn(s[k].shape, generator=g, dtype=torch.float64).to(dtype) for k in STATE]
+    g_imp = None
+    if impulses:
+        g_imp = torch.randn(2, c_["collider_params"].shape[1], 8, generator=g, dtype=torch.float64).to(dtype)
+    needs = [True] * 9 + [with_colliders, s["plastic"] is not None, s["Jp"] is not None, False, True]
+
+    def backward(ns):
+        F_trial = forward(ns, s)[5]
+        return ns.mpm_step_backward(*cot, *(s[k] for k in STATE + PARAMS), c_["dx"], c_["dt"], c_["grid_res"],
+                                    c_["gravity"], c_["bound"], c_["friction"], c_["material"],
+                                    c_.get("collider_params"), c_.get("collider_data"),
+                                    *(s.get(k) for k in MATERIAL_INPUTS), F_trial if F_trial.numel() else None, None,
+                                    needs, None, g_imp, **extra)
+
+    ge, gc = backward(emu), backward(cpu)
+    expect(len(gc) == 14 and float(gc[13].abs().max()) > 0, f"{tag}: no pair coefficient gradient")
+    compare(f"{tag} backward", ge, gc, tol * 10)
+    expect(rel(ge[13], gc[13]) <= tol * 10, f"{tag} backward field_friction: rel err {rel(ge[13], gc[13]):.2e}")
+    runs = [list(forward(emu, s)) + list(backward(emu))]
+    os.environ["TORCHMPM_CUDA_SKIP_GRID_CHECK"] = "1"
+    for blocks in ("1", "2", "7"):
+        os.environ["TORCHMPM_EMU_TILE_BLOCKS"] = blocks
+        try:
+            runs.append(list(forward(emu, s)) + list(backward(emu)))
+        finally:
+            os.environ.pop("TORCHMPM_EMU_TILE_BLOCKS", None)
+    os.environ.pop("TORCHMPM_CUDA_SKIP_GRID_CHECK", None)
+    for r in runs[1:]:
+        expect(all(torch.equal(a, b) for a, b in zip(runs[0], r)), f"{tag}: not bitwise deterministic")
+
+
 def check_cube(dim, steps):
     """A falling-cube scene (docs/benchmarks.md (scenes), scaled down) over several steps."""
     emu, cpu = EMU(), torch.ops.torchmpm
@@ -432,6 +509,12 @@ def main():
         check_impulses(dim, torch.float64)
         check_impulses(dim, torch.float64, batched=True)
         check_impulses(dim, torch.float32)
+        # Multi-field contact: two and three fields, sticky and finite, gap criterion on and off.
+        check_fields(dim, torch.float64, K=2, c=0.4, steps=1 if args.quick else 3)
+        check_fields(dim, torch.float64, K=3, c=float("inf"), h=1.0 / 12)
+        check_fields(dim, torch.float64, K=3, c=0.4, h=None, material="mixed")
+        check_fields(dim, torch.float32, K=2, c=0.4, h=1.0 / 12)
+        check_fields(dim, torch.float64, K=2, c=0.4, with_colliders=True, impulses=True)
         if not args.quick:
             check_cube(dim, steps=5)
     print(f"checks took {time.time() - t:.0f} s; launches: {EMU().n_launches()}")

@@ -17,13 +17,20 @@
 #include <climits>
 #include <cstdint>
 
-#include "field_step.h"
 #include "step_passes.h"
 #include "torchmpm/multi_field.h"
 
 namespace torchmpm {
 namespace cpu {
 namespace {  // NOLINT(google-build-namespaces): internal linkage, see step_passes.h
+
+// The fields of a step: each particle's field index [B*N] in [0, contact.count),
+// and the contact between them (contact.count >= 2).
+template <typename T>
+struct FieldInputs {
+  const int32_t* field;
+  FieldContact<T> contact;
+};
 
 // A moment grid node: (unused, a^k); later (unused, dL/da^k).
 constexpr int kMomentW = 4;

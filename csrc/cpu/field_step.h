@@ -1,39 +1,53 @@
 // The CPU step with multi-field contact (docs/physics.md, "Multi-field contact"):
-// its passes in field_passes.h, compiled in step_cpu_fields.cpp (why there:
-// step_passes.h), so the step without fields keeps its own code. Arguments as
-// forward_batch / backward_batch of step_passes.h, after dim (2 or 3) and
-// viscous (whether the step has a Kelvin-Voigt viscosity), plus the fields; the
-// impulses (null: not summed) and their cotangents as the impulse step's.
+// the ops of step_cpu.cpp hand a step with two fields or more to these, whole,
+// in step_cpu_fields.cpp (over the passes of field_passes.h), so that
+// step_cpu.cpp keeps the code of the step without fields (its comment says why).
+// Arguments as the ops' (schemas.h), the fields given.
 #pragma once
 
-#include <cstdint>
+#include <ATen/core/List.h>
+#include <ATen/core/Tensor.h>
+
+#include <vector>
 
 #include "../step_host.h"
-#include "torchmpm/multi_field.h"
 
 namespace torchmpm {
 namespace cpu {
 
-// The fields of a step: each particle's field index [B*N] in [0, contact.count),
-// and the contact between them (contact.count >= 2).
-template <typename T>
-struct FieldInputs {
-  const int32_t* field;
-  FieldContact<T> contact;
-};
+// check_fields (step_host.h): the number of fields K, 1 without fields.
+int field_count(const at::Tensor& x, const c10::optional<at::Tensor>& field,
+                const c10::optional<at::Tensor>& field_friction, c10::optional<double> field_contact_distance);
 
-template <typename T>
-void fields_forward_batch(int dim, bool viscous, const StepParams<T>& p, const StepArgs& a, const StepInputs<T>& in,
-                          const FieldInputs<T>& fields, T* xo, T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out,
-                          T* impulse, bool by_element);
+// The backward's 14th output where the step has at most one field: dL/d field_friction
+// is zero (field_friction_grad_output).
+at::Tensor one_field_friction_grad(const c10::List<bool>& needs_grad, const at::Tensor& x,
+                                   const c10::optional<at::Tensor>& field_friction);
 
-// gfriction: dL/dc [K, K] (entries k < l; the rest 0), null when not wanted.
-template <typename T>
-void fields_backward_batch(int dim, bool viscous, const StepParams<T>& p, const StepArgs& a, const GradMask& need,
-                           const StepInputs<T>& in, const FieldInputs<T>& fields, const T* gxo, const T* gvo,
-                           const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF, T* gmass, T* gvol, T* gmu,
-                           T* glam, T* gS, T* gcolliders, T* gq, T* gJp, T* geta, const T* gimpulse, T* gfriction,
-                           bool by_element);
+ForwardOutputs fields_forward_cpu(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F,
+                                  const at::Tensor& mass, const at::Tensor& volume, const at::Tensor& mu,
+                                  const at::Tensor& lam, const c10::optional<at::Tensor>& actuation, double dx,
+                                  double dt, at::IntArrayRef grid_res, at::ArrayRef<double> gravity, int64_t bound,
+                                  double friction, int64_t material, const c10::optional<at::Tensor>& collider_params,
+                                  const c10::optional<at::Tensor>& collider_data,
+                                  const c10::optional<at::Tensor>& material_id,
+                                  const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp,
+                                  const c10::optional<at::Tensor>& viscosity, bool collider_impulse,
+                                  const at::Tensor& field, const at::Tensor& field_friction,
+                                  c10::optional<double> field_contact_distance);
+
+std::vector<at::Tensor> fields_backward_cpu(
+    const at::Tensor& grad_x, const at::Tensor& grad_v, const at::Tensor& grad_C, const at::Tensor& grad_F,
+    const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
+    const at::Tensor& volume, const at::Tensor& mu, const at::Tensor& lam,
+    const c10::optional<at::Tensor>& actuation, double dx, double dt, at::IntArrayRef grid_res,
+    at::ArrayRef<double> gravity, int64_t bound, double friction, int64_t material,
+    const c10::optional<at::Tensor>& collider_params, const c10::optional<at::Tensor>& collider_data,
+    const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
+    const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
+    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
+    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse,
+    const at::Tensor& field, const at::Tensor& field_friction, c10::optional<double> field_contact_distance);
 
 }  // namespace cpu
 }  // namespace torchmpm

@@ -1,8 +1,10 @@
 // CPU forward and backward of one MLS-MPM step: the ops (argument checks,
 // outputs, dtype and dim dispatch) over the passes of step_passes.h; a step with
 // a viscosity runs their viscous instantiation (step_cpu_viscous.cpp), one with
-// impulses step_cpu_impulse.cpp's, one with two fields or more
-// step_cpu_fields.cpp's (multi-field contact).
+// impulses step_cpu_impulse.cpp's. A step with two fields or more (multi-field
+// contact) is handed whole to step_cpu_fields.cpp: out of line, so that this
+// unit's code, and the compiler's inlining in it, stay those of the step
+// without fields (with FMA contraction the inlining decides the rounding).
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <ATen/ops/empty.h>
@@ -35,11 +37,14 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
                                     const c10::optional<at::Tensor>& field,
                                     const c10::optional<at::Tensor>& field_friction,
                                     c10::optional<double> field_contact_distance) {
+  if (field_count(x, field, field_friction, field_contact_distance) > 1)
+    return fields_forward_cpu(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound, friction,
+                              material, collider_params, collider_data, material_id, plastic, Jp, viscosity,
+                              collider_impulse, *field, *field_friction, field_contact_distance);
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
   check_viscosity(x, viscosity);
-  const int K = check_fields(x, field, field_friction, field_contact_distance);
   const DenseParameters dense(mass, volume, mu, lam, material_id, plastic, Jp, viscosity);
   const StepArgs a = step_args(dx, dt, grid_res, gravity, bound, friction, material);
   const int64_t n_impulse = impulse_colliders(collider_impulse, collider_params);
@@ -54,14 +59,7 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
     const auto in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
                                           dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
-    if (K > 1) {
-      const FieldInputs<scalar_t> fi{field->data_ptr<int32_t>(),
-                                     field_contact<scalar_t>(*field_friction, field_contact_distance)};
-      fields_forward_batch<scalar_t>(D, p.has_viscosity, p, a, in, fi, ptr(std::get<0>(out)), ptr(std::get<1>(out)),
-                                     ptr(std::get<2>(out)), ptr(std::get<3>(out)), ptr(std::get<5>(out)),
-                                     ptr(std::get<4>(out)), n_impulse > 0 ? ptr(std::get<6>(out)) : nullptr,
-                                     threading.by_element());
-    } else if (n_impulse > 0) {
+    if (n_impulse > 0) {
       impulse_forward_batch<scalar_t>(D, p.has_viscosity, p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)),
                                       ptr(std::get<2>(out)), ptr(std::get<3>(out)), ptr(std::get<5>(out)),
                                       ptr(std::get<4>(out)), ptr(std::get<6>(out)), threading.by_element());
@@ -92,9 +90,13 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse,
     const c10::optional<at::Tensor>& field, const c10::optional<at::Tensor>& field_friction,
     c10::optional<double> field_contact_distance) {
+  if (field_count(x, field, field_friction, field_contact_distance) > 1)
+    return fields_backward_cpu(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx, dt,
+                               grid_res, gravity, bound, friction, material, collider_params, collider_data,
+                               material_id, plastic, Jp, F_trial, grad_Jp, needs_grad, viscosity, grad_impulse, *field,
+                               *field_friction, field_contact_distance);
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
-  const int K = check_fields(x, field, field_friction, field_contact_distance);
   const bool with_grad_impulse = check_grad_impulse(grad_impulse, collider_params, x);
   const int64_t B = x.size(0), N = x.size(1);
   const bool has_act = actuation.has_value() && actuation->defined();
@@ -106,7 +108,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
                        need_colliders, dense.plastic, dense.Jp, dense.viscosity, empty_output);
-  if (needs_grad.size() == 14) out.push_back(field_friction_grad_output(needs_grad, x, field_friction, empty_output));
+  if (needs_grad.size() == 14) out.push_back(one_field_friction_grad(needs_grad, x, field_friction));
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11], &geta = out[12];
   if (N == 0) return out;
@@ -131,16 +133,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     } else if (need.Jp && with_grad_Jp) {
       copy_on_calling_thread(gJp, *grad_Jp);  // Jp' = Jp
     }
-    if (K > 1) {
-      const FieldInputs<scalar_t> fi{field->data_ptr<int32_t>(),
-                                     field_contact<scalar_t>(*field_friction, field_contact_distance)};
-      scalar_t* gfriction = out.size() == 14 ? ptr(out[13]) : nullptr;
-      fields_backward_batch<scalar_t>(D, p.has_viscosity, p, a, need, in, fi, grad_x.data_ptr<scalar_t>(),
-                                      grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(), gFo, ptr(gx), ptr(gv),
-                                      ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS), ptr(gcol),
-                                      ptr(gq), ptr(gJp), p.has_viscosity ? ptr(geta) : nullptr, gimp, gfriction,
-                                      threading.by_element());
-    } else if (gimp != nullptr) {
+    if (gimp != nullptr) {
       impulse_backward_batch<scalar_t>(D, p.has_viscosity, p, a, need, in, grad_x.data_ptr<scalar_t>(),
                                        grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(), gFo, ptr(gx),
                                        ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS),

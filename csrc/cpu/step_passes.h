@@ -123,12 +123,6 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
   });
 }
 
-// The lane passes' bodies (g2p_lanes, backward_lanes) are always inlined into the
-// lambdas that call them, as they were written there before the step with fields
-// shared them: with FMA contraction (-march=native) the compiler's inlining decides
-// how their arithmetic rounds, and the step without fields must round as it did.
-#define TORCHMPM_LANE_BODY inline __attribute__((always_inline))
-
 template <typename T, int D, int W>
 void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows, T* grid) {
   for_each_touched_node<T, D>(p, bins, rows, [&](const int*, int64_t lin) {
@@ -139,8 +133,8 @@ void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows
 // G2P (step 7) and the return map of one lane batch from its grid grid_b
 // ([n_nodes][W]: m, v* of the batch's element).
 template <typename T, int D, int W>
-TORCHMPM_LANE_BODY void g2p_lanes(const StepParams<T>& p, const Inputs<T>& in, const LaneBatch<T, D>& lb,
-                                  const T* grid_b, T* xo, T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out) {
+void g2p_lanes(const StepParams<T>& p, const Inputs<T>& in, const LaneBatch<T, D>& lb, const T* grid_b, T* xo,
+               T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out) {
   constexpr int L = kLanes<T>;
   using V = Lanes<T, L>;
   const LaneIndex<L> base = lb.base * W;
@@ -211,11 +205,10 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
 // material's VJP) from its grid grid_b ([n_nodes][W]: m, v* | dL/dm, dL/dp of
 // the batch's element) and the stresses P_sorted of the P2G pass.
 template <typename T, int D, int W, bool kViscous>
-TORCHMPM_LANE_BODY void backward_lanes(const StepParams<T>& p, const GradMask& need, const Inputs<T>& in,
-                                       const LaneBatch<T, D>& lb, const T* grid_b, const T* P_sorted, const T* gxo,
-                                       const T* gvo, const T* gCo, const T* gFo, T* gx, T* gv, T* gC, T* gF,
-                                       T* gmass, T* gvol, T* gmu, T* glam, T* gS, T* geta,
-                                       const MaterialGradArrays<T>& ga) {
+void backward_lanes(const StepParams<T>& p, const GradMask& need, const Inputs<T>& in, const LaneBatch<T, D>& lb,
+                    const T* grid_b, const T* P_sorted, const T* gxo, const T* gvo, const T* gCo, const T* gFo,
+                    T* gx, T* gv, T* gC, T* gF, T* gmass, T* gvol, T* gmu, T* glam, T* gS, T* geta,
+                    const MaterialGradArrays<T>& ga) {
   constexpr int L = kLanes<T>;
   using V = Lanes<T, L>;
   const LaneIndex<L> base = lb.base * W;

@@ -12,6 +12,9 @@ One module per job:
   kernel wrapper (:mod:`torchmpm.step`) and the reference (:mod:`torchmpm.reference`).
 - :mod:`~torchmpm.ops.viscosity_arg`: the step's Kelvin-Voigt ``viscosity`` argument,
   checked once for both backends.
+- :mod:`~torchmpm.ops.field_args`: the step's multi-field arguments (``field``,
+  ``field_friction``, ``field_contact_distance``), checked once for both backends, and
+  their form for the kernels.
 - :mod:`~torchmpm.ops.step_op`: the step op's layout (``FORWARD_INPUTS``,
   :func:`~torchmpm.ops.step_op.check_schema`), fake kernels and autograd registration,
   and ``step_forward``, the library's call of the op.

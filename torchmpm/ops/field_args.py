@@ -79,7 +79,8 @@ def check_fields(field: torch.Tensor, field_friction: Union[torch.Tensor, float,
         elif field_friction.dim() == 2:
             mat = field_friction
         else:
-            raise ValueError(f"field_friction must be a number or a 0-dim or [K, K] tensor, got {_shape(field_friction)}")
+            raise ValueError("field_friction must be a number or a 0-dim or [K, K] tensor, "
+                             f"got {_shape(field_friction)}")
     else:
         mat = torch.full((K, K), float(field_friction), dtype=x.dtype, device=x.device)
     with torch.no_grad():
@@ -88,7 +89,8 @@ def check_fields(field: torch.Tensor, field_friction: Union[torch.Tensor, float,
             raise ValueError("field_friction must hold coefficients >= 0 (inf allowed: sticky), got "
                              f"{m.min().item() if not bool(torch.isnan(m).any()) else float('nan')}")
         if not bool((m == m.T).all()):
-            raise ValueError("field_friction must be a symmetric [K, K] matrix (entry [k, l] is the pair's coefficient)")
+            raise ValueError("field_friction must be a symmetric [K, K] matrix (entry [k, l] is the pair's "
+                             "coefficient)")
     return field, K, mat
 
 
@@ -101,7 +103,8 @@ def check_contact_distance(distance: Optional[float], dx: float) -> Optional[flo
     if distance is None:
         return float(dx)
     if isinstance(distance, bool) or not isinstance(distance, (int, float)):
-        raise TypeError(f"field_contact_distance must be a number (a length >= 0) or None, got {type(distance).__name__}")
+        raise TypeError("field_contact_distance must be a number (a length >= 0) or None, "
+                        f"got {type(distance).__name__}")
     distance = float(distance)
     if not distance >= 0:
         raise ValueError(f"field_contact_distance must be a length >= 0 (inf: no gap criterion), got {distance}")
