@@ -6,8 +6,9 @@
 Two cubes of cube3d-8k (benchmarks/scenes.py: 20^3 particles each, 64^3 grid) side by side,
 touching, pressed together at 1 m/s each, stepped once as two fields (``field`` 0 and 1,
 ``field_friction=0.5``) and once as one body (no ``field``). Each repeat times one forward step
-of each and one forward + backward step of each, the four interleaved, after warm-up steps; the
-table gives their medians and the ratio fields / one body.
+of each (no autograd) and one backward step of each (the hand-derived backward alone, from fixed
+cotangents of the step's outputs), the four interleaved, after warm-up steps; the table gives their
+medians and the ratio fields / one body.
 """
 from __future__ import annotations
 
@@ -64,14 +65,17 @@ def main() -> None:
             torchmpm.mpm_step(x, v, C, F, **kw, **extra)
 
     leaves = [t.clone().requires_grad_() for t in state]
+    cotangents = [torch.randn_like(t) for t in state]
+    graphs = {}  # the forward of each, kept: the backward is timed alone
 
-    def forward_backward(extra):
-        out = torchmpm.mpm_step(*leaves, **kw, **extra)
-        sum((o * o).sum() for o in out).backward()
+    def backward(name, extra):
+        if name not in graphs:
+            graphs[name] = torchmpm.mpm_step(*leaves, **kw, **extra)
+        torch.autograd.grad(graphs[name], leaves, cotangents, retain_graph=True)
 
     cases = {"forward, two fields": lambda: forward(fields), "forward, one body": lambda: forward({}),
-             "forward + backward, two fields": lambda: forward_backward(fields),
-             "forward + backward, one body": lambda: forward_backward({})}
+             "backward, two fields": lambda: backward("fields", fields),
+             "backward, one body": lambda: backward("one", {})}
     for fn in cases.values():
         for _ in range(args.warmup):
             fn()
@@ -80,12 +84,12 @@ def main() -> None:
         for name, fn in cases.items():
             times[name].append(timed(fn))
     med = {name: statistics.median(t) * 1e3 for name, t in times.items()}
-    print(f"two cube3d-8k bodies pressed together, {2 * x.shape[1]} particles, {args.dtype}, "
+    print(f"two cube3d-8k bodies pressed together, {x.shape[1]} particles, {args.dtype}, "
           f"{torch.get_num_threads()} threads, median of {args.repeats} interleaved repeats")
     print(f"{'step':<32} {'ms':>8}")
     for name, ms in med.items():
         print(f"{name:<32} {ms:8.2f}")
-    for what in ("forward", "forward + backward"):
+    for what in ("forward", "backward"):
         print(f"{what}: fields / one body = {med[what + ', two fields'] / med[what + ', one body']:.2f}x")
 
 

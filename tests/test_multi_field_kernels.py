@@ -72,6 +72,7 @@ def rollout(step, state, params, steps, **kw):
 
 
 def rel(a: torch.Tensor, b: torch.Tensor) -> float:
+    a, b = a.detach(), b.detach()
     return float((a - b).norm() / b.norm().clamp_min(1e-300))
 
 
@@ -87,9 +88,13 @@ def shared_nodes(x: torch.Tensor, field: torch.Tensor, dx: float, K: int) -> int
     return len(set.intersection(*sets))
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("K", [2, 3])
-@pytest.mark.parametrize("c, h", [(0.4, None), (INF, None), (0.4, INF), (INF, INF)])
+#: (dim, K, c, h): every combination in 2D; in 3D (where the reference is slow) each K with
+#: both kinds of c and both kinds of h.
+FORWARD_CASES = [(2, K, c, h) for K in (2, 3) for c in (0.4, INF) for h in (None, INF)] + [
+    (3, 2, 0.4, None), (3, 2, INF, INF), (3, 3, INF, None), (3, 3, 0.4, INF)]
+
+
+@pytest.mark.parametrize("dim, K, c, h", FORWARD_CASES)
 def test_forward_matches_the_reference_over_50_steps(dim, K, c, h):
     state, params, field = contact_scene(dim, K)
     kw = dict(field=field, field_friction=c, field_contact_distance=h)
