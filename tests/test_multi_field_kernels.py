@@ -104,6 +104,9 @@ def test_forward_matches_the_reference_over_50_steps(dim, K, c, h):
     for name, a, b in zip("xvCF", got, want):
         assert rel(a, b) < 1e-10, (name, rel(a, b))
     assert rel(alone[1], want[1]) > 1e-3  # the fields did meet: one grid gives other velocities
+    if h is None:  # and the gap criterion acted: without it, other velocities again
+        no_gap = rollout(torchmpm.mpm_step, state, params, 50, **dict(kw, field_contact_distance=INF))
+        assert rel(no_gap[1], want[1]) > 1e-3
     if K == 3:
         assert shared_nodes(want[0][0], field, params["dx"], K) > 0  # nodes of three fields
 

@@ -46,13 +46,15 @@ using StepForwardSig =
         const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
         const at::Tensor&, const at::Tensor&, const at::Tensor&, const OptTensor&, double, double, at::IntArrayRef,
         at::ArrayRef<double>, int64_t, double, int64_t, const OptTensor&, const OptTensor&, const OptTensor&,
-        const OptTensor&, const OptTensor&, const OptTensor&, bool);
+        const OptTensor&, const OptTensor&, const OptTensor&, bool, const OptTensor&, const OptTensor&,
+        std::optional<double>);
 using StepBackwardSig = std::vector<at::Tensor>(
     const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
     const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
     const OptTensor&, double, double, at::IntArrayRef, at::ArrayRef<double>, int64_t, double, int64_t,
     const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&,
-    const OptTensor&, const c10::List<bool>&, const OptTensor&, const OptTensor&);
+    const OptTensor&, const c10::List<bool>&, const OptTensor&, const OptTensor&, const OptTensor&, const OptTensor&,
+    std::optional<double>);
 
 template <typename Sig>
 c10::TypedOperatorHandle<Sig> op(const char* name) {
@@ -161,7 +163,7 @@ std::array<at::Tensor, 4> forward_steps(const RolloutArgs& a, std::array<at::Ten
     try {
       auto out = step.call(s[0], s[1], s[2], s[3], mass, volume, mu, lam, S, a.dx, a.dt, a.grid_res, a.gravity,
                            a.bound, a.friction, a.material, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-                           std::nullopt, std::nullopt, false);
+                           std::nullopt, std::nullopt, false, std::nullopt, std::nullopt, std::nullopt);
       s = {std::get<0>(out), std::get<1>(out), std::get<2>(out), std::get<3>(out)};
     } catch (const c10::ValueError& e) {  // as Simulator.rollout's loop names the step
       TORCH_CHECK_VALUE(false, "step ", first_step + t, ": ", e.what_without_backtrace());
@@ -195,7 +197,8 @@ void backward_steps(const RolloutArgs& a, at::TensorList states, const Wants& w,
         cot[0], cot[1], cot[2], cot[3], part(st[0]), part(st[1]), part(st[2]), part(st[3]), mass, volume, mu, lam,
         S, a.dx, a.dt, a.grid_res, a.gravity, a.bound, a.friction, a.material, std::nullopt, std::nullopt,
         std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt,
-        step_needs_at(t, w.state, w.params, w.table), std::nullopt, std::nullopt);
+        step_needs_at(t, w.state, w.params, w.table), std::nullopt, std::nullopt, std::nullopt, std::nullopt,
+        std::nullopt);
     for (int k = 0; k < 4; ++k) cot[k] = out[k];
     add_param_grads(w.params, out, param_grads);
     if (w.table)
