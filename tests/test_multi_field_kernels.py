@@ -6,7 +6,8 @@ node, sticky and finite friction, with and without the gap criterion, batched); 
 through a few steps with respect to the particle velocities, the positions and the pair coefficients
 (a number and a [K, K] matrix); the kernels' gradients against the reference's autograd (every
 input, colliders and their impulses included); bitwise results for every thread count and element
-split; one field is the step without fields, bitwise; bad arguments are refused naming them.
+split; one field is the step without fields, bitwise; a prepared step with fields is mpm_step's,
+bitwise; bad arguments are refused naming them.
 """
 from __future__ import annotations
 
@@ -15,9 +16,9 @@ import torch
 
 import torchmpm
 from torchmpm import reference
-from torchmpm.colliders import Sphere, pack_colliders
-from torchmpm.ops import step_op
+from torchmpm.colliders import Sphere
 from torchmpm.ops.field_args import normalize_fields
+from torchmpm.step import prepare_step
 from helpers import across_thread_counts
 
 pytestmark = pytest.mark.skipif(not torchmpm.available(), reason="needs the compiled extension")
@@ -174,22 +175,35 @@ def test_gradients_with_a_collider_and_its_impulses_match_the_reference():
 
     for a, b in zip(run(torchmpm.mpm_step), run(reference.mpm_step)):
         assert rel(a, b) < 1e-10
-    # The impulses the collider receives, summed over both fields, and their cotangent.
-    fi = normalize_fields(field, friction, None, leaves[0], params["dx"])
-    B, N = 1, leaves[0].shape[1]
-    per = [torch.as_tensor(params[k], dtype=f64).expand(B, N) for k in ("mass", "volume", "mu", "lam")]
-    cp, cd = pack_colliders([ball], leaves[0])
-    out = step_op.step_forward(*leaves, *per, None, params["dx"], params["dt"], [16, 16], list(params["gravity"]),
-                               params["bound"], params["friction"], 0, cp, cd, None, None, None, None, True,
-                               fi.field, fi.friction, fi.distance)
+    # The impulses the collider receives, summed over both fields, and their cotangent (a prepared step).
+    step = prepare_step(*leaves, **params, field=field, field_friction=friction)
+    out = step(*leaves, colliders=[ball], impulses=True)
     ref = reference.mpm_step(*leaves, **params, field=field, field_friction=friction, colliders=[ball],
                              impulses=True)
-    assert rel(out[6], ref[4]) < 1e-12 and float(ref[4][..., 6].min()) > 0
+    assert rel(out[4], ref[4]) < 1e-12 and float(ref[4][..., 6].detach().min()) > 0
     wrt = leaves + [position, friction]
-    g_kernel = torch.autograd.grad((out[6] * torch.arange(8, dtype=f64)).sum() + _loss(out[:4]), wrt)
-    g_ref = torch.autograd.grad((ref[4] * torch.arange(8, dtype=f64)).sum() + _loss(ref[:4]), wrt)
+    weights = torch.arange(8, dtype=f64)
+    g_kernel = torch.autograd.grad((out[4] * weights).sum() + _loss(out[:4]), wrt)
+    g_ref = torch.autograd.grad((ref[4] * weights).sum() + _loss(ref[:4]), wrt)
     for a, b in zip(g_kernel, g_ref):
         assert rel(a, b) < 1e-10
+
+
+def test_a_prepared_step_with_fields_is_mpm_step_bitwise():
+    state, params, field = contact_scene(3, 3)
+    friction = torch.tensor(0.4, dtype=f64, requires_grad=True)
+    kw = dict(field=field, field_friction=friction, field_contact_distance=1 / 20)
+    step = prepare_step(*state, **params, **kw)
+
+    def run(fn):
+        leaves = [t.clone().requires_grad_() for t in state]
+        st = tuple(leaves)
+        for _ in range(3):
+            st = fn(st)
+        return [o.detach() for o in st] + list(torch.autograd.grad(_loss(st), leaves + [friction]))
+
+    for a, b in zip(run(lambda st: step(*st)), run(lambda st: torchmpm.mpm_step(*st, **params, **kw))):
+        assert torch.equal(a, b)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -215,13 +215,15 @@ class PreparedStep:
     arguments: the parameters (the plastic ones included) are broadcast to ``[B, N]``
     once where that leaves the autograd graph's arithmetic as it is (they need no
     gradient, or ``B = 1``, or they are ``[B, N]`` already), and every step otherwise,
-    as :func:`mpm_step` does.
+    as :func:`mpm_step` does. Prepared with a ``field`` (multi-field contact), every
+    step runs with those fields.
     """
 
     def __init__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, *, mass, volume, mu,
                  lam, material: Union[MaterialLike, torch.Tensor] = "neo_hookean", yield_stress=None,
                  friction_angle=None, theta_c=None, theta_s=None,
-                 xi=None, Jp=None, viscosity=None, **scene) -> None:
+                 xi=None, Jp=None, viscosity=None, field=None, field_friction=None, field_contact_distance=None,
+                 **scene) -> None:
         if not extension.available():
             extension.require("torchmpm.mpm_step")
         B, N, dim = validate.check_state(x, v, C, F)
@@ -255,20 +257,26 @@ class PreparedStep:
         self._viscosity = None if eta is None or not (B == 1 or not eta.requires_grad or eta is viscosity) \
             else eta.contiguous()
         self._viscosity_per_step = eta is not None and self._viscosity is None
+        # The fields: checked once; with a field_friction that needs a gradient its [K, K] matrix is made
+        # anew every step (as mpm_step makes it), so that each step's graph reaches the argument.
+        self._field_args = (field, field_friction, field_contact_distance)
+        self._fields = normalize_fields(field, field_friction, field_contact_distance, x, self.config.dx)
+        self._fields_per_step = self._fields is not None and self._fields.friction.requires_grad
+        self.has_fields = self._fields is not None
 
     def open_loop_args(self) -> Optional[Tuple[List[torch.Tensor], tuple]]:
         """``([mass, volume, mu, lam] as [B, N], the op's scalars)`` for a fused rollout, or None.
 
         None unless every step would get the same tensors and nothing but the
         elastic step: no Jp, no plastic parameters, no material ids or F* (one
-        elastic model), no viscosity (the fused op takes none), no parameter
+        elastic model), no viscosity or fields (the fused op takes neither), no parameter
         broadcast anew per step, ``set_check_finite`` off
         (torchmpm/simulator/open_loop.py).
         """
         params = [once for _, _, once in self._per_particle]
         if (any(p is None for p in params) or self.carries_Jp or self._plastic is not None or self._restack
                 or self.materials.ids is not None or step_op.has_trial(self._scalars[-1]) or _check_finite
-                or self.has_viscosity):
+                or self.has_viscosity or self.has_fields):
             return None
         return params, self._scalars
 
@@ -297,11 +305,14 @@ class PreparedStep:
         eta = self._viscosity
         if self._viscosity_per_step:
             eta = normalize_viscosity(self._viscosity_arg, self._x, validate.per_particle)
+        fields = self._fields
+        if self._fields_per_step:
+            fields = normalize_fields(*self._field_args, self._x, self.config.dx)
         collider_params, collider_data = _colliders.pack_colliders(colliders, x)
         if impulses and collider_params is None:
             raise ValueError("impulses=True needs colliders: the impulses are those the colliders receive")
         raw = step_op.step_forward(x, v, C, F, *params, actuation, *self._scalars, collider_params,
-                                   collider_data, mats.ids, plastic, Jp, eta, impulses)
+                                   collider_data, mats.ids, plastic, Jp, eta, impulses, *_field_inputs(fields))
         out = _results(raw, mats)
         if _check_finite:
             _finite_check(mats, *out)
@@ -317,13 +328,17 @@ def prepare_step(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
                  friction_angle: Union[torch.Tensor, float, None] = None,
                  theta_c: Union[torch.Tensor, float, None] = None, theta_s: Union[torch.Tensor, float, None] = None,
                  xi: Union[torch.Tensor, float, None] = None, Jp: Optional[torch.Tensor] = None,
-                 viscosity: Union[torch.Tensor, float, None] = None) -> PreparedStep:
+                 viscosity: Union[torch.Tensor, float, None] = None, field: Optional[torch.Tensor] = None,
+                 field_friction: Union[torch.Tensor, float, None] = None,
+                 field_contact_distance: Optional[float] = None) -> PreparedStep:
     """Check :func:`mpm_step`'s arguments once, for a rollout from ``(x, v, C, F)`` (and ``Jp``); returns its step.
 
     Args:
         x, v, C, F: the rollout's initial state (fixes ``B``, ``N``, dim, dtype, device).
         mass, volume, mu, lam, dx, dt, grid_res, gravity, bound, friction, material,
         yield_stress, friction_angle, theta_c, theta_s, xi, viscosity: as :func:`mpm_step`.
+        field, field_friction, field_contact_distance: multi-field contact, as :func:`mpm_step`
+            (every step of the rollout keeps each particle's field).
         Jp: the initial plastic volume ratio ``[N]`` or ``[B, N]`` (as :func:`mpm_step`;
             required where snow is used); given, every step takes and returns one.
     Returns:
@@ -335,4 +350,5 @@ def prepare_step(x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Ten
     return PreparedStep(x, v, C, F, mass=mass, volume=volume, mu=mu, lam=lam, dx=dx, dt=dt, grid_res=grid_res,
                         gravity=gravity, bound=bound, friction=friction, material=material,
                         yield_stress=yield_stress, friction_angle=friction_angle, theta_c=theta_c, theta_s=theta_s,
-                        xi=xi, Jp=Jp, viscosity=viscosity)
+                        xi=xi, Jp=Jp, viscosity=viscosity, field=field, field_friction=field_friction,
+                        field_contact_distance=field_contact_distance)
