@@ -201,30 +201,31 @@ void fields_forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs
   });
 }
 
-// dL/dm_p and dL/dx_p through the mass moments, from their cotangents dL/da in
-// grid_a (each particle on its field's grid), added to gmass and gx.
+// dL/dm_p and dL/dx_p through the mass moments, from their cotangents dL/da on
+// the moment grid (each particle on its field's), added to gmass and gx; on lanes.
 template <typename T, int D>
-void moment_backward(const StepParams<T>& p, int K, const Inputs<T>& in, const int32_t* field, const T* grid_a,
-                     bool need_x, bool need_mass, T* gx, T* gmass) {
-  const int64_t N = p.n_particles;
-  step_parallel_for(0, p.batch * N, particle_grain<D>(), [&](int64_t lo, int64_t hi) {
-    for (int64_t i = lo; i < hi; ++i) {
-      Stencil<T, D> s;
-      make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);  // succeeds: binned particles are in the grid
-      const T* ga = grid_a + ((i / N) * K + field[i]) * p.n_nodes * kMomentW;
-      Vec<T, D> g_x = need_x ? Vec<T, D>::load(gx + i * D) : Vec<T, D>::zero();
-      T g_m = need_mass ? gmass[i] : T(0);
-      mass_moment_vjp<T, D>(
-          s, p.dx, p.inv_dx, in.mass[i],
-          [&](const int* o, Vec<T, D>& out) {
-            int node[D];
-            for (int d = 0; d < D; ++d) node[d] = s.base[d] + o[d];
-            out = Vec<T, D>::load(ga + node_index<D>(node, p.res) * kMomentW + 1);
-          },
-          need_x, need_mass, g_x, g_m);
-      if (need_x) g_x.store(gx + i * D);
-      if (need_mass) gmass[i] = g_m;
-    }
+void moment_backward(const StepParams<T>& g, const Bins& bins, const Inputs<T>& in, const T* grid_a, bool need_x,
+                     bool need_mass, T* gx, T* gmass) {
+  constexpr int L = kLanes<T>;
+  using V = Lanes<T, L>;
+  const int64_t grain = backward_lane_grain<D>();
+  for_each_lane_batch_by_element<T, D>(g, bins, in.x, g.batch, grain, [&](const LaneBatch<T, D>& lb) {
+    const T* ga_b = grid_a + lb.b * g.n_nodes * kMomentW;
+    const LaneIndex<L> base = lb.base * kMomentW;
+    Vec<V, D> g_x = Vec<V, D>::zero();
+    V g_m = V(T(0));
+    if (need_x) gather_lanes(g_x, gx, lb.i);
+    if (need_mass) g_m = gather(gmass, lb.i);
+    mass_moment_vjp<T, V, D>(
+        lb.s, g.res, g.dx, g.inv_dx, gather(in.mass, lb.i),
+        [&](int64_t off, V (&ga)[D]) {
+          V rec[kMomentW];  // (unused, dL/da) of each lane's node
+          load_records<kMomentW>(ga_b, base + static_cast<int32_t>(off * kMomentW), rec);
+          for (int c = 0; c < D; ++c) ga[c] = rec[1 + c];
+        },
+        g_x, g_m);
+    if (need_x) scatter_lanes(gx, lb.i, g_x);
+    if (need_mass) scatter(gmass, lb.i, g_m);
   });
 }
 
@@ -270,15 +271,20 @@ void fields_backward_impl(const StepParams<T>& p, const StepArgs& a, const GradM
       for (int d = 0; d < D; ++d) grid_a[lin * kMomentW + 1 + d] = T(0);
     }
     gather_node_fields<T, D, W>(p, K, grid, grid_a, b, local, in_fields, f, vhat);
-    NodeFields<T, D> post = f;
-    contact_fields(fi.contact, post);
+    NodeFields<T, D> post;  // after the contact; a node of one field keeps f's velocities
+    const Vec<T, D>* v_post = f.v;
+    if (f.n >= 2) {
+      post = f;
+      contact_fields(fi.contact, post);
+      v_post = post.v;
+    }
     Vec<T, D> g_v[kMaxFields], g_a[kMaxFields];
     T g_m[kMaxFields], g_m_impulse[kMaxFields];
     const Vec<T, D> xi = node_position<T, D>(node, p.dx);
     for (int j = 0; j < f.n; ++j) {
       const int64_t e = b * K + f.id[j], fchunk = e * per_batch + chunk;
       T* gn = grid + (e * p.n_nodes + local) * W;
-      const Vec<T, D> vc = post.v[j];
+      const Vec<T, D> vc = v_post[j];
       Vec<T, D> vcol = vc;
       NodeColliders<T, D> get{nullptr, nullptr, nullptr, -1};
       if (colliders.count > 0) get = colliders.at(cull, fchunk, node, b * p.n_nodes + local, p.n_nodes);
@@ -319,7 +325,7 @@ void fields_backward_impl(const StepParams<T>& p, const StepArgs& a, const GradM
         backward_lanes<T, D, W, kViscous>(p, need, in, lb, grid + lb.b * p.n_nodes * W, P_sorted, gxo, gvo, gCo,
                                           gFo, gx, gv, gC, gF, gmass, gvol, gmu, glam, gS, geta, ga);
       });
-  if (need.x || need.mass) moment_backward<T, D>(p, K, in, fi.field, grid_a, need.x, need.mass, gx, gmass);
+  if (need.x || need.mass) moment_backward<T, D>(g, bins, in, grid_a, need.x, need.mass, gx, gmass);
 }
 
 // The forward of the whole batch with fields, as forward_batch (by_element: each

@@ -193,8 +193,13 @@ __global__ void __launch_bounds__(kTileThreads)
             if (cg.node != nullptr) cg_node = cg.node + (int64_t(w) * NC * H + tid) * S;
             if (gcs.node != nullptr) gc_node = gcs.node + (int64_t(w) * H + tid) * K;
           }
-          NodeFields<T, D> post = f;
-          contact_fields(fc, post);
+          NodeFields<T, D> post;  // after the contact; a node of one field keeps f's velocities
+          const Vec<T, D>* v_post = f.v;
+          if (f.n >= 2) {
+            post = f;
+            contact_fields(fc, post);
+            v_post = post.v;
+          }
           const Vec<T, D> xi = node_position<T, D>(node, p.dx);
           const ColliderLoader<T, D> get{p.colliders, b};
           Vec<T, D> g_v[kMaxFields], g_a[kMaxFields];
@@ -203,13 +208,15 @@ __global__ void __launch_bounds__(kTileThreads)
           // cotangents of all of them; only this tile's field adds to the colliders' gradients.
           for (int j = 0; j < f.n; ++j) {
             const bool mine = j == own_j;
-            const Vec<T, D> vc = post.v[j];
+            const Vec<T, D> vc = v_post[j];
             Vec<T, D> vcol = vc;
             if (NC > 0) vcol = apply_colliders<T, D>(NC, get, xi, vc);
             if (mine) v = apply_boundary<T, D>(vcol, node, p.boundary);
             Vec<T, D> gvc = apply_boundary_vjp<T, D>(vcol, node, p.boundary, gvs[j]);
             T* sink_row = mine ? cg_node : nullptr;
-            auto sink = [&](int k, const ColliderGrad<T, D>& c) { add_collider_grad(sink_row + int64_t(k) * H * S, c); };
+            auto sink = [&](int k, const ColliderGrad<T, D>& c) {
+              add_collider_grad(sink_row + int64_t(k) * H * S, c);
+            };
             T gmi = T(0);
             if (NC > 0 && gimp != nullptr)
               gvc = apply_colliders_impulse_vjp<T, D>(NC, get, xi, vc, gvc, sink_row != nullptr, sink,
@@ -258,15 +265,19 @@ __global__ void __launch_bounds__(kTileThreads)
       else
         particle_backward<T, D, false>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D,
                                        gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D, mga, g, g_eta);
-      if (need.x || need.mass)
-        mass_moment_vjp<T, D>(
-            s, p.dx, p.inv_dx, in.mass[i],
-            [&](const int* o, Vec<T, D>& out_ga) {
-              int q[D];
-              for (int d = 0; d < D; ++d) q[d] = s.base[d] + o[d];
-              out_ga = Vec<T, D>::load(tile_ga + node_index<D>(q, halo_res) * D);
+      if (need.x || need.mass) {
+        const T* ga0 = tile_ga + node_index<D>(s.base, halo_res) * D;
+        Vec<T, D> g_x = need.x ? g.x : Vec<T, D>::zero();
+        T g_m = need.mass ? g.mass : T(0);
+        mass_moment_vjp<T, T, D>(
+            s, halo_res, p.dx, p.inv_dx, in.mass[i],
+            [&](int64_t off, T (&ga)[D]) {
+              for (int c = 0; c < D; ++c) ga[c] = ga0[off * D + c];
             },
-            need.x, need.mass, g.x, g.mass);
+            g_x, g_m);
+        g.x = g_x;
+        g.mass = g_m;
+      }
       if (need.x) g.x.store(out.x + i * D);
       if (need.v) g.v.store(out.v + i * D);
       if (need.C) g.C.store(out.C + i * D * D);

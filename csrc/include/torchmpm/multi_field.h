@@ -198,39 +198,52 @@ TMPM_HD Vec<T, D> mass_moment_contribution(T n, T m, const Vec<T, D>& dpos) {
   return r;
 }
 
-// VJP of a particle's mass moments: with load_ga(o, ga) the cotangent dL/da_i of
-// stencil node o (its field's grid), adds dL/dm_p = sum N dpos . dL/da_i to g_m
-// and dL/dx_p = sum (m_p (dpos . dL/da_i) dN/dx_p - N m_p dL/da_i) to g_x.
-template <typename T, int D, typename LoadGa>
-TMPM_HD void mass_moment_vjp(const Stencil<T, D>& s, T dx, T inv_dx, T m, LoadGa&& load_ga, bool need_x,
-                             bool need_m, Vec<T, D>& g_x, T& g_m) {
-  T dw[3][D];
+// VJP of a particle's mass moments a_i = sum_p N_ip m_p dpos: adds
+// dL/dm_p = sum_i N dpos . dL/da_i to g_m and
+// dL/dx_p = sum_i (m_p (dpos . dL/da_i) dN/dx_p - N m_p dL/da_i) to g_x. Over a
+// value type V (the scalar T, or SIMD lanes of particles on the CPU) and a
+// stencil s (Stencil or a lane stencil); res: the grid's extent, and
+// load_ga(off, ga) reads dL/da [D] of the node `off` past the stencil's base node
+// on the particle's field's grid (one call per node). dpos = (o - fx) dx.
+template <typename T, typename V, int D, typename S, typename LoadGa>
+TMPM_HD void mass_moment_vjp(const S& s, const int* res, T dx, T inv_dx, V m, LoadGa&& load_ga, Vec<V, D>& g_x,
+                             V& g_m) {
+  V dw[3][D];
   for (int d = 0; d < D; ++d)
-    for (int o = 0; o < 3; ++o) dw[o][d] = inv_dx * bspline_dweight(o, s.fx[d]);
-  constexpr int kNodes = D == 2 ? 9 : 27;
-  T sum_m = T(0);
-  Vec<T, D> sum_x = Vec<T, D>::zero();
-  for (int q = 0; q < kNodes; ++q) {
-    int o[D];
-    for (int d = D - 1, r = q; d >= 0; --d, r /= 3) o[d] = r % 3;
-    Vec<T, D> ga;
-    load_ga(o, ga);
-    const T n = stencil_weight(s, o);
-    const Vec<T, D> dpos = stencil_dpos(s, o, dx);
-    const T pg = dot(dpos, ga);
-    sum_m += n * pg;
-    if (need_x) {
-      for (int d = 0; d < D; ++d) {
-        T dn = dw[o[d]][d];
-        for (int e = 0; e < D; ++e)
-          if (e != d) dn *= s.w[o[e]][e];
-        sum_x[d] += m * pg * dn - n * m * ga[d];
-      }
+    for (int o = 0; o < 3; ++o) dw[o][d] = V(inv_dx) * bspline_dweight(o, s.fx[d]);
+  Vec<V, D> sum_ga = Vec<V, D>::zero(), gx = Vec<V, D>::zero();
+  V sum_pg = V(T(0));
+  stencil_row_offsets<D>(res, [&](int oi, int oj, int64_t off) {
+    const V wij = row_weight<V, D>(s, oi, oj);
+    // grad N = (dw_i w_j w_k, w_i dw_j w_k, w_i w_j dw_k) in 3D; (dw_j w_k, w_j dw_k) in 2D.
+    V dn_r[D], o_r[D];
+    if constexpr (D == 3) {
+      dn_r[0] = dw[oi][0] * s.w[oj][1];
+      dn_r[1] = s.w[oi][0] * dw[oj][1];
+      o_r[0] = V(T(oi)) - s.fx[0];
+      o_r[1] = V(T(oj)) - s.fx[1];
+    } else {
+      dn_r[0] = dw[oj][0];
+      o_r[0] = V(T(oj)) - s.fx[0];
     }
-  }
-  if (need_m) g_m += sum_m;
-  if (need_x)
-    for (int d = 0; d < D; ++d) g_x[d] += sum_x[d];
+    dn_r[D - 1] = wij;
+    TMPM_UNROLL
+    for (int k = 0; k < 3; ++k) {
+      V ga[D];
+      load_ga(off + k, ga);
+      const V n = wij * s.w[k][D - 1];
+      o_r[D - 1] = V(T(k)) - s.fx[D - 1];
+      V pg = V(T(0));  // dpos . dL/da
+      for (int c = 0; c < D; ++c) pg += o_r[c] * ga[c];
+      pg = V(dx) * pg;
+      for (int c = 0; c < D; ++c) sum_ga[c] += n * ga[c];
+      sum_pg += n * pg;
+      for (int d = 0; d < D - 1; ++d) gx[d] += dn_r[d] * s.w[k][D - 1] * pg;
+      gx[D - 1] += dn_r[D - 1] * dw[k][D - 1] * pg;
+    }
+  });
+  g_m += sum_pg;
+  for (int d = 0; d < D; ++d) g_x[d] += m * (gx[d] - sum_ga[d]);
 }
 
 }  // namespace torchmpm
