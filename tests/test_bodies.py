@@ -372,7 +372,7 @@ def test_bad_bodies_are_refused():
         ContactSettings(iterations=0)
     bodies = RigidBodies([RigidBody(Sphere(0.1, position=[0.5, 0.5]), mass=1.0)])
     bad = bodies.initial_state()._replace(u=torch.zeros(1, 2, 2, dtype=torch.float64))
-    with pytest.raises(ValueError, match="body state u must have shape"):
+    with pytest.raises(ValueError, match=r"body state.u must have shape \[B, 1, 2\] \(1 body in 2D.*got \[1, 2, 2\]"):
         bodies.check_state(bad)
 
 

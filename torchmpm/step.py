@@ -196,6 +196,9 @@ class PreparedStep:
     as :func:`mpm_step` does.
     """
 
+    #: ``colliders`` may be a :class:`torchmpm.colliders.PackedColliders` (rows the caller packed).
+    takes_packed_colliders = True
+
     def __init__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, *, mass, volume, mu,
                  lam, material: Union[MaterialLike, torch.Tensor] = "neo_hookean", yield_stress=None,
                  friction_angle=None, theta_c=None, theta_s=None,

@@ -189,95 +189,114 @@ def _n_support(shape: Collider) -> int:
     return 0 if sup is None else len(sup[0])
 
 
-def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, planes: Sequence[Plane],
-                    obstacles: Sequence[Collider], settings: ContactSettings, slop: float) -> Tuple[_Contacts, int]:
+class PlaneSet:
+    """The half-spaces of a step stacked for the cull: the walls (made once per scene, :func:`wall_planes`) and the
+    step's half-space colliders.
+
+    Attributes:
+        planes: the :class:`Plane` values, in order (the candidate list's layout).
+        normals: ``[P, dim]`` unit normals (normals_T: transposed); offsets: ``[Bc, P]`` ``o . n`` per plane (``Bc`` 1 or the batch).
+        moving: indices of the planes that move with a collider's velocity.
+    """
+
+    def __init__(self, planes: Sequence[Plane], dtype, device) -> None:
+        self.planes = list(planes)
+        if self.planes:
+            self.normals = torch.stack([pl.normal.to(dtype) for pl in self.planes])
+            self.normals_T = self.normals.T.contiguous()
+            Bs = {pl.origin.shape[0] for pl in self.planes}
+            B = max(Bs)
+            origins = torch.stack([pl.origin.to(dtype).expand(B, -1) for pl in self.planes], 1)  # [Bc, P, dim]
+            self.offsets = (origins * self.normals).sum(-1)
+        self.moving = [i for i, pl in enumerate(self.planes) if pl.velocity is not None]
+
+    def __len__(self) -> int:
+        return len(self.planes)
+
+    def extended(self, more: Sequence[Plane], dtype, device) -> "PlaneSet":
+        """These planes followed by ``more`` (the same object when there are none)."""
+        return self if not more else PlaneSet(self.planes + list(more), dtype, device)
+
+
+def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, planes: PlaneSet,
+                    obstacles: Sequence[Collider], settings: ContactSettings, slop: float,
+                    rad: torch.Tensor) -> Tuple[_Contacts, int]:
     """The candidate contacts of the bodies at ``state`` that may touch within the step, and the length of
     the full candidate list.
 
     The full list has a fixed layout (per body: each plane, each obstacle, each other body), so a step's
-    impulses warm-start the next. A group is gathered only where the bodies' bounding balls, moved by
-    their velocities ``u``, ``w`` over ``dt``, come within ``slop`` of the other side (half-spaces and
-    other bodies; other obstacles are always gathered).
+    impulses warm-start the next. A group is gathered only where the bodies' bounding balls (radii ``rad``
+    ``[nb]``), moved by their velocities ``u``, ``w`` over ``dt``, come within ``slop`` of the other side
+    (half-spaces and other bodies; other obstacles are always gathered). The cull of every group is one
+    tensor expression and one read-back (a host synchronisation on a GPU).
     """
     B, nb, dim = state.t.shape
     dtype, device = state.t.dtype, state.t.device
-    locals_ = [body.contact_samples(settings.max_points, dtype, device) for body in bodies]
-    rad = torch.tensor([body.bounding_radius(settings.max_points) for body in bodies], dtype=dtype, device=device)
-    with torch.no_grad():  # how far each body's surface may move within the step
+    P_n = len(planes)
+    with torch.no_grad():  # how far each body's surface may move within the step, and each group's gap
         reach = dt * (u.norm(dim=-1) + w.norm(dim=-1) * rad) + slop  # [B, nb]
-    # The plan: (kind, a, other, size) in the full list's order, and a cull distance per group.
-    plan, gaps = [], []
-    with torch.no_grad():  # every body's distance to every plane at once: [B, nb, planes]
-        if planes:
-            normals = torch.stack([pl.normal.to(dtype) for pl in planes])
-            origins = torch.stack([_broadcast_batch(pl.origin.to(dtype), B) for pl in planes], 1)
-            offsets = (origins * normals).sum(-1)  # [B, planes]
-            plane_gap = (torch.einsum("bnd,pd->bnp", state.t, normals) - offsets.unsqueeze(1)
-                         - (rad.view(1, -1) + reach).unsqueeze(-1))
-    for a, body in enumerate(bodies):
-        P = len(locals_[a])
-        n_sup = _n_support(body.shape)
-        for i, pl in enumerate(planes):
-            d = plane_gap[:, a, i]
-            if pl.velocity is not None:
-                with torch.no_grad():
-                    d = d - dt * _velocity_at(pl.velocity, state.t[:, a].unsqueeze(1))[:, 0].norm(dim=-1)
-            plan.append(("plane", a, pl, n_sup or P))
-            gaps.append(d)
-        for c in obstacles:
-            plan.append(("obstacle", a, c, P))
-            gaps.append(torch.full((B,), -1.0, dtype=dtype, device=device))
-        for b in range(nb):
-            if b != a:
-                with torch.no_grad():
-                    d = (state.t[:, a] - state.t[:, b]).norm(dim=-1) - rad[a] - rad[b] - reach[:, a] - reach[:, b]
-                plan.append(("body", a, b, P))
-                gaps.append(d)
-    keep = (torch.stack(gaps, -1) <= 0).any(0).tolist() if plan else []  # one host synchronisation
+        ball = rad + reach  # [B, nb] the bounding ball grown by its motion
+        parts = []
+        if P_n:
+            gap = state.t @ planes.normals_T - planes.offsets.unsqueeze(1) - ball.unsqueeze(-1)  # [B, nb, P]
+            for i in planes.moving:
+                v_pl = torch.stack([_velocity_at(planes.planes[i].velocity, state.t[:, a].unsqueeze(1))[:, 0]
+                                    for a in range(nb)], 1)  # [B, nb, dim]
+                gap[..., i] -= dt * v_pl.norm(dim=-1)
+            parts.append(gap)
+        if nb > 1:
+            dist = (state.t.unsqueeze(2) - state.t.unsqueeze(1)).norm(dim=-1)  # [B, nb, nb]
+            parts.append(dist - ball.unsqueeze(2) - ball.unsqueeze(1))
+        keep = (torch.cat(parts, -1) <= 0).any(0).tolist() if parts else [[] for _ in range(nb)]
     cs = _Contacts()
     offset = 0
     world = {}
 
     def points(a):
         if a not in world:
-            world[a] = state.t[:, a].unsqueeze(1) + torch.einsum("bij,pj->bpi", state.Q[:, a], locals_[a])
+            world[a] = state.t[:, a].unsqueeze(1) + torch.einsum(
+                "bij,pj->bpi", state.Q[:, a], bodies[a].contact_samples(settings.max_points, dtype, device))
         return world[a]
 
-    for (kind, a, other, size), k in zip(plan, keep):
-        if k:
-            body = bodies[a]
-            if kind == "plane":
-                n = other.normal.to(dtype)
-                sup = _support_centres(body.shape)
+    for a, body in enumerate(bodies):
+        P = len(body.contact_samples(settings.max_points, dtype, device))
+        sup = _support_centres(body.shape)
+        for i, pl in enumerate(planes.planes):
+            if keep[a][i]:
+                n = pl.normal.to(dtype)
                 if sup is None:
                     pts = points(a)
                 else:
                     cen = torch.as_tensor(sup[0], dtype=dtype, device=device)
                     pts = state.t[:, a].unsqueeze(1) + torch.einsum("bij,pj->bpi", state.Q[:, a], cen) - sup[1] * n
-                phi = ((pts - _broadcast_batch(other.origin.to(dtype), B).unsqueeze(1)) * n).sum(-1)
-                v_o = torch.zeros_like(pts) if other.velocity is None else _velocity_at(other.velocity, pts)
-                cs.add(pts, n, phi, v_o, a, nb, _pair_friction(body.contact_friction, other.friction), offset)
-            elif kind == "obstacle":
-                X = points(a)
-                t, Q, _, _ = other.pose_tensors(dtype, device)
-                t, Q = _broadcast_batch(t, B), _broadcast_batch(Q, B)
-                phi, n = other.distance_and_normal(X - t.unsqueeze(1), Q)
-                cs.add(X, n, phi, _velocity_at(other, X), a, nb,
-                       _pair_friction(body.contact_friction, other.friction), offset)
-            else:
+                phi = ((pts - _broadcast_batch(pl.origin.to(dtype), B).unsqueeze(1)) * n).sum(-1)
+                v_o = torch.zeros_like(pts) if pl.velocity is None else _velocity_at(pl.velocity, pts)
+                cs.add(pts, n, phi, v_o, a, nb, _pair_friction(body.contact_friction, pl.friction), offset)
+            offset += P if sup is None else len(sup[0])
+        for c in obstacles:
+            X = points(a)
+            t, Q, _, _ = c.pose_tensors(dtype, device)
+            t, Q = _broadcast_batch(t, B), _broadcast_batch(Q, B)
+            phi, n = c.distance_and_normal(X - t.unsqueeze(1), Q)
+            cs.add(X, n, phi, _velocity_at(c, X), a, nb, _pair_friction(body.contact_friction, c.friction), offset)
+            offset += P
+        for b in range(nb):
+            if b == a:
+                continue
+            if keep[a][P_n + b]:
                 # Points of a against b's shape: the normal points out of b, pushing a along it.
-                b = other
                 X = points(a)
                 phi, n = bodies[b].shape.distance_and_normal(X - state.t[:, b].unsqueeze(1), state.Q[:, b])
                 cs.add(X, n, phi, torch.zeros_like(X), a, b,
                        _pair_friction(body.contact_friction, bodies[b].contact_friction), offset)
-        offset += size
+            offset += P
     return cs, offset
 
 
 def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Tensor, Iinv: torch.Tensor, dt: float,
-                   planes: Sequence[Plane], obstacles: Sequence[Collider], settings: ContactSettings,
-                   dx: float) -> Tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+                   planes: PlaneSet, obstacles: Sequence[Collider], settings: ContactSettings,
+                   dx: float, rad: torch.Tensor, w: Optional[torch.Tensor] = None
+                   ) -> Tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
     """The velocities ``(u, h)`` after the contact impulses, and those impulses ``[B, Nc, 1 + dim]``
     (normal, tangential; None without candidates), the next step's warm start.
 
@@ -286,13 +305,15 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
             (contact geometry); u: ``[B, nb, dim]`` and h: ``[B, nb, 1 or 3]`` the velocities and
             world angular momenta after the grid's impulses and gravity.
         M: ``[nb]``; Iinv: ``[B, nb, 1]`` (2D) or ``[B, nb, 3, 3]`` world inverse inertias.
-        planes, obstacles: walls / half-spaces, and the other static or scripted colliders.
+        planes, obstacles: walls / half-spaces (a :class:`PlaneSet`), and the other static or scripted colliders.
+        rad: ``[nb]`` the bodies' bounding radii (the cull); w: ``Iinv h``, the angular velocities after the
+            grid's impulses (computed here when None).
     """
     B, nb, dim = state.t.shape
     dtype, device = u.dtype, u.device
     slop = 0.01 * dx if settings.slop is None else float(settings.slop)
-    cs, n_full = gather_contacts(bodies, state, u, apply_inverse_inertia(Iinv, h), dt, planes, obstacles,
-                                 settings, slop)
+    cs, n_full = gather_contacts(bodies, state, u, apply_inverse_inertia(Iinv, h) if w is None else w, dt, planes,
+                                 obstacles, settings, slop, rad)
     lam_full = torch.zeros(B, n_full, 1 + dim, dtype=dtype, device=device)
     if not cs.p:
         return u, h, lam_full

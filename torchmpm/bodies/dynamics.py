@@ -64,24 +64,30 @@ def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch
         state: the bodies' state at the start of the step.
         J: ``[B, nb, dim]``; L: ``[B, nb, 1 or 3]`` (about each centre of mass).
         M: ``[nb]`` masses; I_b: ``[nb, 1]`` (2D) or ``[nb, 3, 3]`` body-frame inertias.
+        gravity: ``dim`` numbers, or the tensor ``dt g`` ``[dim]`` itself (made once per rollout).
     """
-    g = torch.as_tensor(list(gravity), dtype=state.u.dtype, device=state.u.device)
-    u = state.u + J / M.view(1, -1, 1) + dt * g
+    if isinstance(gravity, torch.Tensor):
+        dt_g = gravity  # dt g, made by the caller once
+    else:
+        dt_g = dt * torch.as_tensor(list(gravity), dtype=state.u.dtype, device=state.u.device)
+    u = state.u + J / M.view(1, -1, 1) + dt_g
     h = angular_momentum(state, I_b) + L
     return u, h
 
 
 def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b_inv: torch.Tensor, dt: float,
-                    contact: Optional[torch.Tensor] = None) -> BodyState:
+                    contact: Optional[torch.Tensor] = None, Iinv: Optional[torch.Tensor] = None) -> BodyState:
     """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
     ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D: ``w' = h' / I``); ``I_b_inv`` from
-    :func:`inverse_inertia`."""
+    :func:`inverse_inertia`; ``Iinv``: ``Q I_b^-1 Q^T`` at the state's ``Q`` when the caller has it (3D)."""
     t = state.t + dt * u
     if state.dim == 2:
         w = h * I_b_inv
         Q = rotation_2d(dt * w[..., 0]).to(state.Q.dtype) @ state.Q
         return BodyState(t, Q, u, w, contact)
-    w_star = apply_inverse_inertia(world_inverse_inertia(state.Q, I_b_inv), h)
+    if Iinv is None:
+        Iinv = world_inverse_inertia(state.Q, I_b_inv)
+    w_star = apply_inverse_inertia(Iinv, h)
     Q = axis_angle_to_matrix(dt * w_star) @ state.Q
     w = apply_inverse_inertia(world_inverse_inertia(Q, I_b_inv), h)
     return BodyState(t, Q, u, w, contact)

@@ -11,14 +11,16 @@ from __future__ import annotations
 import copy
 import math
 import warnings
-from typing import List, Optional, Sequence, Tuple
+from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 
-from ..colliders import Box, Capsule, Collider, HalfSpace, SDFGrid, Sphere
+from ..colliders import Box, Capsule, Collider, HalfSpace, PackedColliders, SDFGrid, Sphere, pack_colliders
+from ..colliders.packing import packed_rows, row_constants
 from .body import RigidBody
-from .contact import ContactSettings, Plane, solve_contacts, wall_planes
-from .dynamics import inverse_inertia, position_update, velocity_update, world_inverse_inertia
+from .contact import ContactSettings, Plane, PlaneSet, solve_contacts, wall_planes
+from .dynamics import (apply_inverse_inertia, inverse_inertia, position_update, velocity_update,
+                       world_inverse_inertia)
 from .state import BodyState
 
 #: A body lighter than this many times the grid mass it touches in a step is warned about: the
@@ -28,6 +30,30 @@ MASS_RATIO_WARNING = 10.0
 
 class LightBodyWarning(UserWarning):
     """A free body is light against the grid mass it touches: the exchange may gain energy."""
+
+
+class BodyConstants(NamedTuple):
+    """What the per-step body update reads of the bodies and does not change: made once per rollout
+    (:meth:`RigidBodies.constants`).
+
+    Attributes:
+        M: ``[nb]`` masses.
+        I_b: ``[nb, 1]`` (2D) or ``[nb, 3, 3]`` (3D) body-frame inertias; I_b_inv: their inverses.
+        radius: ``[nb]`` each body's bounding radius (the largest distance of a contact sample from its
+            centre of mass), for the contact cull.
+    """
+
+    M: torch.Tensor
+    I_b: torch.Tensor
+    I_b_inv: torch.Tensor
+    radius: torch.Tensor
+
+    @staticmethod
+    def of(bodies: "RigidBodies", dtype: torch.dtype, device) -> "BodyConstants":
+        I_b = bodies.inertias(dtype, device)
+        radius = torch.tensor([b.bounding_radius(bodies.contact.max_points) for b in bodies.bodies], dtype=dtype,
+                              device=device)
+        return BodyConstants(bodies.masses(dtype, device), I_b, inverse_inertia(I_b), radius)
 
 
 class RigidBodies:
@@ -66,6 +92,9 @@ class RigidBodies:
             raise ValueError(f"RigidBodies: grid_skin must be a finite number of cells >= 0, got {grid_skin!r}")
         self.grid_skin = float(grid_skin)
         self._grown: dict = {}
+        self._constants: dict = {}  # (dtype, device) -> (key, BodyConstants, the tensors of the key)
+        self._walls: dict = {}  # the scene's walls as planes, per scene and dtype
+        self._rows: dict = {}  # the bodies' packed-row constants, per dtype, device and dx
 
     def __len__(self) -> int:
         return len(self.bodies)
@@ -90,18 +119,61 @@ class RigidBodies:
         rep = lambda xs: torch.stack(xs).unsqueeze(0).expand(batch_size, *torch.stack(xs).shape)  # noqa: E731
         return BodyState(rep(t), rep(Q), rep(u), rep(w))
 
-    def check_state(self, state: BodyState) -> None:
-        """A ValueError unless ``state`` has these bodies' shapes."""
+    def check_state(self, state: BodyState, like: Optional[torch.Tensor] = None, name: str = "body state") -> None:
+        """A ValueError (TypeError for dtypes) unless ``state`` has these bodies' shapes, and with ``like``
+        (the particles' ``x``, ``[B, N, dim]``) its batch size, dtype and device.
+
+        Each message names the field (``name.t`` ...), the shape or value found and the one expected.
+        """
         nb, d = len(self.bodies), self.dim
         W = 1 if d == 2 else 3
         want = {"t": (nb, d), "Q": (nb, d, d), "u": (nb, d), "w": (nb, W)}
         if not isinstance(state, BodyState):
-            raise TypeError(f"body state must be a BodyState, got {type(state).__name__}")
-        for name, tail in want.items():
-            v = getattr(state, name)
-            if not isinstance(v, torch.Tensor) or v.dim() != len(tail) + 1 or tuple(v.shape[1:]) != tail:
-                raise ValueError(f"body state {name} must have shape [B, {', '.join(map(str, tail))}], got "
+            raise TypeError(f"{name} must be a torchmpm.bodies.BodyState, got {type(state).__name__}")
+        B = state.t.shape[0] if isinstance(state.t, torch.Tensor) and state.t.dim() else None
+        for field, tail in want.items():
+            v = getattr(state, field)
+            if not isinstance(v, torch.Tensor) or v.dim() != len(tail) + 1 or tuple(v.shape[1:]) != tail \
+                    or v.shape[0] != B:
+                raise ValueError(f"{name}.{field} must have shape [B, {', '.join(map(str, tail))}] ({nb} "
+                                 f"{'body' if nb == 1 else 'bodies'} in {d}D, B the batch"
+                                 f"{'' if B is None else f' = {B}'}), got "
                                  f"{list(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__}")
+        if state.contact is not None and (not isinstance(state.contact, torch.Tensor) or state.contact.dim() != 3
+                                          or state.contact.shape[0] != B or state.contact.shape[2] != 1 + d):
+            raise ValueError(f"{name}.contact must be None or have shape [{B}, Nc, {1 + d}], got "
+                             f"{list(state.contact.shape) if isinstance(state.contact, torch.Tensor) else state.contact!r}")
+        if like is None:
+            return
+        if B != like.shape[0]:
+            raise ValueError(f"{name} has batch {B} but the particles have {like.shape[0]}: give the bodies one "
+                             f"state per scene (RigidBodies.initial_state({like.shape[0]}))")
+        for field in ("t", "Q", "u", "w", "contact"):
+            v = getattr(state, field)
+            if v is None:
+                continue
+            if v.dtype != like.dtype:
+                raise TypeError(f"{name}.{field} has dtype {v.dtype} but the particles have {like.dtype}: give "
+                                f"initial_state(..., dtype={like.dtype})")
+            if v.device != like.device:
+                raise ValueError(f"{name}.{field} is on {v.device} but the particles are on {like.device}")
+
+    @property
+    def packable(self) -> bool:
+        """Whether :meth:`packed_rows` can build the bodies' rows (no body's shape has samples: a mesh's do)."""
+        return all(b.shape.samples() is None for b in self.bodies)
+
+    def packed_rows(self, state: BodyState, dx: float) -> torch.Tensor:
+        """``[B, nb, PACKED_STRIDE]``: the bodies' collider rows at ``state`` (grown by ``grid_skin``), as
+        :func:`torchmpm.colliders.pack_colliders` packs :meth:`colliders`; differentiable in the state."""
+        dtype, device = state.t.dtype, state.t.device
+        key = (dtype, str(device), float(dx) if self.grid_skin else None)
+        if key not in self._rows:
+            shapes = self.colliders(self.initial_state(1, dtype, device), dx)
+            consts = [row_constants(c, 0, dtype, device) for c in shapes]
+            self._rows[key] = (torch.stack([h for h, _ in consts]), torch.stack([t for _, t in consts]))
+        head, tail = self._rows[key]
+        return packed_rows(head, tail, state.t, state.Q, state.u, state.w)
 
     def colliders(self, state: BodyState, dx: Optional[float] = None) -> List[Collider]:
         """The bodies as colliders of one step, at the state's pose and velocity (batched); with ``dx``,
@@ -131,6 +203,32 @@ class RigidBodies:
             self._grown[key] = shape
         return self._grown[key]
 
+    def constants(self, dtype: torch.dtype, device) -> "BodyConstants":
+        """The bodies' mass properties and contact radii in ``dtype`` on ``device``
+        (:class:`BodyConstants`).
+
+        Made once and kept while no mass or inertia is a tensor that needs a gradient (a learnable
+        mass gets fresh ones, in the autograd graph, at each call), and while the bodies' masses and
+        inertias are the same objects, unmodified.
+        """
+        values = [v for b in self.bodies for v in (b.mass, b.inertia) if isinstance(v, torch.Tensor)]
+        if any(v.requires_grad for v in values) and torch.is_grad_enabled():
+            return BodyConstants.of(self, dtype, device)
+        key = (dtype, str(device), tuple((id(v), v._version) if isinstance(v, torch.Tensor) else v
+                                         for b in self.bodies for v in (b.mass, b.inertia)))
+        kept = self._constants.get(key[:2])
+        if kept is None or kept[0] != key:
+            # the tensors themselves are held with the key, so their ids stay theirs
+            kept = self._constants[key[:2]] = (key, BodyConstants.of(self, dtype, device), values)
+        return kept[1]
+
+    def planes(self, dx: float, grid_res: Sequence[int], bound: int, friction: float, dtype, device) -> PlaneSet:
+        """The domain walls as a :class:`~torchmpm.bodies.contact.PlaneSet`, made once per scene."""
+        key = (float(dx), tuple(grid_res), int(bound), float(friction), dtype, str(device))
+        if key not in self._walls:
+            self._walls[key] = PlaneSet(wall_planes(dx, grid_res, bound, friction, dtype, device), dtype, device)
+        return self._walls[key]
+
     def advance(self, state: BodyState, impulse: torch.Tensor, *, dt: float, gravity: Sequence[float], dx: float,
                 grid_res: Sequence[int], bound: int, wall_friction: float,
                 obstacles: Sequence[Collider] = ()) -> BodyState:
@@ -141,28 +239,37 @@ class RigidBodies:
         """
         d = self.dim
         dtype, device = state.t.dtype, state.t.device
-        M = self.masses(dtype, device)
-        I_b = self.inertias(dtype, device)
+        k = self.constants(dtype, device)
         if self.warn_light:
-            self._warn_if_light(M, impulse)
+            self._warn_if_light(k.M, impulse)
         J = impulse[..., :d]
         L = impulse[..., 3:4] if d == 2 else impulse[..., 3:6]
-        u, h = velocity_update(state, J, L, M, I_b, dt, gravity)
-        planes = wall_planes(dx, grid_res, bound, wall_friction, dtype, device)
-        others = []
+        u, h = velocity_update(state, J, L, k.M, k.I_b, dt, self._dt_gravity(dt, gravity, dtype, device))
+        planes = self.planes(dx, grid_res, bound, wall_friction, dtype, device)
+        others, more = [], []
         for c in obstacles:
             if isinstance(c, HalfSpace):
                 t = c.pose_tensors(dtype, device)[0]
                 n = torch.as_tensor(c.normal, dtype=dtype, device=device)
-                planes.append(Plane(t, n / n.norm(), c.friction, c))
+                more.append(Plane(t, n / n.norm(), c.friction, c))
             else:
                 others.append(c)
-        I_b_inv = inverse_inertia(I_b)
-        Iinv = world_inverse_inertia(state.Q, I_b_inv)
+        planes = planes.extended(more, dtype, device)
+        # The world inverse inertia at the step's start: the contact's, and the pose update's first rotation.
+        Iinv = world_inverse_inertia(state.Q, k.I_b_inv)
         if d == 2:
             Iinv = Iinv.unsqueeze(0).expand(state.batch_size, -1, -1)
-        u, h, lam = solve_contacts(self.bodies, state, u, h, M, Iinv, dt, planes, others, self.contact, dx)
-        return position_update(state, u, h, I_b_inv, dt, lam)
+        w = apply_inverse_inertia(Iinv, h)
+        u, h, lam = solve_contacts(self.bodies, state, u, h, k.M, Iinv, dt, planes, others, self.contact, dx,
+                                   k.radius, w)
+        return position_update(state, u, h, k.I_b_inv, dt, lam, Iinv)
+
+    def _dt_gravity(self, dt: float, gravity: Sequence[float], dtype, device) -> torch.Tensor:
+        # dt g as a tensor, made once per time step, gravity, dtype and device.
+        key = ("dt_g", float(dt), tuple(float(g) for g in gravity), dtype, str(device))
+        if key not in self._walls:
+            self._walls[key] = dt * torch.as_tensor(list(gravity), dtype=dtype, device=device)
+        return self._walls[key]
 
     def _warn_if_light(self, M: torch.Tensor, impulse: torch.Tensor) -> None:
         with torch.no_grad():
@@ -181,29 +288,40 @@ def coupled_step(step, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: tor
                  body_state: BodyState, *, colliders: Optional[Sequence[Collider]] = None,
                  actuation: Optional[torch.Tensor] = None,
                  Jp: Optional[torch.Tensor] = None) -> Tuple[tuple, BodyState]:
-    """One step of particles and free bodies together.
+    """One step of particles and free bodies together: the one home of the coupling (docs/physics.md,
+    "Free rigid bodies"), used by :func:`coupled_rollout` and by :class:`torchmpm.Simulator`.
 
     Args:
-        step: a :class:`torchmpm.step.PreparedStep` (or :func:`reference_step`'s): called as
-            ``step(x, v, C, F, actuation, colliders, impulses=True)``; its ``config`` gives dx, dt,
-            the grid, gravity and the walls.
+        step: a :class:`torchmpm.step.PreparedStep` (or :class:`ReferenceStep`, or any callable
+            ``step(x, v, C, F, actuation, colliders, impulses=True[, Jp=])`` with a ``config``
+            (:class:`torchmpm.ops.validate.StepConfig`: dx, dt, the grid, gravity and the walls)).
         x, v, C, F: the particle state (``[B, N, dim]``, ``[B, N, dim, dim]``).
-        bodies, body_state: the free bodies and their state (batch ``B``).
+        bodies, body_state: the free bodies and their state (batch ``B``, the particles' dtype and device).
         colliders: the scene's other colliders for this step (static or scripted; applied first,
             in order, then the bodies).
         actuation, Jp: as the step takes them.
     Returns:
         ``((x, v, C, F[, Jp]), body_state)`` after the step.
+    Raises:
+        ValueError / TypeError: a body state of the wrong shapes, batch, dtype or device
+        (:meth:`RigidBodies.check_state`).
     """
-    bodies.check_state(body_state)
-    if body_state.batch_size != x.shape[0]:
-        raise ValueError(f"body state has batch {body_state.batch_size} but the particles {x.shape[0]}")
+    bodies.check_state(body_state, like=x)
     others = list(colliders or [])
-    cols = others + bodies.colliders(body_state, step.config.dx)
+    cfg = step.config
+    if getattr(step, "takes_packed_colliders", False) and bodies.packable:
+        # The bodies' rows straight from their state (no Collider per body and step); the same
+        # numbers as packing bodies.colliders(...) would give.
+        params, data = pack_colliders(others, x)
+        rows = bodies.packed_rows(body_state, cfg.dx)
+        if params is not None:
+            params = torch.cat((params.expand(rows.shape[0], -1, -1), rows), 1)
+        cols = PackedColliders(rows if params is None else params, data)
+    else:
+        cols = others + bodies.colliders(body_state, cfg.dx)
     jp = {} if Jp is None else {"Jp": Jp}
     out = step(x, v, C, F, actuation, cols, impulses=True, **jp)
     particles, impulse = out[:-1], out[-1]
-    cfg = step.config
     new_bodies = bodies.advance(body_state, impulse[:, len(others):], dt=cfg.dt, gravity=cfg.gravity, dx=cfg.dx,
                                 grid_res=cfg.grid_res, bound=cfg.bound, wall_friction=cfg.friction,
                                 obstacles=others)

@@ -21,12 +21,12 @@ and export mesh), :mod:`.packing` (the kernels' layout, :func:`pack_colliders`),
 """
 from .base import Collider, as_collider_list, check_colliders
 from .packing import (FIELD_FRICTION, FIELD_KIND, FIELD_Q, FIELD_SHAPE, FIELD_T, FIELD_U, FIELD_W, KIND_IDS,
-                      PACKED_STRIDE, ROW_FIELDS, SHAPE_FIELDS, pack_colliders)
+                      PACKED_STRIDE, ROW_FIELDS, SHAPE_FIELDS, PackedColliders, pack_colliders)
 from .rotations import TensorLike, axis_angle_to_matrix, quaternion_to_matrix, rotation_2d
 from .shapes import SHAPES, Box, Capsule, HalfSpace, HeightField, MeshSDF, SDFGrid, Sphere
 from . import motion, terrain  # noqa: E402 (submodules, after the shapes they build on)
 
 __all__ = ["Collider", "HalfSpace", "Sphere", "Box", "Capsule", "HeightField", "SDFGrid", "MeshSDF", "SHAPES",
            "rotation_2d", "axis_angle_to_matrix", "quaternion_to_matrix", "as_collider_list", "check_colliders",
-           "pack_colliders", "KIND_IDS", "PACKED_STRIDE", "ROW_FIELDS", "SHAPE_FIELDS", "FIELD_KIND",
+           "pack_colliders", "PackedColliders", "KIND_IDS", "PACKED_STRIDE", "ROW_FIELDS", "SHAPE_FIELDS", "FIELD_KIND",
            "FIELD_FRICTION", "FIELD_T", "FIELD_Q", "FIELD_U", "FIELD_W", "FIELD_SHAPE", "TensorLike"]

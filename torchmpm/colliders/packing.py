@@ -9,7 +9,7 @@ two when the extension loads.
 """
 from __future__ import annotations
 
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as Fn
@@ -108,23 +108,60 @@ def _pad_to(t: torch.Tensor, n: int) -> torch.Tensor:
     return Fn.pad(t, (0, n - t.shape[-1]))
 
 
-def _packed_row(c: Collider, data_offset: int, dtype, device) -> torch.Tensor:
-    """``[Bc, PACKED_STRIDE]`` row of one collider, differentiable in its pose and velocity."""
-    d = c.dim
-    t, Q, u, w = c.pose_tensors(dtype, device)
-    Bc = t.shape[0]
-    Q = Fn.pad(Q, (0, 3 - d, 0, 3 - d)).reshape(Bc, 9)
-    w = w.reshape(Bc, -1)
-    # The constant fields, made once per dtype/device/offset (with_pose copies share the cache: same
-    # shape), so that a step on a GPU does not copy them from the host every time.
+def packed_rows(head: torch.Tensor, tail: torch.Tensor, t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor,
+                w: torch.Tensor) -> torch.Tensor:
+    """``[Bc, K, PACKED_STRIDE]`` rows of ``K`` colliders at batched poses, in one concatenation.
+
+    Args:
+        head: ``[K, 2]`` kind ids and frictions; tail: ``[K, SHAPE_FIELDS]`` the shapes' fields
+            (:func:`shape_row`), both constants of the shapes.
+        t, u: ``[Bc, K, dim]``; Q: ``[Bc, K, dim, dim]``; w: ``[Bc, K, 1]`` (2D) or ``[Bc, K, 3]``.
+    Differentiable in the pose and velocity; the one home of the row's pose layout (a free body's
+    rows are built here every step without a :class:`Collider` per body).
+    """
+    Bc, K, d = t.shape
+    if d == 2:
+        Q = Fn.pad(Q, (0, 1, 0, 1))
+        t, u, w = _pad_to(t, _ROW["t"][1]), _pad_to(u, _ROW["u"][1]), _pad_to(w, _ROW["w"][1])
+    return torch.cat((head.expand(Bc, K, 2), t, Q.reshape(Bc, K, 9), u, w, tail.expand(Bc, K, SHAPE_FIELDS)), -1)
+
+
+def row_constants(c: Collider, data_offset: int, dtype, device) -> Tuple[torch.Tensor, torch.Tensor]:
+    """``(head [2], tail [SHAPE_FIELDS])`` of a collider's row: its kind id and friction, and its shape fields.
+
+    Made once per dtype/device/offset (with_pose copies share the cache: same shape), so that a step
+    on a GPU does not copy them from the host every time.
+    """
     cache = c.__dict__.setdefault("_packed_constants", {})
     key = (dtype, str(device), data_offset, c.friction)
     if key not in cache:
         cache[key] = (torch.tensor([float(c.kind_id), c.friction], dtype=dtype, device=device),
                       torch.tensor(shape_row(c, data_offset), dtype=dtype, device=device))
-    head, tail = cache[key]
-    return torch.cat((head.expand(Bc, 2), _pad_to(t, _ROW["t"][1]), Q, _pad_to(u, _ROW["u"][1]),
-                      _pad_to(w, _ROW["w"][1]), tail.expand(Bc, -1)), -1)
+    return cache[key]
+
+
+def _packed_row(c: Collider, data_offset: int, dtype, device) -> torch.Tensor:
+    """``[Bc, PACKED_STRIDE]`` row of one collider, differentiable in its pose and velocity."""
+    d = c.dim
+    t, Q, u, w = c.pose_tensors(dtype, device)
+    Bc = t.shape[0]
+    head, tail = row_constants(c, data_offset, dtype, device)
+    return packed_rows(head.view(1, 2), tail.view(1, -1), t.view(Bc, 1, d), Q.view(Bc, 1, d, d), u.view(Bc, 1, d),
+                       w.reshape(Bc, 1, -1))[:, 0]
+
+
+class PackedColliders(NamedTuple):
+    """A step's colliders already packed (:func:`pack_colliders`'s two results), accepted wherever the
+    compiled step takes ``colliders``: a caller that builds the rows itself every step
+    (:func:`torchmpm.bodies.coupled_step`) skips a :class:`Collider` per row.
+
+    Attributes:
+        params: ``[Bp, K, PACKED_STRIDE]`` in the particles' dtype and device.
+        data: ``[M]`` the height / SDF samples the rows point into, or None.
+    """
+
+    params: torch.Tensor
+    data: Optional[torch.Tensor] = None
 
 
 def pack_colliders(colliders, x: torch.Tensor) -> Tuple[Optional[torch.Tensor], Optional[torch.Tensor]]:
@@ -136,6 +173,8 @@ def pack_colliders(colliders, x: torch.Tensor) -> Tuple[Optional[torch.Tensor], 
         velocity; ``collider_data`` ``[M]``, the height / SDF samples of all sampled
         colliders (None when there are none). ``(None, None)`` without colliders.
     """
+    if isinstance(colliders, PackedColliders):
+        return _check_packed(colliders, x)
     cs = check_colliders(colliders, x)
     if not cs:
         return None, None
@@ -154,3 +193,18 @@ def pack_colliders(colliders, x: torch.Tensor) -> Tuple[Optional[torch.Tensor], 
     params = torch.stack(rows, 1).contiguous()
     cdata = torch.cat(data).to(dtype=x.dtype, device=x.device) if data else None
     return params, cdata
+
+
+def _check_packed(packed: PackedColliders, x: torch.Tensor) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
+    # The checks pack_colliders makes of Collider values, on the packed rows (shapes only: no host sync).
+    p = packed.params
+    B = x.shape[0]
+    if not isinstance(p, torch.Tensor) or p.dim() != 3 or p.shape[-1] != PACKED_STRIDE or p.shape[0] not in (1, B):
+        raise ValueError(f"PackedColliders.params must have shape [1 or {B}, K, {PACKED_STRIDE}], got "
+                         f"{list(p.shape) if isinstance(p, torch.Tensor) else type(p).__name__}")
+    if p.dtype != x.dtype or p.device != x.device:
+        raise TypeError(f"PackedColliders.params is {p.dtype} on {p.device}; x is {x.dtype} on {x.device}")
+    data = packed.data
+    if data is not None and (data.dtype != x.dtype or data.device != x.device):
+        raise TypeError(f"PackedColliders.data is {data.dtype} on {data.device}; x is {x.dtype} on {x.device}")
+    return p.contiguous(), data

@@ -16,10 +16,26 @@ def rotation_2d(angle: TensorLike) -> torch.Tensor:
     return torch.stack((torch.stack((c, -s), -1), torch.stack((s, c), -1)), -2)
 
 
+#: ``[3, 9]``: ``v @ _SKEW`` is the row-major cross-product matrix ``[v]x`` of ``v`` (each entry one of
+#: ``0, +-v_k``: exactly the stacked entries, in one operation instead of a dozen).
+_SKEW = torch.tensor([[0, 0, 0, 0, 0, -1, 0, 1, 0],
+                      [0, 0, 1, 0, 0, 0, -1, 0, 0],
+                      [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=torch.float64)
+_SKEW_CAST: dict = {}
+
+
+def _constant(name: str, v: torch.Tensor) -> torch.Tensor:
+    # _SKEW or the identity in v's dtype and device, made once (not a host-to-device copy per call).
+    key = (name, v.dtype, str(v.device))
+    E = _SKEW_CAST.get(key)
+    if E is None:
+        E = _SKEW_CAST[key] = (_SKEW if name == "skew" else torch.eye(3, dtype=torch.float64)).to(dtype=v.dtype,
+                                                                                                 device=v.device)
+    return E
+
+
 def _skew(v: torch.Tensor) -> torch.Tensor:
-    z = torch.zeros_like(v[..., 0])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return torch.stack((torch.stack((z, -w, y), -1), torch.stack((w, z, -x), -1), torch.stack((-y, x, z), -1)), -2)
+    return (v.unsqueeze(-2) @ _constant("skew", v)).view(*v.shape[:-1], 3, 3)
 
 
 def axis_angle_to_matrix(axis_angle: TensorLike) -> torch.Tensor:
@@ -32,14 +48,13 @@ def axis_angle_to_matrix(axis_angle: TensorLike) -> torch.Tensor:
         raise ValueError(f"axis_angle must have shape [..., 3], got {list(v.shape)}")
     th2 = v.square().sum(-1)
     small = th2 < 1e-8
-    th2s = torch.where(small, torch.ones_like(th2), th2)
+    th2s = torch.where(small, 1.0, th2)
     ths = torch.sqrt(th2s)
     # sin(th)/th and (1 - cos(th))/th^2, by their series near 0 (where the exact forms lose digits or give 0/0).
     a = torch.where(small, 1.0 - th2 / 6.0, torch.sin(ths) / ths)
     b = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / th2s)
     K = _skew(v)
-    eye = torch.eye(3, dtype=v.dtype, device=v.device)
-    return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    return _constant("eye", v) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
 def quaternion_to_matrix(quaternion: TensorLike) -> torch.Tensor:
