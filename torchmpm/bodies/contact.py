@@ -234,8 +234,8 @@ def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, 
     dtype, device = state.t.dtype, state.t.device
     P_n = len(planes)
     with torch.no_grad():  # how far each body's surface may move within the step, and each group's gap
-        reach = dt * (u.norm(dim=-1) + w.norm(dim=-1) * rad) + slop  # [B, nb]
-        ball = rad + reach  # [B, nb] the bounding ball grown by its motion
+        # [B, nb] the bounding ball grown by the motion within the step and the slop: r + slop + dt (|u| + |w| r)
+        ball = torch.add(rad + slop, torch.addcmul(u.norm(dim=-1), w.norm(dim=-1), rad), alpha=dt)
         parts = []
         if P_n:
             gap = state.t @ planes.normals_T - planes.offsets.unsqueeze(1) - ball.unsqueeze(-1)  # [B, nb, P]
@@ -247,7 +247,8 @@ def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, 
         if nb > 1:
             dist = (state.t.unsqueeze(2) - state.t.unsqueeze(1)).norm(dim=-1)  # [B, nb, nb]
             parts.append(dist - ball.unsqueeze(2) - ball.unsqueeze(1))
-        keep = (torch.cat(parts, -1) <= 0).any(0).tolist() if parts else [[] for _ in range(nb)]
+        gaps = parts[0] if len(parts) == 1 else torch.cat(parts, -1) if parts else None
+        keep = (gaps <= 0).any(0).tolist() if parts else [[] for _ in range(nb)]
     cs = _Contacts()
     offset = 0
     world = {}
@@ -293,7 +294,7 @@ def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, 
     return cs, offset
 
 
-def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Tensor, Iinv: torch.Tensor, dt: float,
+def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Tensor, Iinv, dt: float,
                    planes: PlaneSet, obstacles: Sequence[Collider], settings: ContactSettings,
                    dx: float, rad: torch.Tensor, w: Optional[torch.Tensor] = None
                    ) -> Tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
@@ -304,7 +305,8 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         bodies: the :class:`~torchmpm.bodies.RigidBody` list; state: their state at the step's start
             (contact geometry); u: ``[B, nb, dim]`` and h: ``[B, nb, 1 or 3]`` the velocities and
             world angular momenta after the grid's impulses and gravity.
-        M: ``[nb]``; Iinv: ``[B, nb, 1]`` (2D) or ``[B, nb, 3, 3]`` world inverse inertias.
+        M: ``[nb]``; Iinv: ``[B, nb, 1]`` (2D) or ``[B, nb, 3, 3]`` world inverse inertias, or a function
+            giving them (called only when some contact is a candidate).
         planes, obstacles: walls / half-spaces (a :class:`PlaneSet`), and the other static or scripted colliders.
         rad: ``[nb]`` the bodies' bounding radii (the cull); w: ``Iinv h``, the angular velocities after the
             grid's impulses (computed here when None).
@@ -317,6 +319,8 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
     lam_full = torch.zeros(B, n_full, 1 + dim, dtype=dtype, device=device)
     if not cs.p:
         return u, h, lam_full
+    if callable(Iinv):
+        Iinv = Iinv()
     p = torch.cat(cs.p, 1)
     n = torch.cat(cs.n, 1)
     phi = torch.cat(cs.phi, 1)

@@ -12,7 +12,7 @@ from typing import Optional, Sequence, Tuple
 
 import torch
 
-from ..colliders.rotations import axis_angle_to_matrix, rotation_2d
+from ..colliders.rotations import _constant, _skew, rotation_2d
 from .state import BodyState
 
 
@@ -57,7 +57,8 @@ def angular_momentum(state: BodyState, I_b: torch.Tensor) -> torch.Tensor:
 
 
 def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch.Tensor, I_b: torch.Tensor,
-                    dt: float, gravity: Sequence[float]) -> Tuple[torch.Tensor, torch.Tensor]:
+                    dt: float, gravity: Sequence[float],
+                    I_iso: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
     """``(u*, h*)`` after the grid's impulses: ``u* = u + J / M + dt g``, ``h* = h + L``.
 
     Args:
@@ -65,29 +66,50 @@ def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch
         J: ``[B, nb, dim]``; L: ``[B, nb, 1 or 3]`` (about each centre of mass).
         M: ``[nb]`` masses; I_b: ``[nb, 1]`` (2D) or ``[nb, 3, 3]`` body-frame inertias.
         gravity: ``dim`` numbers, or the tensor ``dt g`` ``[dim]`` itself (made once per rollout).
+        I_iso: 3D, ``[nb, 1]`` when every ``I_b`` is that multiple of the identity: then ``h = I w``.
     """
     if isinstance(gravity, torch.Tensor):
         dt_g = gravity  # dt g, made by the caller once
     else:
         dt_g = dt * torch.as_tensor(list(gravity), dtype=state.u.dtype, device=state.u.device)
     u = state.u + J / M.view(1, -1, 1) + dt_g
-    h = angular_momentum(state, I_b) + L
+    h = (I_iso * state.w if I_iso is not None else angular_momentum(state, I_b)) + L
     return u, h
 
 
+def rotation(a: torch.Tensor) -> torch.Tensor:
+    """``rot(a)`` ``[..., 3, 3]`` for angle-axis vectors ``a`` ``[..., 3]``: Rodrigues' formula with its series near
+    zero, as :func:`torchmpm.colliders.axis_angle_to_matrix`, in fewer tensor operations (the body update runs it
+    every step on a few tiny tensors, where each operation's fixed cost is what counts)."""
+    th2 = (a * a).sum(-1, keepdim=True).unsqueeze(-1)  # [..., 1, 1]
+    small = th2 < 1e-8
+    th2s = torch.where(small, 1.0, th2)
+    ths = torch.sqrt(th2s)
+    # sin(th)/th and (1 - cos(th))/th^2, by their series near 0 (where the exact forms lose digits or give 0/0).
+    s = torch.where(small, 1.0 - th2 / 6.0, torch.sin(ths) / ths)
+    c = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / th2s)
+    K = _skew(a)
+    return torch.addcmul(torch.addcmul(_constant("eye", a), s, K), c, K @ K)
+
+
 def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b_inv: torch.Tensor, dt: float,
-                    contact: Optional[torch.Tensor] = None, Iinv: Optional[torch.Tensor] = None) -> BodyState:
+                    contact: Optional[torch.Tensor] = None, Iinv: Optional[torch.Tensor] = None,
+                    I_iso_inv: Optional[torch.Tensor] = None) -> BodyState:
     """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
     ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D: ``w' = h' / I``); ``I_b_inv`` from
-    :func:`inverse_inertia`; ``Iinv``: ``Q I_b^-1 Q^T`` at the state's ``Q`` when the caller has it (3D)."""
+    :func:`inverse_inertia`; ``Iinv``: ``Q I_b^-1 Q^T`` at the state's ``Q`` when the caller has it (3D);
+    ``I_iso_inv``: ``[nb, 1]``, 3D bodies of isotropic inertia, for which ``w' = w* = h' / I``."""
     t = state.t + dt * u
     if state.dim == 2:
         w = h * I_b_inv
         Q = rotation_2d(dt * w[..., 0]).to(state.Q.dtype) @ state.Q
         return BodyState(t, Q, u, w, contact)
+    if I_iso_inv is not None:
+        w = h * I_iso_inv
+        return BodyState(t, rotation(dt * w) @ state.Q, u, w, contact)
     if Iinv is None:
         Iinv = world_inverse_inertia(state.Q, I_b_inv)
     w_star = apply_inverse_inertia(Iinv, h)
-    Q = axis_angle_to_matrix(dt * w_star) @ state.Q
+    Q = rotation(dt * w_star) @ state.Q
     w = apply_inverse_inertia(world_inverse_inertia(Q, I_b_inv), h)
     return BodyState(t, Q, u, w, contact)

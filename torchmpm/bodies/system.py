@@ -32,6 +32,10 @@ class LightBodyWarning(UserWarning):
     """A free body is light against the grid mass it touches: the exchange may gain energy."""
 
 
+def _is_multiple_of_identity(S: torch.Tensor) -> bool:
+    return bool(torch.equal(S, S[0, 0] * torch.eye(S.shape[0], dtype=S.dtype)))
+
+
 class BodyConstants(NamedTuple):
     """What the per-step body update reads of the bodies and does not change: made once per rollout
     (:meth:`RigidBodies.constants`).
@@ -47,13 +51,21 @@ class BodyConstants(NamedTuple):
     I_b: torch.Tensor
     I_b_inv: torch.Tensor
     radius: torch.Tensor
+    #: 3D bodies whose inertia is a multiple of the identity (spheres, cubes): ``[nb, 1]`` those multiples and
+    #: their inverses, with which ``h = I w`` whatever the rotation (no product with ``Q`` per step); else None.
+    I_iso: Optional[torch.Tensor] = None
+    I_iso_inv: Optional[torch.Tensor] = None
 
     @staticmethod
     def of(bodies: "RigidBodies", dtype: torch.dtype, device) -> "BodyConstants":
         I_b = bodies.inertias(dtype, device)
         radius = torch.tensor([b.bounding_radius(bodies.contact.max_points) for b in bodies.bodies], dtype=dtype,
                               device=device)
-        return BodyConstants(bodies.masses(dtype, device), I_b, inverse_inertia(I_b), radius)
+        iso = iso_inv = None
+        if bodies.isotropic:
+            iso = I_b[:, 0, :1]
+            iso_inv = 1.0 / iso
+        return BodyConstants(bodies.masses(dtype, device), I_b, inverse_inertia(I_b), radius, iso, iso_inv)
 
 
 class RigidBodies:
@@ -95,6 +107,10 @@ class RigidBodies:
         self._constants: dict = {}  # (dtype, device) -> (key, BodyConstants, the tensors of the key)
         self._walls: dict = {}  # the scene's walls as planes, per scene and dtype
         self._rows: dict = {}  # the bodies' packed-row constants, per dtype, device and dx
+        # 3D, every body's inertia from its shape and a multiple of the identity (a sphere, a cube): a fact of the
+        # shapes, decided once (not a read-back of the possibly learnable mass per step).
+        self.isotropic = self.dim == 3 and all(b.inertia is None and _is_multiple_of_identity(b._unit_second_moment)
+                                               for b in bodies)
 
     def __len__(self) -> int:
         return len(self.bodies)
@@ -244,7 +260,7 @@ class RigidBodies:
             self._warn_if_light(k.M, impulse)
         J = impulse[..., :d]
         L = impulse[..., 3:4] if d == 2 else impulse[..., 3:6]
-        u, h = velocity_update(state, J, L, k.M, k.I_b, dt, self._dt_gravity(dt, gravity, dtype, device))
+        u, h = velocity_update(state, J, L, k.M, k.I_b, dt, self._dt_gravity(dt, gravity, dtype, device), k.I_iso)
         planes = self.planes(dx, grid_res, bound, wall_friction, dtype, device)
         others, more = [], []
         for c in obstacles:
@@ -255,6 +271,14 @@ class RigidBodies:
             else:
                 others.append(c)
         planes = planes.extended(more, dtype, device)
+        if k.I_iso is not None:
+            # Isotropic inertia: w = h / I in any frame; the contact's world inverse inertia only when it needs it.
+            B, nb = state.t.shape[:2]
+            Iinv = lambda: (k.I_iso_inv.unsqueeze(-1) * torch.eye(3, dtype=dtype, device=device)  # noqa: E731
+                            ).expand(B, nb, 3, 3)
+            u, h, lam = solve_contacts(self.bodies, state, u, h, k.M, Iinv, dt, planes, others, self.contact, dx,
+                                       k.radius, h * k.I_iso_inv)
+            return position_update(state, u, h, k.I_b_inv, dt, lam, I_iso_inv=k.I_iso_inv)
         # The world inverse inertia at the step's start: the contact's, and the pose update's first rotation.
         Iinv = world_inverse_inertia(state.Q, k.I_b_inv)
         if d == 2:
