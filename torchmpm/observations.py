@@ -9,6 +9,11 @@ the physics.
 Layout of the observation (``obs_dim = 2 * dim * n_groups + (dim if target)``)::
 
     [com_0 (dim), vel_0 (dim), com_1, vel_1, ..., com_{G-1}, vel_{G-1}, target (dim)]
+
+A scene with free rigid bodies adds each body's pose and velocity before the target
+(:func:`body_observation`, ``body_observation_dim(dim)`` numbers per body)::
+
+    [groups..., t_0 (dim), axes_0 (2 or 6), u_0 (dim), w_0 (1 or 3), t_1, ..., target]
 """
 from __future__ import annotations
 
@@ -16,7 +21,8 @@ from typing import Optional
 
 import torch
 
-__all__ = ["group_observation", "observation_dim", "group_weights"]
+__all__ = ["group_observation", "observation_dim", "group_weights", "body_observation", "body_observation_dim",
+           "body_observation_bounds"]
 
 
 def observation_dim(dim: int, n_groups: int, with_target: bool) -> int:
@@ -99,3 +105,37 @@ def group_observation(x: torch.Tensor, v: torch.Tensor, group: torch.Tensor, n_g
             raise ValueError(f"target must have shape [{B}, {dim}] or [{dim}], got {list(target.shape)}")
         obs = torch.cat((obs, target.to(x.dtype)), dim=-1)
     return obs
+
+
+def body_observation_dim(dim: int) -> int:
+    """Numbers per free body in :func:`body_observation`: 7 in 2D, 15 in 3D."""
+    return 7 if dim == 2 else 15
+
+
+def body_observation(t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Each free body's pose and velocity as controller input, ``[B, nb * body_observation_dim(dim)]``.
+
+    Per body: its centre of mass ``t`` (dim), its orientation as the first column of ``Q``
+    (2D: ``(cos, sin)`` of its angle) or its first two columns (3D, 6 numbers: continuous,
+    unlike an angle or a rotation vector), its velocity ``u`` (dim) and angular velocity
+    ``w`` (1 or 3).
+
+    Args:
+        t, u: ``[B, nb, dim]``; Q: ``[B, nb, dim, dim]``; w: ``[B, nb, 1 or 3]`` (a
+            :class:`torchmpm.bodies.BodyState`'s fields).
+    Returns:
+        ``[B, nb * (7 or 15)]``, differentiable in the state.
+    """
+    B, nb, dim = t.shape
+    axes = Q[..., :, :1] if dim == 2 else Q[..., :, :2]  # columns: the body's axes in world coordinates
+    return torch.cat((t, axes.transpose(-1, -2).reshape(B, nb, -1), u, w), -1).reshape(B, -1)
+
+
+def body_observation_bounds(dim: int, n_bodies: int, extent) -> tuple:
+    """``(low, high)`` lists of :func:`body_observation`'s entries: centres inside ``[0, extent]`` per axis,
+    orientation entries in ``[-1, 1]``, velocities unbounded."""
+    inf = float("inf")
+    n_axes = 2 if dim == 2 else 6
+    lo = ([0.0] * dim + [-1.0] * n_axes + [-inf] * dim + [-inf] * (1 if dim == 2 else 3)) * n_bodies
+    hi = (list(extent) + [1.0] * n_axes + [inf] * dim + [inf] * (1 if dim == 2 else 3)) * n_bodies
+    return lo, hi

@@ -31,6 +31,7 @@ import torch
 from torch.utils.checkpoint import checkpoint
 
 from ..progress import ProgressBar
+from ..bodies.state import BodyState
 from .state import RECORDABLE, STATE_FIELDS, RolloutResult, State, as_state
 
 __all__ = ["rollout", "check_rollout_args", "needs_observation", "open_loop_rows", "open_loop_table", "Controller",
@@ -124,14 +125,16 @@ def rollout(step: RolloutStep, state: State, steps: int, *, controller: Optional
         step: ``step(t, state, action) -> State`` (or a 4-tuple); ``action`` is None
             without a controller.
         state: the initial :class:`State` (``x, v [B, N, dim]``, ``C, F [B, N, dim, dim]``,
-            ``Jp [B, N]`` or None); the step gets and returns all of it.
+            ``Jp [B, N]`` or None, free bodies' ``bodies`` or None); the step gets and returns all of it
+            (checkpointed segments carry every field, so the gradients stay bitwise those without).
         steps: number of steps ``T >= 1``.
         controller: ``controller(t, obs) -> Tensor[B, n_actuators]``, or None.
         observe: ``observe(state) -> Tensor[B, obs_dim]``, or None.
         check_action: validates/converts the controller's output before it is
             recorded and stepped (e.g. shape and dtype); default: as it is.
         record: any of ``"x", "v", "C", "F", "Jp"`` (the state after each step, stacked to
-            ``[T, B, ...]``), ``"observation"``, ``"activation"``.
+            ``[T, B, ...]``), ``"bodies"`` (the free bodies' ``t, Q, u, w`` after each step, as
+            :attr:`RolloutResult.bodies`), ``"observation"``, ``"activation"``.
         callback: ``callback(t, state_after_step_t)``, once per step in the forward
             pass (never during checkpoint recomputation). Its tensors are not
             checkpointed: do not build a loss from them.
@@ -150,19 +153,25 @@ def rollout(step: RolloutStep, state: State, steps: int, *, controller: Optional
     state_keys = [r for r in STATE_FIELDS if r in record]
     if "Jp" in record and state.Jp is None:
         raise ValueError("record=('Jp',) needs a state with Jp (snow's plastic volume ratio); this one has none")
+    rec_bodies = "bodies" in record
+    if rec_bodies and state.bodies is None:
+        raise ValueError("record=('bodies',) needs a state with free bodies (State.bodies); this one has none")
+    body_keys = ["t", "Q", "u", "w"] if rec_bodies else []
+    n_fields = len(state.fields())  # 5, or 10 with free bodies: what each checkpointed segment carries
     rec_obs, rec_act = "observation" in record, "activation" in record
     bar = progress if isinstance(progress, ProgressBar) else ProgressBar(
         steps, "rollout", enabled=bool(progress))
     done_segments = set()
     rows = open_loop_rows(controller, t0, steps, B)  # computed once, outside the checkpointed segments
 
-    recorded = state_keys + (["observation"] if rec_obs else []) + (["activation"] if rec_act else [])
+    recorded = (state_keys + ["bodies." + k for k in body_keys] + (["observation"] if rec_obs else [])
+                + (["activation"] if rec_act else []))
 
     def segment(t_start: int, n: int, *tensors: torch.Tensor) -> Tuple[torch.Tensor, ...]:
         # Runs in the forward pass and again during backward when checkpointed;
         # side effects (callback, progress) only happen the first time.
         first = t_start not in done_segments
-        s = State(*tensors)  # x, v, C, F, Jp
+        s = State(*tensors)  # x, v, C, F, Jp (and the bodies' t, Q, u, w, contact)
         out = []  # per step, the recorded tensors in the order of `recorded`
         for t in range(t_start, t_start + n):
             obs = observe(s) if want_obs else None
@@ -172,7 +181,8 @@ def rollout(step: RolloutStep, state: State, steps: int, *, controller: Optional
                 if check_action is not None:
                     a = check_action(a, s)
             s = as_state(step(t, s, a))
-            out += [getattr(s, k) for k in state_keys] + ([obs] if rec_obs else []) + ([a] if rec_act else [])
+            out += ([getattr(s, k) for k in state_keys] + [getattr(s.bodies, k) for k in body_keys]
+                    + ([obs] if rec_obs else []) + ([a] if rec_act else []))
             if first:
                 if callback is not None:
                     callback(t, s)
@@ -191,8 +201,8 @@ def rollout(step: RolloutStep, state: State, steps: int, *, controller: Optional
                 out = checkpoint(segment, t_start, n, *tensors, use_reentrant=False)
             else:
                 out = segment(t_start, n, *tensors)
-            tensors = out[:len(STATE_FIELDS)]
-            per_step += out[len(STATE_FIELDS):]
+            tensors = out[:n_fields]
+            per_step += out[n_fields:]
     finally:
         if not isinstance(progress, ProgressBar):
             bar.close()
@@ -200,12 +210,17 @@ def rollout(step: RolloutStep, state: State, steps: int, *, controller: Optional
     # so the order in which gradients are summed, is the same with and without checkpointing.
     result = RolloutResult(State(*tensors), steps=steps)
     m = len(recorded)
+    body_traj = {}
     for i, name in enumerate(recorded):
         stacked = torch.stack(per_step[i::m])
-        if name == "observation":
+        if name.startswith("bodies."):
+            body_traj[name[len("bodies."):]] = stacked
+        elif name == "observation":
             result.observations = stacked
         elif name == "activation":
             result.activations = stacked
         else:
             result.trajectory[name] = stacked
+    if body_traj:
+        result.bodies = BodyState(**body_traj)
     return result

@@ -27,10 +27,11 @@ import torch
 
 from ..ops import actuation_op
 from .. import actuation as act
+from ..bodies import RigidBodies, coupled_step
 from ..materials import MaterialLike
 from ..materials import per_particle as pm
 from ..domain import check_inside_box
-from ..observations import group_observation, group_weights, observation_dim
+from ..observations import body_observation, body_observation_dim, group_observation, group_weights, observation_dim
 from ..physics import DEFAULT_CFL_LIMIT, check_stability, rest_state, wave_speed
 from ..progress import ProgressBar
 from .quantities import PLASTIC_QUANTITIES, Bounds, ParticleQuantities, TensorLike, check_positions
@@ -212,6 +213,13 @@ class Simulator(ParticleQuantities):
             as :class:`torchmpm.colliders.motion.LearnableTrajectory` (an ``nn.Module``, whose
             parameters then belong to the simulator); see
             :func:`torchmpm.colliders.motion.as_schedule`.
+        bodies: free rigid bodies (:class:`torchmpm.bodies.RigidBodies`), two-way coupled to the
+            particles: every step is :func:`torchmpm.bodies.coupled_step` (the bodies enter it as
+            colliders after ``colliders``, take the grid's impulse, gravity and their contacts with
+            the walls, the colliders and each other). Their state travels in :class:`State`
+            (``state.bodies``, set by :meth:`initial_state`; checkpointed rollouts carry it); the
+            observation adds each body's pose and velocity. A mass that is an ``nn.Parameter``
+            becomes a parameter of the simulator (``body_mass_<k>``).
         dtype, device: of the stored tensors (default: torch's default dtype).
     """
 
@@ -234,7 +242,7 @@ class Simulator(ParticleQuantities):
                  parameters: Iterable[str] = (),
                  E_bounds: Bounds = None, nu_bounds: Bounds = (-0.999, 0.499), density_bounds: Bounds = None,
                  cfl_limit: Optional[float] = DEFAULT_CFL_LIMIT, step_fn: Optional[StepFn] = None,
-                 colliders=None,
+                 colliders=None, bodies: Optional[RigidBodies] = None,
                  dtype: Optional[torch.dtype] = None, device: Optional[Union[str, torch.device]] = None,
                  **deprecated) -> None:
         # **deprecated: dx, grid_res, bound, friction and the plastic keywords (scene.LEGACY_KEYWORDS),
@@ -298,6 +306,16 @@ class Simulator(ParticleQuantities):
         self.step_fn = step_fn
         from ..colliders.motion import as_schedule
         self.colliders = as_schedule(colliders)
+        if bodies is not None:
+            if not isinstance(bodies, RigidBodies):
+                raise TypeError(f"bodies must be a torchmpm.bodies.RigidBodies, got {type(bodies).__name__}")
+            if bodies.dim != dim:
+                raise ValueError(f"bodies are {bodies.dim}D but the particles are {dim}D")
+            for k, b in enumerate(bodies.bodies):
+                if isinstance(b.mass, torch.nn.Parameter):  # learnable: the simulator's optimiser sees it
+                    self.register_parameter(f"body_mass_{k}", b.mass)
+        #: The free rigid bodies (:class:`torchmpm.bodies.RigidBodies`), or None.
+        self.bodies = bodies
 
         if group is None:
             group = torch.full((N,), -1, dtype=torch.long)
@@ -484,28 +502,42 @@ class Simulator(ParticleQuantities):
             velocity: optional override, ``[dim]``, ``[N, dim]`` or ``[B, N, dim]``
                 (default: the stored initial velocity).
         Returns:
-            :class:`State` with ``x, v [B, N, dim]``, ``C, F [B, N, dim, dim]``, and with a
-            snow particle ``Jp [B, N]`` (the stored initial ``Jp``; else None);
-            differentiable in the positions/velocity/Jp parameters.
+            :class:`State` with ``x, v [B, N, dim]``, ``C, F [B, N, dim, dim]``, with a
+            snow particle ``Jp [B, N]`` (the stored initial ``Jp``; else None), and with free
+            bodies their initial :class:`~torchmpm.bodies.BodyState` (their shapes' poses and
+            velocities, :meth:`torchmpm.bodies.RigidBodies.initial_state`; else None);
+            differentiable in the positions/velocity/Jp parameters and the bodies' initial poses.
         """
         x, v, C, F = rest_state(self.positions, batch_size, self.velocity if velocity is None else velocity)
         Jp = self.quantity("Jp").to(x.dtype).unsqueeze(0).expand(batch_size, -1).clone() if self.has_snow else None
-        return State(x, v, C, F, Jp)
+        bodies = None if self.bodies is None else self.bodies.initial_state(batch_size, x.dtype, x.device)
+        return State(x, v, C, F, Jp, bodies=bodies)
 
     def observation_dim(self, with_target: bool = False) -> int:
-        """Length of :meth:`observe`'s vector: ``2 * dim * n_groups (+ dim with a target)``."""
-        return observation_dim(self.dim, self.n_groups, with_target)
+        """Length of :meth:`observe`'s vector: ``2 * dim * n_groups``, plus ``7`` (2D) or ``15`` (3D) per free
+        body (:func:`torchmpm.observations.body_observation`), plus ``dim`` with a target."""
+        n_bodies = 0 if self.bodies is None else len(self.bodies)
+        return observation_dim(self.dim, self.n_groups, with_target) + n_bodies * body_observation_dim(self.dim)
 
     def observe(self, state: State, target: Optional[TensorLike] = None) -> torch.Tensor:
         """Controller input for ``state``: :func:`torchmpm.observations.group_observation`.
 
         Returns:
             ``[B, obs_dim]``: mass-weighted centre of mass and mean velocity of each
-            actuator group, then ``target`` (``[B, dim]`` or ``[dim]``) if given.
+            actuator group, then each free body's pose and velocity
+            (:func:`torchmpm.observations.body_observation`), then ``target`` (``[B, dim]``
+            or ``[dim]``) if given.
         """
         weights = group_weights(self.group, self.n_groups, self.mass, dtype=state.x.dtype)
-        return group_observation(state.x, state.v, self.group, self.n_groups,
-                                 self._target(target, state), weights=weights)
+        return self._observation(state, self._target(target, state), weights)
+
+    def _observation(self, state: State, target: Optional[torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
+        if self.bodies is None:
+            return group_observation(state.x, state.v, self.group, self.n_groups, target, weights=weights)
+        b = state.bodies
+        parts = [group_observation(state.x, state.v, self.group, self.n_groups, None, weights=weights),
+                 body_observation(b.t, b.Q, b.u, b.w)]
+        return torch.cat(parts + ([] if target is None else [target]), -1)
 
     def _target(self, target: Optional[TensorLike], state: State) -> Optional[torch.Tensor]:
         if target is None:
@@ -557,19 +589,34 @@ class Simulator(ParticleQuantities):
 
         scene = self.scene_kwargs()
         plastic = {**self.plastic_kwargs(), **self.viscosity_kwargs()}
-        if once and self.step_fn is mpm_step:
+        # With free bodies the step must return the colliders' impulses, which mpm_step does not: its
+        # prepared form does, with bitwise the same results.
+        if self.step_fn is mpm_step and (once or self.bodies is not None):
             return prepare_step(*state[:4], **params, **plastic, **scene, Jp=state.Jp)
         step_fn = self.step_fn
 
-        def step(x, v, C, F, actuation, colliders=None, **Jp):
+        def step(x, v, C, F, actuation, colliders=None, impulses: bool = False, **Jp):
             extra = {} if colliders is None else {"colliders": colliders}
+            if impulses:  # asked only with free bodies (coupled_step): step_fn must take it then
+                extra["impulses"] = True
             return step_fn(x, v, C, F, **params, **plastic, actuation=actuation, **scene, **extra, **Jp)
 
+        # What coupled_step reads of a step: dx, dt, the grid, gravity and the walls.
+        from ..ops import validate
+
+        step.config = validate.check_config(self.dim, state.batch_size, self.n_particles, dx=self.dx, dt=self.dt,
+                                            grid_res=self.grid_res, gravity=self.gravity, bound=self.bound,
+                                            friction=self.friction, material=None)
         return step
 
     def _step(self, t: int, state: State, step_fn: Callable[..., tuple], actuation: Optional[torch.Tensor]) -> State:
         try:
             cols = None if self.colliders is None else self.colliders.at(t)
+            if self.bodies is not None:
+                out, bodies = coupled_step(step_fn, state.x, state.v, state.C, state.F, self.bodies, state.bodies,
+                                           colliders=cols, actuation=actuation, Jp=state.Jp)
+                new = State(*out, bodies=bodies)
+                return self._pin(new) if self.n_fixed else new
             jp = {} if state.Jp is None else {"Jp": state.Jp}
             out = step_fn(state.x, state.v, state.C, state.F, actuation, cols, **jp)
         except ValueError as exc:
@@ -589,6 +636,15 @@ class Simulator(ParticleQuantities):
         if state.Jp is not None and tuple(state.Jp.shape) != (state.batch_size, state.n_particles):
             raise ValueError(f"state.Jp must have shape [{state.batch_size}, {state.n_particles}], got "
                              f"{list(state.Jp.shape)}")
+        if self.bodies is not None and state.bodies is None:
+            raise ValueError(f"state has no bodies but this scene has {len(self.bodies)} free rigid "
+                             f"{'body' if len(self.bodies) == 1 else 'bodies'}: their pose and velocity are part of "
+                             f"the state (State(x, v, C, F, bodies=BodyState(...)); initial_state() sets it)")
+        if self.bodies is None and state.bodies is not None:
+            raise ValueError("state carries bodies but this simulator has none (Simulator(..., bodies=...)); "
+                             "give State(x, v, C, F)")
+        if state.bodies is not None:
+            self.bodies.check_state(state.bodies, like=state.x, name="state.bodies")
         return state
 
     def _pin(self, s: State) -> State:
@@ -647,7 +703,8 @@ class Simulator(ParticleQuantities):
                 (an ``nn.Module`` from :mod:`torchmpm.controllers` or your own); None for no actuation.
             target: ``[dim]`` or ``[B, dim]``, appended to the observation.
             record: any of ``"x", "v", "C", "F"``, ``"Jp"`` (snow) (state after each step, stacked to
-                ``[T, B, ...]``), ``"observation"``, ``"activation"``.
+                ``[T, B, ...]``), ``"bodies"`` (free bodies: their poses and velocities after each step,
+                :attr:`RolloutResult.bodies`), ``"observation"``, ``"activation"``.
             callback: ``callback(t, state_after_step_t)``, called once per step during
                 the forward pass (never during checkpoint recomputation). Do not use it
                 to build a loss: its tensors are not part of what is checkpointed.
@@ -655,7 +712,8 @@ class Simulator(ParticleQuantities):
                 k-step segment during backward (``torch.utils.checkpoint``), so memory
                 grows like ``T / k`` states plus one segment's graph, for about twice
                 the time. Gradients equal the un-checkpointed ones (bitwise, plastic
-                state included: each segment's input carries ``Jp``). Recorded tensors
+                state and free bodies included: each segment's input carries ``Jp`` and
+                the body state). Recorded tensors
                 are still kept in full.
             t0: step index of the first step (what the controller sees).
             progress: True (or a :class:`ProgressBar`) to show forward progress.
@@ -663,7 +721,7 @@ class Simulator(ParticleQuantities):
             :class:`RolloutResult` with the final state and what was recorded.
 
         An open-loop controller (``activation_table``) on the CPU, without ``record``,
-        ``callback``, ``progress``, checkpoints, colliders or pinned particles, in an
+        ``callback``, ``progress``, checkpoints, colliders, free bodies or pinned particles, in an
         elastic one-material scene without viscosity, runs the whole rollout as one autograd node
         (:mod:`torchmpm.simulator.open_loop`): bitwise the same state and gradients,
         less host time per step.
@@ -684,7 +742,7 @@ class Simulator(ParticleQuantities):
         B = state.batch_size
 
         def observe(s: State) -> torch.Tensor:
-            return group_observation(s.x, s.v, self.group, self.n_groups, target_t, weights=weights)
+            return self._observation(s, target_t, weights)
 
         def check_action(a: torch.Tensor, s: State) -> torch.Tensor:
             act.check_activation(a, B, self.n_actuators, controller)
@@ -695,7 +753,7 @@ class Simulator(ParticleQuantities):
         from ..step import PreparedStep  # at call time, as in _step_function
 
         if (controller is not None and not record and callback is None and not progress and self.colliders is None
-                and not self.n_fixed and isinstance(step_fn, PreparedStep) and not step_fn.has_viscosity
+                and self.bodies is None and not self.n_fixed and isinstance(step_fn, PreparedStep) and not step_fn.has_viscosity
                 and (checkpoint_every is None or not torch.is_grad_enabled())):
             # An open-loop controller's table drives the whole rollout as one autograd node.
             check_rollout_args(steps, checkpoint_every, record, controller, None)

@@ -9,10 +9,12 @@ import torch
 
 from ..colliders import Collider, as_collider_list
 from ..reference.colliders import contact_geometry
-from .export import collider_mesh
+from .export import body_colliders, collider_mesh  # noqa: F401 (body_colliders: the frames' import)
 
 #: Colour of colliders in frames (RGB in [0, 1]).
 COLLIDER_COLOR = (0.55, 0.56, 0.62)
+#: Colour of free rigid bodies in frames (RGB in [0, 1]): told apart from the static colliders.
+BODY_COLOR = (0.80, 0.52, 0.25)
 
 
 def inside_mask_2d(colliders: Sequence[Collider], H: int, W: int,

@@ -64,6 +64,22 @@ def write_mesh_ply(path: Union[str, os.PathLike], vertices, faces) -> str:
     return os.fspath(path)
 
 
+def body_colliders(bodies) -> List[Collider]:
+    """The free bodies of a frame as colliders at their pose: ``bodies`` is None, or a pair
+    ``(RigidBodies, BodyState)`` (``BodyState`` of ``[B, nb, ...]`` tensors, e.g. ``state.bodies``).
+
+    Raises:
+        TypeError: anything else.
+    """
+    if bodies is None:
+        return []
+    if not (isinstance(bodies, tuple) and len(bodies) == 2 and hasattr(bodies[0], "colliders")):
+        raise TypeError(f"bodies must be None or a pair (RigidBodies, BodyState), got {type(bodies).__name__}")
+    system, state = bodies
+    with torch.no_grad():
+        return system.colliders(state.detach())
+
+
 def collider_mesh(c: Collider, batch_index: int = 0):
     """``(vertices [V, 3], faces [F, 3])`` of a collider in world coordinates (2D: in z = 0): the shape's
     mesh in its frame (:meth:`~torchmpm.colliders.Collider.local_mesh`) placed by its pose."""
@@ -77,8 +93,9 @@ def collider_mesh(c: Collider, batch_index: int = 0):
 
 def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors=None, materials=None,
                    colliders: Union[None, Collider, Sequence[Collider], Callable[[int], Sequence[Collider]]] = None,
-                   batch_index: int = 0, every: int = 1) -> List[str]:
-    """One PLY per frame: ``particles_{t:05d}.ply`` and, with colliders, ``colliders_{t:05d}.ply``.
+                   batch_index: int = 0, every: int = 1, bodies=None) -> List[str]:
+    """One PLY per frame: ``particles_{t:05d}.ply``, with colliders ``colliders_{t:05d}.ply``, with free
+    bodies ``bodies_{t:05d}.ply``.
 
     Args:
         x: ``[T, N, dim]`` or ``[T, B, N, dim]`` trajectory (e.g. ``RolloutResult['x']``).
@@ -89,6 +106,9 @@ def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors
             (e.g. ``simulator.colliders.at``).
         batch_index: which batch element of a ``[T, B, N, dim]`` trajectory.
         every: write every ``every``-th frame; the last frame is always written.
+        bodies: free rigid bodies, ``(RigidBodies, BodyState)`` with the body state of every frame, its
+            fields ``[T, B, nb, ...]`` (a rollout's ``record=("bodies",)``: ``(sim.bodies, result.bodies)``),
+            written as triangle meshes at their pose.
     Returns:
         The paths written.
     """
@@ -100,6 +120,13 @@ def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors
         raise ValueError(f"x must have shape [T, N, dim] or [T, B, N, dim], got {list(traj.shape)}")
     if not (isinstance(every, int) and every >= 1):
         raise ValueError(f"every must be an int >= 1, got {every!r}")
+    if bodies is not None:
+        if not (isinstance(bodies, tuple) and len(bodies) == 2 and hasattr(bodies[0], "colliders")):
+            raise TypeError(f"bodies must be a pair (RigidBodies, BodyState), got {type(bodies).__name__}")
+        T_b = bodies[1].t.shape[0] if bodies[1].t.dim() == 4 else None
+        if T_b != traj.shape[0]:
+            raise ValueError(f"bodies' state must have one entry per frame, fields [T={traj.shape[0]}, B, nb, ...]; "
+                             f"got t of shape {list(bodies[1].t.shape)}")
     rgb = particle_colors(traj.shape[1], groups=groups, colors=colors, materials=materials)
     at = colliders if callable(colliders) else (lambda t, cs=as_collider_list(colliders): cs)
     paths = []
@@ -118,4 +145,18 @@ def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors
                 off += len(v)
             paths.append(write_mesh_ply(os.path.join(directory, f"colliders_{t:05d}.ply"), np.concatenate(vs),
                                         np.concatenate(fs)))
+        if bodies is not None:
+            frame = bodies[1].map(lambda f, t=t: f[t])  # the bodies' state of this frame, [B, nb, ...]
+            paths.append(_write_meshes(os.path.join(directory, f"bodies_{t:05d}.ply"),
+                                       body_colliders((bodies[0], frame)), batch_index))
     return paths
+
+
+def _write_meshes(path: str, cs: Sequence[Collider], batch_index: int) -> str:
+    vs, fs, off = [], [], 0
+    for c in cs:
+        v, f = collider_mesh(c, batch_index)
+        vs.append(v)
+        fs.append(f + off)
+        off += len(v)
+    return write_mesh_ply(path, np.concatenate(vs), np.concatenate(fs))

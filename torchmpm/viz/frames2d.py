@@ -10,7 +10,7 @@ from typing import Optional, Sequence, Tuple, Union
 import numpy as np
 
 from ._arrays import ArrayLike, floor_height, image_size, particle_points, to_image
-from .colliders import COLLIDER_COLOR, inside_mask_2d
+from .colliders import BODY_COLOR, COLLIDER_COLOR, body_colliders, inside_mask_2d
 from .colors import particle_colors, unit_rgb
 
 __all__ = ["render_frame_2d"]
@@ -29,8 +29,8 @@ def render_frame_2d(x: ArrayLike, *, groups: Optional[ArrayLike] = None, colors:
                     domain: Tuple[Tuple[float, float], Tuple[float, float]] = ((0.0, 1.0), (0.0, 1.0)),
                     radius: Optional[float] = None, background: Sequence[float] = (1.0, 1.0, 1.0),
                     floor: Union[float, str, None] = None, batch_index: int = 0,
-                    colliders=None, materials: Optional[ArrayLike] = None) -> np.ndarray:
-    """Draw 2D particles as discs (over the colliders' areas, if given).
+                    colliders=None, materials: Optional[ArrayLike] = None, bodies=None) -> np.ndarray:
+    """Draw 2D particles as discs (over the colliders' and free bodies' areas, if given).
 
     Args:
         x: ``[N, 2]`` positions, or ``[B, N, 2]`` (batch element ``batch_index`` drawn).
@@ -44,6 +44,8 @@ def render_frame_2d(x: ArrayLike, *, groups: Optional[ArrayLike] = None, colors:
             is at ``bound * dx``; ``"auto"`` draws it under the lowest particle.
         colliders: optional :mod:`torchmpm.colliders` (a Collider or a list) of this
             frame, drawn as filled areas (terrain included).
+        bodies: optional free rigid bodies of this frame, ``(RigidBodies, BodyState)``
+            (``(sim.bodies, state.bodies)``), drawn as filled areas in ``BODY_COLOR``.
     Returns:
         ``uint8 [H, W, 3]`` image.
     """
@@ -63,6 +65,8 @@ def render_frame_2d(x: ArrayLike, *, groups: Optional[ArrayLike] = None, colors:
             img[row:row + max(1, H // 200)] = 0.2
     if colliders is not None:
         img[inside_mask_2d(colliders, H, W, domain, batch_index)] = COLLIDER_COLOR
+    if bodies is not None:
+        img[inside_mask_2d(body_colliders(bodies), H, W, domain, batch_index)] = BODY_COLOR
     n = p.shape[0]
     col = particle_colors(n, groups, colors, activation, batch_index, materials)
     fin = np.isfinite(p).all(1)

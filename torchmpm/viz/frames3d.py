@@ -11,7 +11,7 @@ import numpy as np
 
 from ._arrays import ArrayLike, floor_height, image_size, particle_points, to_image
 from .camera import Camera
-from .colliders import COLLIDER_COLOR, surface_points_3d
+from .colliders import BODY_COLOR, COLLIDER_COLOR, body_colliders, surface_points_3d
 from .colors import particle_colors, unit_rgb
 
 __all__ = ["render_frame_3d"]
@@ -23,7 +23,7 @@ def render_frame_3d(x: ArrayLike, *, camera: Optional[Camera] = None, groups: Op
                     floor: Union[float, str, None] = "auto", background: Sequence[float] = (0.93, 0.95, 1.0),
                     light: Sequence[float] = (0.4, 1.0, 0.6), depth_shading: float = 0.35,
                     shadows: bool = True, batch_index: int = 0, colliders=None,
-                    materials: Optional[ArrayLike] = None) -> np.ndarray:
+                    materials: Optional[ArrayLike] = None, bodies=None) -> np.ndarray:
     """Splat 3D particles as shaded spheres with a z-buffer.
 
     Args:
@@ -45,6 +45,8 @@ def render_frame_3d(x: ArrayLike, *, camera: Optional[Camera] = None, groups: Op
         shadows: darken the floor straight below particles.
         colliders: optional :mod:`torchmpm.colliders` of this frame, drawn as points on
             their surfaces (every ``1.5 radius``) splatted like particles, in grey.
+        bodies: optional free rigid bodies of this frame, ``(RigidBodies, BodyState)``
+            (``(sim.bodies, state.bodies)``), drawn as the colliders are, in ``BODY_COLOR``.
     Returns:
         ``uint8 [H, W, 3]`` image.
     """
@@ -58,6 +60,11 @@ def render_frame_3d(x: ArrayLike, *, camera: Optional[Camera] = None, groups: Op
         q = surface_points_3d(colliders, 1.5 * radius, batch_index)
         p = np.concatenate([p, q])
         col = np.concatenate([col, np.tile(unit_rgb(COLLIDER_COLOR), (len(q), 1))])
+        n = p.shape[0]
+    if bodies is not None:
+        q = surface_points_3d(body_colliders(bodies), 1.5 * radius, batch_index)
+        p = np.concatenate([p, q])
+        col = np.concatenate([col, np.tile(unit_rgb(BODY_COLOR), (len(q), 1))])
         n = p.shape[0]
     img = np.empty((H, W, 3))
     img[:] = unit_rgb(background)
