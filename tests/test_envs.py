@@ -1,5 +1,6 @@
 """The gymnasium environments (torchmpm.envs): the checker, vector conventions and autoreset, batch equality,
-gradients, steps that never raise inside the action space (v1), the old dynamics (v0), registration, PPO."""
+gradients, steps that never raise inside the action space (v1), the old dynamics (v0), registration, PPO, and
+the pusher task's free body (observed, rewarded, reset, batch-invariant, differentiable)."""
 import subprocess
 import sys
 import warnings
@@ -20,7 +21,8 @@ from torchmpm.simulator import State  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 V1_IDS = ["torchmpm/Walker-v1", "torchmpm/Finger-v1"]
-ALL_IDS = ["torchmpm/Walker-v0", "torchmpm/Walker-v1", "torchmpm/Finger-v0", "torchmpm/Finger-v1"]
+ALL_IDS = ["torchmpm/Walker-v0", "torchmpm/Walker-v1", "torchmpm/Finger-v0", "torchmpm/Finger-v1",
+           "torchmpm/Pusher-v1"]
 
 # check_env's only complaint may be about the velocity components of the observation,
 # which have no physical bound (Box low/high = -inf/inf).
@@ -386,6 +388,70 @@ def test_register_envs_registers_each_id_once():
         assert spec.vector_entry_point.startswith("torchmpm.envs.vector:")
     with pytest.raises(ValueError, match=r"no walker environment of version 7; versions: \[0, 1\]"):
         envs.WalkerEnv(version=7)
+
+
+# ---------------------------------------------------------------------- the pusher: a free rigid body in an environment
+
+
+def test_pusher_observation_holds_the_box_and_the_reward_is_its_progress():
+    env = envs.PusherEnv(max_episode_steps=3)
+    obs0 = obs = env.reset(seed=0)[0]
+    sim, eb = env.sim, env.episodes
+    assert sim.bodies is not None and obs.shape == (16 + 7,) and obs in env.observation_space
+    box = eb.state.bodies
+    assert np.allclose(obs[16:18], box.t[0, 0].numpy()) and np.allclose(obs[18:20], [1.0, 0.0])  # centre, (cos, sin)
+    # The box rests on the floor, in front of the walker.
+    assert float(box.t[0, 0, 1]) == pytest.approx(sim.bound * sim.dx + tasks.PUSHER_BOX_HALF, abs=1e-6)
+    assert float(box.t[0, 0, 0]) > float(eb.state.x[0, :, 0].max())
+    rng = np.random.default_rng(1)
+    for t in range(3):
+        before = eb.state
+        obs, rew, term, trunc, info = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+        after = eb.state
+        want = (after.bodies.t[0, 0, 0] - before.bodies.t[0, 0, 0]
+                + tasks.PUSHER_WALKER_WEIGHT * (after.x[0, :, 0].mean() - before.x[0, :, 0].mean()))
+        assert rew == pytest.approx(float(want), rel=1e-6, abs=1e-12)
+        assert np.allclose(obs[16:18], after.bodies.t[0, 0].numpy()) and np.allclose(obs[20:22], after.bodies.u[0, 0].numpy())
+        assert trunc == (t == 2) and not term
+    assert info["truncation_reason"] == "time limit: 3 steps"
+    # The box stays on the floor (its contact holds it up) and reset puts it back.
+    assert abs(float(eb.state.bodies.t[0, 0, 1]) - float(box.t[0, 0, 1])) < 0.2 * sim.dx
+    assert not np.array_equal(obs[16:], obs0[16:]), "the box must have moved for the reset to mean anything"
+    assert np.array_equal(env.reset(seed=0)[0], obs0)
+
+
+def test_pusher_vector_env_element_i_is_the_single_env_and_autoreset_restores_the_box():
+    n, seed, T = 2, 3, 2
+    vec = envs.PusherVectorEnv(n, max_episode_steps=T)
+    obs_v, _ = vec.reset(seed=seed)
+    singles = [envs.PusherEnv(max_episode_steps=T) for _ in range(n)]
+    for i, e in enumerate(singles):
+        e.reset(seed=seed + i)
+    first = obs_v.copy()
+    rng = np.random.default_rng(0)
+    for t in range(T):
+        a = rng.uniform(-1, 1, (n, 4)).astype(np.float32)
+        obs_v, rew_v, term, trunc, _ = vec.step(a)
+        for i, e in enumerate(singles):
+            obs, rew, *_ = e.step(a[i])
+            assert np.array_equal(obs_v[i], obs) and rew_v[i] == rew  # bitwise, the box included
+    assert trunc.all()
+    obs_v, rew_v, *_ = vec.step(np.zeros((n, 4), dtype=np.float32))  # next-step autoreset
+    assert np.array_equal(obs_v, first) and (rew_v == 0).all()
+
+
+def test_pusher_step_torch_gradient_reaches_the_action_through_the_box():
+    env = envs.PusherEnv(dtype=torch.float64, substeps=20)
+    env.reset(seed=0)
+    eb = env.episodes
+    b = eb.state.bodies  # the box moved against the walker's front (1.5 cells closer): the grid joins them
+    eb.state = eb.state._replace(bodies=b._replace(t=b.t - torch.tensor([1.5 * env.sim.dx, 0.0], dtype=b.t.dtype)))
+    a = torch.full((4,), 0.5, dtype=torch.float64, requires_grad=True)
+    before = env.episodes.state.bodies.t[0, 0, 0]
+    obs, rew, *_ = env.step_torch(a)
+    (g,) = torch.autograd.grad(obs[16], a)  # the box's x after the step
+    assert torch.isfinite(g).all() and float(g.abs().max()) > 0
+    assert float(obs[16]) != float(before), "the walker must touch the box for this test to mean anything"
 
 
 # ---------------------------------------------------------------------- a real RL library

@@ -7,6 +7,9 @@ examples, the batch benchmark and the reinforcement-learning environments
 - walker: DiffTaichi's ``diffmpm.py`` (:func:`walker_simulator`); its score is
   the progress to the right, the change of the particles' mean ``x``
   (:func:`walker_progress`).
+- pusher: the walker with a free rigid box in front of it (:func:`pusher_simulator`); its
+  score is the box's progress to the right, plus a tenth of the walker's
+  (:func:`pusher_reward`: the walker's share rewards walking up to the box before it moves).
 - finger: the ChainQueen paper's soft finger bending towards a goal
   (:func:`finger_simulator`); its score is the distance from the head's
   centre to the goal (:func:`finger_distance`), goals drawn uniformly from
@@ -25,7 +28,8 @@ import torch
 from .robot import finger2d, walker2d
 from .simulator import Grid, Simulator, State, Walls
 
-__all__ = ["WALKER_STEPS", "walker_simulator", "walker_progress", "FINGER_STEPS", "FINGER_GOAL_LO",
+__all__ = ["WALKER_STEPS", "walker_simulator", "walker_progress", "PUSHER_BOX_HALF", "PUSHER_BOX_MASS",
+           "PUSHER_WALKER_WEIGHT", "pusher_simulator", "pusher_progress", "pusher_reward", "FINGER_STEPS", "FINGER_GOAL_LO",
            "FINGER_GOAL_HI", "finger_simulator", "finger_head", "finger_goals", "finger_distance"]
 
 Device = Optional[Union[str, torch.device]]
@@ -53,14 +57,63 @@ def walker_simulator(grid_res: int = 128, *, dt: float = 1e-3, device: Device = 
     Returns:
         A :class:`Simulator` with 4 actuators (the legs).
     """
+    robot, dx, bound = _walker_robot(grid_res)
+    return Simulator.from_robot(robot, grid=Grid(dx, grid_res), walls=Walls(bound=bound, friction=float("inf")),
+                                dt=dt, gravity=-3.8, material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
+                                volume=1.0, strength=4.0, dtype=dtype, device=device, **kwargs)
+
+
+def _walker_robot(grid_res: int):
+    # The walker robot of walker_simulator, its dx and its wall thickness in cells.
     if not isinstance(grid_res, int) or grid_res < 16:
         raise ValueError(f"grid_res must be an int >= 16, got {grid_res!r}")
     dx, bound = 1.0 / grid_res, 3
     lift = max(0.03, (bound + 0.5) * dx)  # 0.03 at 128, DiffTaichi's offset
-    robot = walker2d(dx=dx, offset=(0.1, lift))
+    return walker2d(dx=dx, offset=(0.1, lift)), dx, bound
+
+
+#: Half extent of the pusher task's box (a square of side 0.06).
+PUSHER_BOX_HALF = 0.03
+#: Its mass: about half the walker's 2,976 particles of mass 1 at grid 128.
+PUSHER_BOX_MASS = 1500.0
+#: The walker's share of the pusher reward.
+PUSHER_WALKER_WEIGHT = 0.1
+
+
+def pusher_simulator(grid_res: int = 128, *, dt: float = 1e-3, device: Device = None,
+                     dtype: torch.dtype = torch.float32, **kwargs) -> Simulator:
+    """The walker scene of :func:`walker_simulator` with a free rigid box to push (examples/walker_pushes_box.py).
+
+    The box (:mod:`torchmpm.bodies`): half extent ``PUSHER_BOX_HALF``, mass ``PUSHER_BOX_MASS``,
+    friction 0.5 against the grid and 0.2 against the floor, resting on the floor two cells in
+    front of the walker. It moves only by the grid's impulses and its contact with the floor and walls.
+    ``kwargs`` go to :meth:`Simulator.from_robot`.
+
+    Returns:
+        A :class:`Simulator` with 4 actuators and one free body (``sim.bodies``).
+    """
+    from .bodies import RigidBodies, RigidBody
+    from .colliders import Box
+
+    robot, dx, bound = _walker_robot(grid_res)
+    front = float(torch.as_tensor(robot.positions)[:, 0].max())
+    h = PUSHER_BOX_HALF
+    box = Box([h, h], position=[front + h + 2 * dx, bound * dx + h], friction=0.5)
+    bodies = RigidBodies([RigidBody(box, mass=PUSHER_BOX_MASS, contact_friction=0.2, name="box")])
     return Simulator.from_robot(robot, grid=Grid(dx, grid_res), walls=Walls(bound=bound, friction=float("inf")),
                                 dt=dt, gravity=-3.8, material="fixed_corotated", mu=10.0, lam=10.0, mass=1.0,
-                                volume=1.0, strength=4.0, dtype=dtype, device=device, **kwargs)
+                                volume=1.0, strength=4.0, dtype=dtype, device=device, bodies=bodies, **kwargs)
+
+
+def pusher_progress(before: State, after: State) -> torch.Tensor:
+    """The box's progress to the right: its centre's ``x`` in ``after`` minus in ``before``, ``[B]``."""
+    return after.bodies.t[:, 0, 0] - before.bodies.t[:, 0, 0]
+
+
+def pusher_reward(before: State, after: State) -> torch.Tensor:
+    """``pusher_progress + PUSHER_WALKER_WEIGHT * walker_progress``, ``[B]``: the box's progress, and a
+    tenth of the walker's, which rewards walking up to the box before it moves."""
+    return pusher_progress(before, after) + PUSHER_WALKER_WEIGHT * walker_progress(before, after)
 
 
 def walker_progress(before: State, after: State) -> torch.Tensor:

@@ -387,6 +387,7 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
          + split_s[..., None, None] * response(r_s, Is, inv_m[second]))
     k_n = (n.unsqueeze(-2) @ K @ n.unsqueeze(-1))[..., 0, 0]
     tiny = 1e-30 if dtype == torch.float64 else 1e-20
+    big = torch.finfo(dtype).max  # a sticky pair's cap, finite in float32 too (never used: sticky takes lt_norm)
 
     def apply(P, u, h):
         # +P on each contact's first body at p, -P on its second.
@@ -405,7 +406,7 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         lam_n = torch.clamp(warm[..., 0], min=0.0) * act
         lt = warm[..., 1:] - (warm[..., 1:] * n).sum(-1, keepdim=True) * n
         lt_norm = torch.sqrt((lt * lt).sum(-1) + tiny)
-        cap = torch.where(sticky, lt_norm, mu.clamp(max=1e300) * lam_n)
+        cap = torch.where(sticky, lt_norm, mu.clamp(max=big) * lam_n)
         lam_t = lt * (torch.clamp(cap / lt_norm, max=1.0) * act).unsqueeze(-1)
         u, h = apply(lam_n.unsqueeze(-1) * n + lam_t, u, h)
     for _ in range(int(settings.iterations)):
@@ -422,7 +423,7 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         k_t = torch.where((t_hat * t_hat).sum(-1) > 0.25, k_t, k_n)
         lt_try = lam_t - vt / k_t.unsqueeze(-1)
         lt_norm = torch.sqrt((lt_try * lt_try).sum(-1) + tiny)
-        cap = torch.where(sticky, lt_norm, mu.clamp(max=1e300) * ln_new)
+        cap = torch.where(sticky, lt_norm, mu.clamp(max=big) * ln_new)
         lt_new = lt_try * (torch.clamp(cap / lt_norm, max=1.0) * act).unsqueeze(-1)
         d_lt = lt_new - lam_t
         lam_t = lt_new

@@ -15,6 +15,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 import numpy as np
 import torch
 
+from ..observations import body_observation_bounds
 from ..simulator import Simulator, State
 from .specs import TaskSpec
 from .stepping import Hold, advance
@@ -75,8 +76,10 @@ class EpisodeBatch:
             return
         mask = torch.from_numpy(envs).to(self.state.x.device)
         rest = self.sim.initial_state(self.num_envs)
-        # fields(): snow's Jp resets with the rest (None where no particle is snow).
-        self.state = State(*(None if s is None else torch.where(mask.view(-1, *([1] * (s.dim() - 1))), r, s)
+        # fields(): snow's Jp and the free bodies reset with the rest (None where there are none); a body
+        # contact warm start resets to zero impulses (the rest has none yet), which is the same as none.
+        self.state = State(*(None if s is None else torch.where(mask.view(-1, *([1] * (s.dim() - 1))),
+                                                                torch.zeros_like(s) if r is None else r, s)
                              for s, r in zip(self.state.fields(), rest.fields())))
         if self.goal is not None:
             if goals is None:
@@ -165,12 +168,17 @@ class EpisodeBatch:
         return self.observation(), reward, terminated, truncated, reasons
 
     def observation_bounds(self) -> Tuple[np.ndarray, np.ndarray]:
-        """``(low, high)`` ``[obs_dim]`` float32: centres of mass inside the grid, velocities unbounded, goals in their box."""
+        """``(low, high)`` ``[obs_dim]`` float32: centres of mass inside the grid, velocities unbounded, free bodies'
+        orientations in ``[-1, 1]``, goals in their box."""
         extent = [(r - 1) * self.sim.dx for r in self.sim.grid_res]
         dim, lo, hi = self.sim.dim, [], []
         for _ in range(self.sim.n_groups):
             lo += [0.0] * dim + [-math.inf] * dim
             hi += extent + [math.inf] * dim
+        if self.sim.bodies is not None:
+            b_lo, b_hi = body_observation_bounds(dim, len(self.sim.bodies), extent)
+            lo += b_lo
+            hi += b_hi
         if self.spec.goal_box is not None:
             lo += list(self.spec.goal_box[0])
             hi += list(self.spec.goal_box[1])

@@ -3,7 +3,7 @@
 ``import torchmpm`` calls :func:`register_if_installed`: where gymnasium is
 installed it registers every id of :data:`torchmpm.envs.specs.SPECS`
 (``torchmpm/Walker-v0``, ``torchmpm/Walker-v1``, ``torchmpm/Finger-v0``,
-``torchmpm/Finger-v1``), so ``gymnasium.make("torchmpm/Walker-v1")`` works after
+``torchmpm/Finger-v1``, ``torchmpm/Pusher-v1``), so ``gymnasium.make("torchmpm/Walker-v1")`` works after
 ``import torchmpm``; where it is not, nothing happens. Without importing torchmpm
 first, gymnasium's module prefix imports it: ``gymnasium.make("torchmpm:torchmpm/Walker-v1")``.
 

@@ -17,7 +17,7 @@ from ..viz.frames2d import render_frame_2d
 from .episodes import EpisodeBatch, action_tensor, given_goals, numpy_observation
 from .specs import LATEST_VERSION, TaskSpec, spec_for
 
-__all__ = ["MPMEnv", "WalkerEnv", "FingerEnv"]
+__all__ = ["MPMEnv", "WalkerEnv", "FingerEnv", "PusherEnv"]
 
 
 class MPMEnv(gymnasium.Env):
@@ -96,9 +96,11 @@ class MPMEnv(gymnasium.Env):
         if self.render_mode != "rgb_array":
             return None
         sim = self.sim
-        return render_frame_2d(self.episodes.state.x[0].detach().cpu(), groups=sim.group.cpu(),
+        state = self.episodes.state
+        bodies = None if sim.bodies is None else (sim.bodies, state.bodies.map(lambda t: t.detach().cpu()))
+        return render_frame_2d(state.x[0].detach().cpu(), groups=sim.group.cpu(),
                                domain=self.spec_task.render_domain, resolution=(240, 320),
-                               floor=sim.bound * sim.dx)
+                               floor=sim.bound * sim.dx, bodies=bodies)
 
 
 class WalkerEnv(MPMEnv):
@@ -121,3 +123,14 @@ class FingerEnv(MPMEnv):
 
     def __init__(self, *, version: int = LATEST_VERSION, **kwargs) -> None:
         super().__init__(spec_for("finger", version), **kwargs)
+
+
+class PusherEnv(MPMEnv):
+    """The walker pushing a free rigid box (:data:`torchmpm.envs.specs.PUSHER_V1`): reward = the box's progress to
+    the right plus a tenth of the walker's; the observation ends with the box's pose and velocity.
+
+    ``version``: 1 (default, ``torchmpm/Pusher-v1``).
+    """
+
+    def __init__(self, *, version: int = LATEST_VERSION, **kwargs) -> None:
+        super().__init__(spec_for("pusher", version), **kwargs)

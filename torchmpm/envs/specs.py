@@ -63,7 +63,8 @@ from .stepping import StepGuard
 
 Domain = Tuple[Tuple[float, float], Tuple[float, float]]
 
-__all__ = ["TaskSpec", "WALKER_V0", "FINGER_V0", "WALKER_V1", "FINGER_V1", "WALKER", "FINGER", "SPECS",
+__all__ = ["TaskSpec", "WALKER_V0", "FINGER_V0", "WALKER_V1", "FINGER_V1", "PUSHER_V1", "WALKER", "FINGER",
+           "PUSHER", "SPECS",
            "LATEST_VERSION", "spec_for"]
 
 
@@ -72,7 +73,7 @@ class TaskSpec:
     """One task as an environment.
 
     Attributes:
-        name: ``"walker"`` or ``"finger"``.
+        name: ``"walker"``, ``"finger"`` or ``"pusher"``.
         version: the environment version (the ``-v<version>`` of :attr:`env_id`).
         make_simulator: ``(device, dtype) -> Simulator``.
         substeps: simulation steps per environment step (the action is held).
@@ -116,6 +117,14 @@ def _finger_reward(sim: Simulator, before: State, after: State, goal: Optional[t
     return -tasks.finger_distance(sim, after, goal)
 
 
+def _pusher_reward(sim: Simulator, before: State, after: State, goal: Optional[torch.Tensor]) -> torch.Tensor:
+    return tasks.pusher_reward(before, after)
+
+
+def _pusher_v1_scene(device: Optional[torch.device], dtype: torch.dtype) -> Simulator:
+    return tasks.pusher_simulator(dt=4e-4, device=device, dtype=dtype)
+
+
 def _walker_v0_scene(device: Optional[torch.device], dtype: torch.dtype) -> Simulator:
     return tasks.walker_simulator(device=device, dtype=dtype)
 
@@ -155,17 +164,26 @@ FINGER_V0 = TaskSpec(version=0, make_simulator=_finger_v0_scene, substeps=10, gu
 FINGER_V1 = TaskSpec(version=1, make_simulator=_finger_v1_scene, substeps=20,
                      guard=StepGuard(check_every=10, max_subdivisions=8), **_FINGER_TASK)
 
+#: The walker pushing a free rigid box (:func:`torchmpm.tasks.pusher_simulator`), as Walker-v1 steps it
+#: (dt = 0.4 ms, 40 steps per action, 64 actions, guarded): reward = the box's progress to the right per
+#: environment step plus a tenth of the walker's; the observation adds the box's pose and velocity.
+PUSHER_V1 = TaskSpec(name="pusher", version=1, make_simulator=_pusher_v1_scene, substeps=40,
+                     guard=StepGuard(check_every=20, max_subdivisions=8), max_episode_steps=tasks.WALKER_STEPS // 16,
+                     goal_box=None, sample_goal=None, reward=_pusher_reward, render_domain=((0.0, 1.0), (0.0, 0.32)))
+
 #: Every environment by its gymnasium id.
-SPECS: Dict[str, TaskSpec] = {s.env_id: s for s in (WALKER_V0, WALKER_V1, FINGER_V0, FINGER_V1)}
+SPECS: Dict[str, TaskSpec] = {s.env_id: s for s in (WALKER_V0, WALKER_V1, FINGER_V0, FINGER_V1, PUSHER_V1)}
 #: The version the environment classes build by default.
 LATEST_VERSION = 1
 #: The latest walker and finger.
 WALKER = WALKER_V1
 FINGER = FINGER_V1
+PUSHER = PUSHER_V1
 
 
 def spec_for(name: str, version: int) -> TaskSpec:
-    """The :class:`TaskSpec` of task ``name`` (``"walker"``, ``"finger"``) at ``version``; ValueError if none."""
+    """The :class:`TaskSpec` of task ``name`` (``"walker"``, ``"finger"``, ``"pusher"``) at ``version``; ValueError
+    if none."""
     env_id = f"torchmpm/{name.capitalize()}-v{version}"
     if isinstance(version, bool) or env_id not in SPECS:
         known = sorted(s.version for s in SPECS.values() if s.name == name)

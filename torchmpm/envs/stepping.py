@@ -177,12 +177,19 @@ def _invalid(sim: Simulator, state: State) -> List[Optional[str]]:
     x, v = state.x.detach(), state.v.detach()
     outside = outside_box(x, sim.dx, sim.grid_res)  # [B, N]
     bad = ~torch.isfinite(v).reshape(B, -1).all(1) | outside.any(1)
+    body_bad = None
+    if state.bodies is not None:  # a free body's pose or velocity that is not finite ends the episode too
+        body_bad = ~torch.cat([f.detach().reshape(B, -1) for f in state.bodies[:4]], 1).isfinite().all(1)
+        bad = bad | body_bad
     out: List[Optional[str]] = [None] * B
     if not bool(bad.any()):
         return out
     for b in torch.nonzero(bad).flatten().tolist():
         if not bool(torch.isfinite(x[b]).all() and torch.isfinite(v[b]).all()):
             out[b] = "unstable: the state became non-finite (NaN or inf)"
+            continue
+        if body_bad is not None and bool(body_bad[b]):
+            out[b] = "unstable: a free body's pose or velocity became non-finite (NaN or inf)"
             continue
         p = int(torch.nonzero(outside[b])[0, 0])
         pos = ", ".join(f"{float(c):.4g}" for c in x[b, p])
@@ -262,17 +269,32 @@ def _time_step(sim: Simulator, dt: float) -> Iterator[None]:
         sim.dt = saved
 
 
+# A free body's contact warm start is None before the first step and a tensor after it: where one of
+# two states has it and the other not, None stands for zero impulses (the same as no warm start).
+
+
+def _zeros_for(f: Optional[torch.Tensor], like: Optional[torch.Tensor], B: int) -> Optional[torch.Tensor]:
+    return f if f is not None or like is None else like.new_zeros((B,) + tuple(like.shape[1:]))
+
+
 def _rows(state: State, idx: torch.Tensor) -> State:
     return State(*(None if f is None else f.index_select(0, idx) for f in state.fields()))
 
 
 def _put_rows(state: State, idx: torch.Tensor, rows: State) -> State:
-    return State(*(None if f is None else f.index_copy(0, idx, r) for f, r in zip(state.fields(), rows.fields())))
+    B = state.batch_size
+    return State(*(None if r is None and f is None else _zeros_for(f, r, B).index_copy(0, idx, _zeros_for(r, f, len(idx)))
+                   for f, r in zip(state.fields(), rows.fields())))
 
 
 def _where_rows(mask: torch.Tensor, yes: State, no: State) -> State:
     # Row b from `yes` where mask[b], else from `no`.
+    B = yes.batch_size
+
     def pick(a: Optional[torch.Tensor], b: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
-        return None if a is None else torch.where(mask.view(-1, *([1] * (a.dim() - 1))), a, b)
+        if a is None and b is None:
+            return None
+        a, b = _zeros_for(a, b, B), _zeros_for(b, a, B)
+        return torch.where(mask.view(-1, *([1] * (a.dim() - 1))), a, b)
 
     return State(*(pick(a, b) for a, b in zip(yes.fields(), no.fields())))

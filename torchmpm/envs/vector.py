@@ -27,7 +27,7 @@ from gymnasium.vector.utils import batch_space
 from .episodes import EpisodeBatch, action_tensor, as_seeds, given_goals, numpy_observation
 from .specs import LATEST_VERSION, TaskSpec, spec_for
 
-__all__ = ["MPMVectorEnv", "WalkerVectorEnv", "FingerVectorEnv", "truncation_info"]
+__all__ = ["MPMVectorEnv", "WalkerVectorEnv", "FingerVectorEnv", "PusherVectorEnv", "truncation_info"]
 
 
 class MPMVectorEnv(VectorEnv):
@@ -173,3 +173,14 @@ class FingerVectorEnv(MPMVectorEnv):
 
     def __init__(self, num_envs: int = 1, *, version: int = LATEST_VERSION, **kwargs) -> None:
         super().__init__(spec_for("finger", version), num_envs, **kwargs)
+
+
+class PusherVectorEnv(MPMVectorEnv):
+    """The walker pushing a free rigid box (:data:`torchmpm.envs.specs.PUSHER_V1`): reward = the box's progress to
+    the right plus a tenth of the walker's; the observation ends with the box's pose and velocity.
+
+    ``version``: 1 (default, ``torchmpm/Pusher-v1``).
+    """
+
+    def __init__(self, num_envs: int = 1, *, version: int = LATEST_VERSION, **kwargs) -> None:
+        super().__init__(spec_for("pusher", version), num_envs, **kwargs)
