@@ -466,3 +466,74 @@ def test_grid_skin_grows_the_outline_the_grid_sees_only():
         assert touched[1] > touched[0] > 0, type(shape).__name__  # the grid sees more nodes inside
     with pytest.raises(ValueError, match="grid_skin"):
         RigidBodies([RigidBody(shapes[0], mass=1.0)], grid_skin=-1.0)
+
+
+# --- the per-step machinery: packed rows, kept constants, isotropic bodies ------------------------------------------
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_packed_body_rows_are_the_packed_colliders(dim):
+    # coupled_step builds the bodies' rows from their state; they must be the numbers pack_colliders gives for
+    # bodies.colliders(...) (grown by grid_skin included), so both paths run the same step.
+    from torchmpm.colliders import pack_colliders
+
+    g = torch.Generator().manual_seed(5)
+    bodies = RigidBodies([RigidBody(Sphere(0.07, position=[0.4] * dim, friction=0.3), mass=1.0),
+                          RigidBody(Box([0.05, 0.04, 0.03][:dim], position=[0.6] * dim, friction=float("inf")),
+                                    mass=2.0),
+                          RigidBody(Capsule([0.03, 0.0, 0.0][:dim], 0.02, position=[0.5] * dim), mass=1.0)],
+                         grid_skin=0.5)
+    bs = bodies.initial_state(3)
+    bs = BodyState(bs.t + 0.01 * torch.randn(bs.t.shape, generator=g, dtype=torch.float64),
+                   torch.stack([torch.stack([_rotation(dim, r) for r in row]) for row in
+                                torch.randn(3, 3, 1 if dim == 2 else 3, generator=g, dtype=torch.float64)]),
+                   torch.randn(bs.u.shape, generator=g, dtype=torch.float64),
+                   torch.randn(bs.w.shape, generator=g, dtype=torch.float64))
+    x = torch.zeros(3, 1, dim, dtype=torch.float64)
+    want, _ = pack_colliders(bodies.colliders(bs, 1 / 32), x)
+    assert bodies.packable
+    assert torch.equal(bodies.packed_rows(bs, 1 / 32), want)
+
+
+def test_body_constants_are_kept_only_while_they_hold():
+    body = RigidBody(Box([0.1, 0.05], position=[0.5, 0.5]), mass=2.0)
+    bodies = RigidBodies([body])
+    a = bodies.constants(torch.float64, "cpu")
+    assert bodies.constants(torch.float64, "cpu") is a  # kept
+    body.mass = 3.0  # a new mass: new constants
+    b = bodies.constants(torch.float64, "cpu")
+    assert b is not a and float(b.M[0]) == 3.0
+    m = torch.tensor(4.0, dtype=torch.float64)
+    body.mass = m
+    c = bodies.constants(torch.float64, "cpu")
+    m.mul_(2.0)  # modified in place: not kept
+    assert float(bodies.constants(torch.float64, "cpu").M[0]) == 8.0 and float(c.M[0]) == 4.0
+    learn = torch.tensor(1.0, dtype=torch.float64, requires_grad=True)
+    body.mass = learn
+    d1, d2 = bodies.constants(torch.float64, "cpu"), bodies.constants(torch.float64, "cpu")
+    assert d1 is not d2 and d1.M.requires_grad  # in the graph, fresh each call
+    with torch.no_grad():
+        assert bodies.constants(torch.float64, "cpu") is bodies.constants(torch.float64, "cpu")
+
+
+def test_isotropic_bodies_match_the_general_update():
+    # A sphere's inertia is a multiple of the identity: its update skips the rotation of the inertia. The same
+    # sphere with that inertia given explicitly takes the general path; both must agree to rounding.
+    n = 300
+    x, v, C, F = _particles(3, n, seed=13, lo=0.3, hi=0.6)
+    kw = _kw(3, n, R=16, dt=3e-4)
+    sphere = Sphere(0.08, position=[0.45, 0.55, 0.5], velocity=[0.3, -0.5, 0.1], angular_velocity=[1.0, 2.0, -3.0],
+                    friction=0.3)
+    iso = RigidBodies([RigidBody(sphere, density=400.0)])
+    I = iso.inertias(torch.float64, "cpu")[0]
+    general = RigidBodies([RigidBody(sphere, density=400.0, inertia=I.clone())])
+    assert iso.isotropic and not general.isotropic
+    step = prepare_step(x, v, C, F, **kw)
+    out = []
+    for bodies in (iso, general):
+        s, bs = (x, v, C, F), bodies.initial_state()
+        for _ in range(40):
+            s, bs = coupled_step(step, *s, bodies, bs)
+        out.append(tuple(s) + tuple(bs[:4]))
+    for a, b in zip(*out):
+        assert float((a - b).abs().max()) <= 1e-12 * (1 + float(b.abs().max()))
+    assert float((out[0][-1] - iso.initial_state().w).abs().max()) > 1e-6, "the sphere's spin must change"

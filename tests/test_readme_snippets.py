@@ -19,6 +19,7 @@ SNIPPETS = (
     ("docs/materials.md", "## Example: a sand column beside a tank of water"),
     ("docs/colliders.md", "## Example: a block falling onto a ball on an incline"),
     ("docs/colliders.md", "## Free rigid bodies"),
+    ("docs/colliders.md", "### Free bodies in a simulator"),
 )
 # Snippets that take tens of seconds run elsewhere: benchmarks/readme_snippet.py runs and times this one.
 ELSEWHERE = (("README.md", "## Robots, simulators, training"),)
