@@ -7,11 +7,14 @@
 // lane by lane through the same code on scalars, given its lanes' factorizations
 // of F (the costly part: the SVD of sand, von Mises and the return maps, the
 // polar decomposition of snow and fixed corotated), computed once on the lanes.
+// A scene that mixes models particle by particle groups its particles by model
+// for these passes (model_groups.h), so that its batches share one model too.
 // The elastic models alone keep the paths of lane_batch.h.
 #pragma once
 
 #include "lane_batch.h"
 #include "lanes.h"
+#include "model_groups.h"
 #include "parallel.h"
 #include "torchmpm/material_step.h"
 #include "torchmpm/step_math.h"
@@ -172,40 +175,45 @@ void lane_return_map(const StepParams<T>& p, const StepInputs<T>& in, const Lane
   }
 }
 
-// The backward's first pass over all particles (particle_return_map_vjp), in
-// runs of L consecutive particles that share one lane SVD of their F*.
+// The backward's first pass over all particles (particle_return_map_vjp): in
+// runs of L consecutive particles that share one lane SVD of their F*, or, in a
+// scene that mixes models particle by particle, in batches of one model.
 template <typename T, int D, int L = kLanes<T>>
 void return_map_backward(const StepParams<T>& p, const GradMask& need, const StepInputs<T>& in, const T* F_trial,
                          const T* gF_out, const T* gJp_out, T* gF_star, const MaterialGradArrays<T>& a) {
+  using V = Lanes<T, L>;
+  // Particles idx[0..n), of model id (-1: mixed or outside the table).
+  auto batch = [&](const LaneIndex<L>& idx, int n, int id) {
+    if (id >= 0) {
+      Mat<V, D> Fs, gFn, gFs;
+      gather_lanes(Fs, F_trial, idx);
+      gather_lanes(gFn, gF_out, idx);
+      MaterialGrads<V> g = MaterialGrads<V>::zero();
+      const V gJpn = gJp_out != nullptr ? gather(gJp_out, idx) : V(T(0));
+      return_map_vjp<V, D>(lane_particle_material(in, idx, id), Fs, gFn, gJpn, gFs, g);
+      scatter_lanes(gF_star, idx, gFs);  // padding lanes repeat the last particle: its own values
+      if (need.mu) scatter(a.mu, idx, g.mu);
+      if (need.lam) scatter(a.lam, idx, g.lam);
+      if (need.Jp) scatter(a.Jp, idx, g.Jp);
+      if (need.plastic) store_plastic_lanes(g.q, idx, n, a.plastic);
+      return;
+    }
+    Mat<V, D> Fs;
+    gather_lanes(Fs, F_trial, idx);
+    LaneFactorizations<T, D, L> f = return_map_factorizations<T, D, L>(p, in, idx, n, Fs);
+    for (int l = 0; l < n; ++l)
+      particle_return_map_vjp<T, D>(p, need, in, idx.v[l], F_trial, gF_out, gJp_out, gF_star, a, f.lane(l).svd);
+  };
+  if (p.material < 0) {
+    for_each_model_batch<L>(group_by_model(p, in), [](int) { return true; }, batch);
+    return;
+  }
   step_parallel_for(0, p.batch * p.n_particles, 4096, [&](int64_t lo, int64_t hi) {
     for (int64_t i0 = lo; i0 < hi; i0 += L) {
       const int n = static_cast<int>(hi - i0 < L ? hi - i0 : L);
       LaneIndex<L> idx;
       for (int l = 0; l < L; ++l) idx.v[l] = static_cast<int32_t>(i0 + (l < n ? l : n - 1));
-      using V = Lanes<T, L>;
-      Mat<V, D> Fs;
-      gather_lanes(Fs, F_trial, idx);
-      const int id = shared_model(p, in, idx, n);
-      if (id >= 0) {
-        MaterialGrads<V> g = MaterialGrads<V>::zero();
-        Mat<V, D> gFn, gFs;
-        gather_lanes(gFn, gF_out, idx);
-        const V gJpn = gJp_out != nullptr ? gather(gJp_out, idx) : V(T(0));
-        return_map_vjp<V, D>(lane_particle_material(in, idx, id), Fs, gFn, gJpn, gFs, g);
-        T out[D * D];
-        for (int l = 0; l < n; ++l) {
-          get_lane(gFs, l, out);
-          for (int k = 0; k < D * D; ++k) gF_star[(i0 + l) * D * D + k] = out[k];
-          if (need.mu) a.mu[i0 + l] = g.mu[l];
-          if (need.lam) a.lam[i0 + l] = g.lam[l];
-          if (need.Jp) a.Jp[i0 + l] = g.Jp[l];
-        }
-        if (need.plastic) store_plastic_lanes(g.q, idx, n, a.plastic);
-        continue;
-      }
-      LaneFactorizations<T, D, L> f = return_map_factorizations<T, D, L>(p, in, idx, n, Fs);
-      for (int l = 0; l < n; ++l)
-        particle_return_map_vjp<T, D>(p, need, in, i0 + l, F_trial, gF_out, gJp_out, gF_star, a, f.lane(l).svd);
+      batch(idx, n, shared_model(p, in, idx, n));
     }
   });
 }
@@ -258,6 +266,109 @@ void lane_material_pk1_vjp(const StepParams<T>& p, const GradMask& need, const S
     g.mu.set(l, g.mu[lb.n - 1]);
     g.lam.set(l, g.lam[lb.n - 1]);
   }
+}
+
+// ---- the passes of a scene that mixes models particle by particle, grouped by model ----
+
+// P_mat(F) + F S of every particle into P ([B*N, D, D], particle order).
+template <typename T, int D, int L = kLanes<T>>
+void grouped_total_pk1(const StepParams<T>& p, const StepInputs<T>& in, const ModelGroups& groups, T* P) {
+  using V = Lanes<T, L>;
+  for_each_model_batch<L>(groups, [](int) { return true; }, [&](const LaneIndex<L>& idx, int n, int id) {
+    Mat<V, D> F, Pl;
+    gather_lanes(F, in.F, idx);
+    if (id >= 0) {
+      Pl = material_pk1<V, D>(lane_particle_material(in, idx, id), F);
+      if (in.S != nullptr) {
+        Mat<V, D> S;
+        gather_lanes(S, in.S, idx);
+        Pl = Pl + matmul(F, S);
+      }
+    } else {
+      for (int l = 0; l < n; ++l) {
+        T Fl[D * D], out[D * D];
+        get_lane(F, l, Fl);
+        particle_total_pk1<T, D>(p, in, idx.v[l], Mat<T, D>::load(Fl)).store(out);
+        set_lane(Pl, l, out);
+      }
+      T last[D * D];  // padding lanes repeat the last particle
+      get_lane(Pl, n - 1, last);
+      for (int l = n; l < L; ++l) set_lane(Pl, l, last);
+    }
+    scatter_lanes(P, idx, Pl);
+  });
+}
+
+// The return maps of every particle whose model has one: F holds F* ([B*N, D,
+// D]) and becomes Z(F*); snow's new Jp goes to Jp_out (when not null).
+template <typename T, int D, int L = kLanes<T>>
+void grouped_return_map(const StepParams<T>& p, const StepInputs<T>& in, const ModelGroups& groups, T* F,
+                        T* Jp_out) {
+  using V = Lanes<T, L>;
+  auto wants = [](int id) { return id < 0 || has_return_map(id); };
+  for_each_model_batch<L>(groups, wants, [&](const LaneIndex<L>& idx, int n, int id) {
+    if (id >= 0) {
+      const ParticleMaterial<V> m = lane_particle_material(in, idx, id);
+      Mat<V, D> Fs, Fn;
+      gather_lanes(Fs, F, idx);
+      V Jp = m.Jp;
+      return_map<V, D>(m, Fs, Fn, Jp);
+      scatter_lanes(F, idx, Fn);  // padding lanes repeat the last particle: its own values
+      if (Jp_out != nullptr && id == kSnow) scatter(Jp_out, idx, Jp);
+      return;
+    }
+    for (int l = 0; l < n; ++l) {
+      Mat<T, D> Fl = Mat<T, D>::load(F + int64_t(idx.v[l]) * D * D);
+      particle_return_map<T, D>(p, in, idx.v[l], Fl, nullptr, Jp_out);
+      Fl.store(F + int64_t(idx.v[l]) * D * D);
+    }
+  });
+}
+
+// The stress VJPs of every particle: gP ([B*N, D, D], particle order) the
+// cotangents of P_mat; adds into gF (when need.F) and writes the totals of the
+// mu, lam cotangents (from the return maps' in a.mu, a.lam), adding the plastic
+// and Jp ones into a.
+template <typename T, int D, int L = kLanes<T>>
+void grouped_pk1_vjp(const StepParams<T>& p, const GradMask& need, const StepInputs<T>& in,
+                     const ModelGroups& groups, const T* gP, T* gF, const MaterialGradArrays<T>& a) {
+  using V = Lanes<T, L>;
+  constexpr int Q = PlasticParams<T>::kSize;
+  for_each_model_batch<L>(groups, [](int) { return true; }, [&](const LaneIndex<L>& idx, int n, int id) {
+    if (id >= 0) {
+      Mat<V, D> F, gPl, gFl = Mat<V, D>::zero();
+      gather_lanes(F, in.F, idx);
+      gather_lanes(gPl, gP, idx);
+      if (need.F) gather_lanes(gFl, gF, idx);
+      MaterialGrads<V> gm = MaterialGrads<V>::zero();
+      if (need.mu) gm.mu = gather(a.mu, idx);
+      if (need.lam) gm.lam = gather(a.lam, idx);
+      if (need.plastic) {
+        V q[Q];
+        for (int k = 0; k < Q; ++k) q[k] = gather(a.plastic + k, idx * Q);
+        gm.q = PlasticParams<V>::load(q);
+      }
+      if (need.Jp) gm.Jp = gather(a.Jp, idx);
+      material_pk1_vjp<V, D>(lane_particle_material(in, idx, id), F, gPl, gFl, gm);
+      // Padding lanes repeat the last particle and computed its values: storing them is harmless.
+      if (need.F) scatter_lanes(gF, idx, gFl);
+      if (need.mu) scatter(a.mu, idx, gm.mu);
+      if (need.lam) scatter(a.lam, idx, gm.lam);
+      if (need.plastic) store_plastic_lanes(gm.q, idx, n, a.plastic);
+      if (need.Jp) scatter(a.Jp, idx, gm.Jp);
+      return;
+    }
+    for (int l = 0; l < n; ++l) {
+      const int64_t i = idx.v[l];
+      Mat<T, D> gFl = need.F ? Mat<T, D>::load(gF + i * D * D) : Mat<T, D>::zero();
+      T gmu, glam;
+      particle_stress_vjp<T, D>(p, need, in, i, Mat<T, D>::load(in.F + i * D * D), Mat<T, D>::load(gP + i * D * D),
+                                gFl, gmu, glam, a);
+      if (need.F) gFl.store(gF + i * D * D);
+      if (need.mu) a.mu[i] = gmu;
+      if (need.lam) a.lam[i] = glam;
+    }
+  });
 }
 
 }  // namespace cpu

@@ -93,8 +93,8 @@ void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, ParticleTape<Lanes
 // viscous stress of in.viscosity (docs/physics.md); without, the code is the
 // elastic step's own.
 template <typename T, int D, int W, bool kViscous>
-void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in, T* grid,
-         T* P_out, const T* gxo, const T* gvo, const T* gCo, const T* gFo) {
+void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in, const T* P_grouped,
+         T* grid, T* P_out, const T* gxo, const T* gvo, const T* gCo, const T* gFo) {
   constexpr int L = kLanes<T>;
   using V = Lanes<T, L>;
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
@@ -102,8 +102,12 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
     ParticleTape<V, D> st;
     V mu, lam;
     gather_state<T, L, D>(in, lb.i, st, mu, lam);
-    const Mat<V, D> P = uses_material_path(p) ? lane_material_total_pk1<T, D>(p, in, lb, st.F)
-                                              : lane_total_pk1<T, D, L>(p, st.F, mu, lam, in.S ? &st.S : nullptr);
+    Mat<V, D> P;
+    if (P_grouped != nullptr)
+      gather_lanes(P, P_grouped, lb.i);
+    else
+      P = uses_material_path(p) ? lane_material_total_pk1<T, D>(p, in, lb, st.F)
+                                : lane_total_pk1<T, D, L>(p, st.F, mu, lam, in.S ? &st.S : nullptr);
     Mat<V, D> G = affine_momentum<T, V, D>(p, P, st.F, st.C, st.m, st.vol);
     if constexpr (kViscous) add_viscous_momentum<T, V, D>(p, st.F, st.C, st.vol, gather(in.viscosity, lb.i), G);
     Vec<V, D> mv;
@@ -122,6 +126,26 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
     }
   });
 }
+
+// A scene that mixes models particle by particle runs its stress, return map and
+// their VJPs grouped by model (model_groups.h): P holds every particle's stress
+// ([B*N, D, D], particle order) for P2G, then, in the backward, its cotangent.
+template <typename T, int D>
+struct ModelGrouping {
+  bool active = false;
+  ModelGroups groups;
+  T* P = nullptr;
+
+  ModelGrouping(const StepParams<T>& p, const Inputs<T>& in) : active(p.material < 0) {
+    if (!active) return;
+    groups = group_by_model(p, in);
+    P = workspace<T>(kParticleStress, p.batch * p.n_particles * D * D);
+    grouped_total_pk1<T, D>(p, in, groups, P);
+  }
+  bool needs_stress_vjp(const GradMask& need) const {
+    return need.F || need.mu || need.lam || need.plastic || need.Jp;
+  }
+};
 
 template <typename T, int D, int W>
 void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows, T* grid) {
@@ -142,7 +166,8 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
   const PlaneChunks ch = plane_chunks<T, D>(p, bins);
   T* grid = workspace<T>(kGrid, p.batch * p.n_nodes * W);
   zero_touched<T, D, W>(p, bins, rows, grid);
-  p2g<T, D, W, kViscous>(p, bins, ch, in, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
+  const ModelGrouping<T, D> grouping(p, in);
+  p2g<T, D, W, kViscous>(p, bins, ch, in, grouping.P, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
   const ColliderTable<T, D> colliders(p);
   auto cull = colliders.row_cull(p.batch * chunks_per_batch(bins.n_rows));
   // Grid update, colliders and walls (step 5, the colliders, step 6): (m, p) ->
@@ -185,12 +210,17 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
           for (int c = 0; c < D; ++c) v[c] = rec[1 + c];
         },
         x, F, xn, vn, Cn, Fn);
-    if (uses_material_path(p)) lane_return_map<T, D>(p, in, lb, Fn, F_trial, Jp_out);
+    if (grouping.active) {
+      if (F_trial != nullptr) scatter_lanes(F_trial, lb.i, Fn);  // the return maps follow, grouped
+    } else if (uses_material_path(p)) {
+      lane_return_map<T, D>(p, in, lb, Fn, F_trial, Jp_out);
+    }
     scatter_lanes(xo, lb.i, xn);
     scatter_lanes(vo, lb.i, vn);
     scatter_lanes(Co, lb.i, Cn);
     scatter_lanes(Fo, lb.i, Fn);
   });
+  if (grouping.active) grouped_return_map<T, D>(p, in, grouping.groups, Fo, Jp_out);
 }
 
 // geta: the viscosity's cotangent (kViscous; null when not wanted). kImpulse:
@@ -212,9 +242,10 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
   T* grid = workspace<T>(kGrid, p.batch * p.n_nodes * W);
   T* P_sorted = workspace<T>(kStress, bins.size * D * D);
   zero_touched<T, D, W>(p, bins, rows, grid);
+  const ModelGrouping<T, D> grouping(p, in);
   // One scatter: P2G and the backward of G2P onto the grid,
   // dL/dv*_i = sum_p N (gv_tot + c4 gC_tot dpos).
-  p2g<T, D, W, kViscous>(p, bins, ch, in, grid, P_sorted, gxo, gvo, gCo, gFo);
+  p2g<T, D, W, kViscous>(p, bins, ch, in, grouping.P, grid, P_sorted, gxo, gvo, gCo, gFo);
   // Grid update, colliders and walls, and their VJP (supplement D, E, L):
   // (m, p | 0, dL/dv*) -> (m, v* | dL/dm, dL/dp). The collider pose/velocity
   // cotangents are summed per fixed chunk of nodes into cgrad (the caller adds
@@ -294,7 +325,10 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
           gm = rec[4];
         },
         t, g, gP, eta, g_eta);
-    if (uses_material_path(p)) {
+    if (grouping.active) {
+      // The stress VJPs follow, grouped by model: gP waits in grouping.P (P2G is done with it).
+      if (grouping.needs_stress_vjp(need)) scatter_lanes(grouping.P, lb.i, gP);
+    } else if (uses_material_path(p)) {
       if (need.F || need.mu || need.lam || need.plastic || need.Jp)
         lane_material_pk1_vjp<T, D>(p, need, in, lb, t.F, gP, g, ga);
     } else if (need.F || need.mu || need.lam) {
@@ -306,12 +340,14 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
     if (need.F) scatter_lanes(gF, lb.i, g.F);
     if (need.mass) scatter(gmass, lb.i, g.mass);
     if (need.volume) scatter(gvol, lb.i, g.volume);
-    if (need.mu) scatter(gmu, lb.i, g.mu);
-    if (need.lam) scatter(glam, lb.i, g.lam);
+    if (need.mu && !grouping.active) scatter(gmu, lb.i, g.mu);
+    if (need.lam && !grouping.active) scatter(glam, lb.i, g.lam);
     if (need.actuation) scatter_lanes(gS, lb.i, g.S);
     if constexpr (kViscous)
       if (need.viscosity) scatter(geta, lb.i, g_eta);
   });
+  if (grouping.active && grouping.needs_stress_vjp(need))
+    grouped_pk1_vjp<T, D>(p, need, in, grouping.groups, grouping.P, gF, ga);
 }
 
 // The step of the whole batch: forward_impl's passes over all elements, or with

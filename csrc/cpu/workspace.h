@@ -13,7 +13,9 @@
 namespace torchmpm {
 namespace cpu {
 
-enum WorkspaceSlot : int { kCells, kCellStart, kRows, kOrder, kStress, kGrid, kFill, kNodeRows, kNumSlots };
+enum WorkspaceSlot : int {
+  kCells, kCellStart, kRows, kOrder, kStress, kParticleStress, kGrid, kFill, kNodeRows, kNumSlots
+};
 
 // Particles per parallel chunk. A parallel region costs tens of microseconds
 // (far more when cores are oversubscribed), so scenes smaller than a few chunks
