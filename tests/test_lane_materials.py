@@ -163,12 +163,13 @@ def test_models_alternate_within_a_batch(model, dim):
     _compare(state, params, kw)
 
 
+@pytest.mark.parametrize("n", [N, 2600])  # 2600: several of the blocks the CPU groups models in
 @pytest.mark.parametrize("dim", [2, 3])
-def test_runs_of_one_model_between_mixed_batches(dim):
+def test_runs_of_one_model_between_mixed_batches(dim, n):
     # runs of 1 to 13 particles of one model: batches that share a model next to mixed ones
     g = torch.Generator().manual_seed(7)
     runs = []
-    while sum(len(r) for r in runs) < N:
+    while sum(len(r) for r in runs) < n:
         runs.append(torch.full((int(torch.randint(1, 14, (1,), generator=g)),),
                                int(torch.randint(0, len(MATERIALS), (1,), generator=g))))
     ids = torch.cat(runs)
@@ -178,15 +179,21 @@ def test_runs_of_one_model_between_mixed_batches(dim):
 
 def test_lane_paths_are_bitwise_across_thread_counts():
     from helpers import across_thread_counts
-    ids = torch.arange(N + 5) % len(MATERIALS)
-    ids[: N // 2] = MATERIALS.index("sand")
+    n = 5000  # several blocks of the grouping by model, several pieces per thread
+    ids = torch.arange(n) % len(MATERIALS)
+    ids[: n // 3] = MATERIALS.index("sand")
     state, params, kw = _inputs(3, ids, seed=4)
     state = [t.float() for t in state]
     params = {k: t.float() for k, t in params.items()}
 
     def run():
-        with torch.no_grad():
-            return _step(torchmpm.mpm_step, state, params, kw)
+        F = state[3].clone().requires_grad_(True)
+        mu = params["mu"].clone().requires_grad_(True)
+        friction_angle = params["friction_angle"].clone().requires_grad_(True)
+        out = _step(torchmpm.mpm_step, [state[0], state[1], state[2], F, state[4]],
+                    {**params, "mu": mu, "friction_angle": friction_angle}, kw)
+        loss = sum((o.double() * (1 + torch.arange(o.numel(), dtype=f64).reshape(o.shape) % 5)).sum() for o in out)
+        return tuple(t.detach() for t in out) + torch.autograd.grad(loss, [F, mu, friction_angle])
 
     runs = across_thread_counts(run)
     for other in runs[1:]:
