@@ -12,7 +12,7 @@ from typing import Optional, Sequence, Tuple
 
 import torch
 
-from ..colliders.rotations import _constant, _skew, rotation_2d
+from ..colliders.rotations import rodrigues, rotation_2d
 from .state import BodyState
 
 
@@ -77,19 +77,6 @@ def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch
     return u, h
 
 
-def rotation(a: torch.Tensor) -> torch.Tensor:
-    """``rot(a)`` ``[..., 3, 3]`` for angle-axis vectors ``a`` ``[..., 3]``: Rodrigues' formula with its series near
-    zero, as :func:`torchmpm.colliders.axis_angle_to_matrix`, in fewer tensor operations (the body update runs it
-    every step on a few tiny tensors, where each operation's fixed cost is what counts)."""
-    th2 = (a * a).sum(-1, keepdim=True).unsqueeze(-1)  # [..., 1, 1]
-    small = th2 < 1e-8
-    th2s = torch.where(small, 1.0, th2)
-    ths = torch.sqrt(th2s)
-    # sin(th)/th and (1 - cos(th))/th^2, by their series near 0 (where the exact forms lose digits or give 0/0).
-    s = torch.where(small, 1.0 - th2 / 6.0, torch.sin(ths) / ths)
-    c = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / th2s)
-    K = _skew(a)
-    return torch.addcmul(torch.addcmul(_constant("eye", a), s, K), c, K @ K)
 
 
 def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b_inv: torch.Tensor, dt: float,
@@ -106,10 +93,10 @@ def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b_inv:
         return BodyState(t, Q, u, w, contact)
     if I_iso_inv is not None:
         w = h * I_iso_inv
-        return BodyState(t, rotation(dt * w) @ state.Q, u, w, contact)
+        return BodyState(t, rodrigues(dt * w) @ state.Q, u, w, contact)
     if Iinv is None:
         Iinv = world_inverse_inertia(state.Q, I_b_inv)
     w_star = apply_inverse_inertia(Iinv, h)
-    Q = rotation(dt * w_star) @ state.Q
+    Q = rodrigues(dt * w_star) @ state.Q
     w = apply_inverse_inertia(world_inverse_inertia(Q, I_b_inv), h)
     return BodyState(t, Q, u, w, contact)

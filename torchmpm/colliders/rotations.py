@@ -46,15 +46,22 @@ def axis_angle_to_matrix(axis_angle: TensorLike) -> torch.Tensor:
     v = torch.as_tensor(axis_angle, dtype=torch.float64) if not isinstance(axis_angle, torch.Tensor) else axis_angle
     if v.shape[-1:] != (3,):
         raise ValueError(f"axis_angle must have shape [..., 3], got {list(v.shape)}")
-    th2 = v.square().sum(-1)
+    return rodrigues(v)
+
+
+def rodrigues(v: torch.Tensor) -> torch.Tensor:
+    """``rot(v)`` ``[..., 3, 3]`` for angle-axis tensors ``v`` ``[..., 3]`` (unchecked): Rodrigues' formula
+    with its series near zero, in few tensor operations (free bodies run it every step on tiny tensors, where
+    each operation's fixed cost is what counts)."""
+    th2 = (v * v).sum(-1, keepdim=True).unsqueeze(-1)  # [..., 1, 1]
     small = th2 < 1e-8
     th2s = torch.where(small, 1.0, th2)
     ths = torch.sqrt(th2s)
     # sin(th)/th and (1 - cos(th))/th^2, by their series near 0 (where the exact forms lose digits or give 0/0).
-    a = torch.where(small, 1.0 - th2 / 6.0, torch.sin(ths) / ths)
-    b = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / th2s)
+    s = torch.where(small, 1.0 - th2 / 6.0, torch.sin(ths) / ths)
+    c = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / th2s)
     K = _skew(v)
-    return _constant("eye", v) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    return torch.addcmul(torch.addcmul(_constant("eye", v), s, K), c, K @ K)
 
 
 def quaternion_to_matrix(quaternion: TensorLike) -> torch.Tensor:

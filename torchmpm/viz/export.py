@@ -137,14 +137,7 @@ def export_rollout(directory: Union[str, os.PathLike], x, *, groups=None, colors
         paths.append(write_points_ply(os.path.join(directory, f"particles_{t:05d}.ply"), traj[t], rgb))
         cs = as_collider_list(at(t)) if colliders is not None else []
         if cs:
-            vs, fs, off = [], [], 0
-            for c in cs:
-                v, f = collider_mesh(c, batch_index)
-                vs.append(v)
-                fs.append(f + off)
-                off += len(v)
-            paths.append(write_mesh_ply(os.path.join(directory, f"colliders_{t:05d}.ply"), np.concatenate(vs),
-                                        np.concatenate(fs)))
+            paths.append(_write_meshes(os.path.join(directory, f"colliders_{t:05d}.ply"), cs, batch_index))
         if bodies is not None:
             frame = bodies[1].map(lambda f, t=t: f[t])  # the bodies' state of this frame, [B, nb, ...]
             paths.append(_write_meshes(os.path.join(directory, f"bodies_{t:05d}.ply"),
