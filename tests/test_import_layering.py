@@ -14,7 +14,7 @@ Layers, bottom up:
 - the reference formulas the op wrappers fall back to (``reference.actuation``) import
   no torchmpm module either;
 - the op wiring is one package, ``torchmpm.ops``, in two layers: its argument checks
-  (``ops.validate``, ``ops.viscosity_arg``) and build config import only the material
+  (``ops.validate``, ``ops.viscosity_arg``, ``ops.field_args``) and build config import only the material
   table, and the reference uses them; its extension loader and op modules
   (``ops.extension``, ``ops.step_op``, ``ops.actuation_op``) import the reference, never
   the reverse. The whole package imports only what sits below it (the material table,
@@ -173,7 +173,8 @@ def test_shared_facts_are_the_bottom_layer(name):
 
 #: The op wiring's layers (torchmpm/ops/): the argument checks and the build config sit below the
 #: reference, which uses the checks; the extension loader and the op modules sit above it.
-OP_ARGUMENT_CHECKS = {"torchmpm.ops.validate", "torchmpm.ops.viscosity_arg", "torchmpm.ops.build_config"}
+OP_ARGUMENT_CHECKS = {"torchmpm.ops.validate", "torchmpm.ops.viscosity_arg", "torchmpm.ops.field_args",
+                      "torchmpm.ops.build_config"}
 OP_MODULES = {"torchmpm.ops.extension", "torchmpm.ops.step_op", "torchmpm.ops.actuation_op",
               "torchmpm.ops.open_loop_op"}
 #: What the op wiring may import: the layers below it (and its own modules).

@@ -1,6 +1,10 @@
 // CPU forward and backward of one MLS-MPM step: the ops (argument checks,
 // outputs, dtype and dim dispatch) over the passes of step_passes.h; a step with
-// a viscosity runs their viscous instantiation (step_cpu_viscous.cpp).
+// a viscosity runs their viscous instantiation (step_cpu_viscous.cpp), one with
+// impulses step_cpu_impulse.cpp's. A step with two fields or more (multi-field
+// contact) is handed whole to step_cpu_fields.cpp: out of line, so that this
+// unit's code, and the compiler's inlining in it, stay those of the step
+// without fields (with FMA contraction the inlining decides the rounding).
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <ATen/ops/empty.h>
@@ -10,6 +14,7 @@
 
 #include "../step_host.h"
 #include "adaptive_threads.h"
+#include "field_step.h"
 #include "impulse_step.h"
 #include "step_passes.h"
 #include "viscous_step.h"
@@ -28,7 +33,14 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
                                     const c10::optional<at::Tensor>& collider_data,
                                     const c10::optional<at::Tensor>& material_id,
                                     const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp,
-                                    const c10::optional<at::Tensor>& viscosity, bool collider_impulse) {
+                                    const c10::optional<at::Tensor>& viscosity, bool collider_impulse,
+                                    const c10::optional<at::Tensor>& field,
+                                    const c10::optional<at::Tensor>& field_friction,
+                                    c10::optional<double> field_contact_distance) {
+  if (field_count(x, field, field_friction, field_contact_distance) > 1)
+    return fields_forward_cpu(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound, friction,
+                              material, collider_params, collider_data, material_id, plastic, Jp, viscosity,
+                              collider_impulse, *field, *field_friction, field_contact_distance);
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
@@ -75,7 +87,14 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
     const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
     const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
-    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse) {
+    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse,
+    const c10::optional<at::Tensor>& field, const c10::optional<at::Tensor>& field_friction,
+    c10::optional<double> field_contact_distance) {
+  if (field_count(x, field, field_friction, field_contact_distance) > 1)
+    return fields_backward_cpu(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx, dt,
+                               grid_res, gravity, bound, friction, material, collider_params, collider_data,
+                               material_id, plastic, Jp, F_trial, grad_Jp, needs_grad, viscosity, grad_impulse, *field,
+                               *field_friction, field_contact_distance);
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   const bool with_grad_impulse = check_grad_impulse(grad_impulse, collider_params, x);
@@ -89,6 +108,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
   std::vector<at::Tensor> out =
       backward_outputs(need, x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation, collider_params,
                        need_colliders, dense.plastic, dense.Jp, dense.viscosity, empty_output);
+  if (needs_grad.size() == 14) out.push_back(one_field_friction_grad(needs_grad, x, field_friction));
   at::Tensor &gx = out[0], &gv = out[1], &gC = out[2], &gF = out[3], &gm = out[4], &gV = out[5], &gmu = out[6],
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11], &geta = out[12];
   if (N == 0) return out;

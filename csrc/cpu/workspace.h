@@ -14,7 +14,7 @@ namespace torchmpm {
 namespace cpu {
 
 enum WorkspaceSlot : int {
-  kCells, kCellStart, kRows, kOrder, kStress, kParticleStress, kGrid, kFill, kNodeRows, kNumSlots
+  kCells, kCellStart, kRows, kOrder, kStress, kParticleStress, kGrid, kFill, kNodeRows, kMoments, kNumSlots
 };
 
 // Particles per parallel chunk. A parallel region costs tens of microseconds
