@@ -1,4 +1,4 @@
-"""Cost of the materials beyond elasticity against neo-Hookean (issue 14): ms per step of the CPU kernels on
+"""Cost of the materials beyond elasticity against neo-Hookean: ms per step of the CPU kernels on
 one falling-cube scene of docs/benchmarks.md (scenes) with every particle of one model, forward (no recording) and
 backward (loss = x_final.mean() after --steps recorded steps). All models run in the same process, repeats
 interleaved, so the ratios compare like with like. Targets: fluid <= 1.3x, sand and von Mises <= 2x.

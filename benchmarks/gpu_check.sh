@@ -75,7 +75,7 @@ if [[ $FAILED -eq 0 ]]; then
 
   run bench 150 "$PY" benchmarks/bench_gpu.py --json "$OUT_DIR/bench.json"
 
-  # Issue 12 part 4 on a CPU with more than the 2 cores of the development
+  # Batches on a CPU with more than the 2 cores of the development
   # machines: the walker batch's cost per environment at 4 threads and at
   # torch's default (all cores), B = 16 against B = 1.
   run cpu_batch 90 "$PY" benchmarks/bench_batch.py --batches 1,16 --threads 1,4,0 --repeats 5 --markdown

@@ -1,4 +1,4 @@
-"""Collider physics against closed forms (issue 13), 2D, float64, the compiled CPU step.
+"""Collider physics against closed forms, 2D, float64, the compiled CPU step.
 
 1. Incline: an elastic block on a half-space tilted by theta, friction c, gravity g,
    starting at rest. Coulomb: it slides with a = g (sin(theta) - c cos(theta)) when

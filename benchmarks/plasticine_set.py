@@ -1,4 +1,4 @@
-"""Plasticine keeps a permanent set past yield and springs back below it (issue 14), 2D von Mises.
+"""Plasticine keeps a permanent set past yield and springs back below it, 2D von Mises.
 
 A block of width 2h and height h drops at speed v0 onto a sticky floor. The impact's deviatoric Kirchhoff
 stress is about 2 mu v0 / c (c = sqrt(E / rho)). With the same impact, a block with a yield stress tau_Y well

@@ -1,4 +1,4 @@
-"""Seconds per iteration of ``examples/walker2d.py``, and how much of it the step kernels take (issue 12.5).
+"""Seconds per iteration of ``examples/walker2d.py``, and how much of it the step kernels take.
 
 One iteration is the example's training loop body (``examples/_common.py``,
 ``train_forward``): ``zero_grad``, a rollout of ``--steps`` steps of the walker

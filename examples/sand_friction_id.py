@@ -1,4 +1,4 @@
-"""System identification: recover the friction angle of sand from the observed collapse of a column (issue 14).
+"""System identification: recover the friction angle of sand from the observed collapse of a column.
 
 A square column of Drucker-Prager sand (2D, plane strain; side 0.1, E = 2000,
 nu = 0.3, density 1) stands against the left wall and collapses under gravity

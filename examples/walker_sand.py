@@ -1,4 +1,4 @@
-"""Train a soft walker to walk right on a bed of sand (SoftZoo's locomotion on sand, issue 14).
+"""Train a soft walker to walk right on a bed of sand (SoftZoo's locomotion on sand).
 
 One step mixes two models (docs/physics.md): the walker of walker2d.py
 (``torchmpm.robot.walker2d``, fixed corotated, four actuated legs) stands on a

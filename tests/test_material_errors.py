@@ -1,4 +1,4 @@
-"""Bad material arguments get a clear error naming the argument (issue 14 part 5)."""
+"""Bad material arguments get a clear error naming the argument."""
 import pytest
 import torch
 
