@@ -219,6 +219,9 @@ class PreparedStep:
     step runs with those fields.
     """
 
+    #: ``colliders`` may be a :class:`torchmpm.colliders.PackedColliders` (rows the caller packed).
+    takes_packed_colliders = True
+
     def __init__(self, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: torch.Tensor, *, mass, volume, mu,
                  lam, material: Union[MaterialLike, torch.Tensor] = "neo_hookean", yield_stress=None,
                  friction_angle=None, theta_c=None, theta_s=None,

@@ -166,7 +166,7 @@ void fields_forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs
   T* grid_a = workspace<T>(kMoments, g.batch * g.n_nodes * kMomentW);
   zero_touched<T, D, W>(g, bins, rows, grid);
   zero_touched<T, D, kMomentW>(g, bins, rows, grid_a);
-  p2g<T, D, W, kViscous>(g, bins, ch, in, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
+  p2g<T, D, W, kViscous>(g, bins, ch, in, nullptr, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
   scatter_moments<T, D>(g, bins, ch, in, grid_a);
   const ColliderTable<T, D> colliders(p);
   const int64_t per_batch = chunks_per_batch(bins.n_rows);
@@ -252,7 +252,7 @@ void fields_backward_impl(const StepParams<T>& p, const StepArgs& a, const GradM
   T* P_sorted = workspace<T>(kStress, bins.size * D * D);
   zero_touched<T, D, W>(g, bins, rows, grid);
   zero_touched<T, D, kMomentW>(g, bins, rows, grid_a);
-  p2g<T, D, W, kViscous>(g, bins, ch, in, grid, P_sorted, gxo, gvo, gCo, gFo);
+  p2g<T, D, W, kViscous>(g, bins, ch, in, nullptr, grid, P_sorted, gxo, gvo, gCo, gFo);
   scatter_moments<T, D>(g, bins, ch, in, grid_a);
   const ColliderTable<T, D> colliders(p);
   const int64_t per_batch = chunks_per_batch(bins.n_rows);

@@ -93,8 +93,8 @@ void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, ParticleTape<Lanes
 // viscous stress of in.viscosity (docs/physics.md); without, the code is the
 // elastic step's own.
 template <typename T, int D, int W, bool kViscous>
-void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in, T* grid,
-         T* P_out, const T* gxo, const T* gvo, const T* gCo, const T* gFo) {
+void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in, const T* P_grouped,
+         T* grid, T* P_out, const T* gxo, const T* gvo, const T* gCo, const T* gFo) {
   constexpr int L = kLanes<T>;
   using V = Lanes<T, L>;
   const T c4 = T(4) * p.inv_dx * p.inv_dx;
@@ -102,8 +102,12 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
     ParticleTape<V, D> st;
     V mu, lam;
     gather_state<T, L, D>(in, lb.i, st, mu, lam);
-    const Mat<V, D> P = uses_material_path(p) ? lane_material_total_pk1<T, D>(p, in, lb, st.F)
-                                              : lane_total_pk1<T, D, L>(p, st.F, mu, lam, in.S ? &st.S : nullptr);
+    Mat<V, D> P;
+    if (P_grouped != nullptr)
+      gather_lanes(P, P_grouped, lb.i);
+    else
+      P = uses_material_path(p) ? lane_material_total_pk1<T, D>(p, in, lb, st.F)
+                                : lane_total_pk1<T, D, L>(p, st.F, mu, lam, in.S ? &st.S : nullptr);
     Mat<V, D> G = affine_momentum<T, V, D>(p, P, st.F, st.C, st.m, st.vol);
     if constexpr (kViscous) add_viscous_momentum<T, V, D>(p, st.F, st.C, st.vol, gather(in.viscosity, lb.i), G);
     Vec<V, D> mv;
@@ -123,6 +127,26 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
   });
 }
 
+// A scene that mixes models particle by particle runs its stress, return map and
+// their VJPs grouped by model (model_groups.h): P holds every particle's stress
+// ([B*N, D, D], particle order) for P2G, then, in the backward, its cotangent.
+template <typename T, int D>
+struct ModelGrouping {
+  bool active = false;
+  ModelGroups groups;
+  T* P = nullptr;
+
+  ModelGrouping(const StepParams<T>& p, const Inputs<T>& in) : active(p.material < 0) {
+    if (!active) return;
+    groups = group_by_model(p, in);
+    P = workspace<T>(kParticleStress, p.batch * p.n_particles * D * D);
+    grouped_total_pk1<T, D>(p, in, groups, P);
+  }
+  bool needs_stress_vjp(const GradMask& need) const {
+    return need.F || need.mu || need.lam || need.plastic || need.Jp;
+  }
+};
+
 template <typename T, int D, int W>
 void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows, T* grid) {
   for_each_touched_node<T, D>(p, bins, rows, [&](const int*, int64_t lin) {
@@ -131,10 +155,11 @@ void zero_touched(const StepParams<T>& p, const Bins& bins, const NodeRows& rows
 }
 
 // G2P (step 7) and the return map of one lane batch from its grid grid_b
-// ([n_nodes][W]: m, v* of the batch's element).
+// ([n_nodes][W]: m, v* of the batch's element). grouped: the return maps follow,
+// grouped by model (ModelGrouping): Fo and F_trial get F*.
 template <typename T, int D, int W>
 void g2p_lanes(const StepParams<T>& p, const Inputs<T>& in, const LaneBatch<T, D>& lb, const T* grid_b, T* xo,
-               T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out) {
+               T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out, bool grouped = false) {
   constexpr int L = kLanes<T>;
   using V = Lanes<T, L>;
   const LaneIndex<L> base = lb.base * W;
@@ -150,7 +175,11 @@ void g2p_lanes(const StepParams<T>& p, const Inputs<T>& in, const LaneBatch<T, D
         for (int c = 0; c < D; ++c) v[c] = rec[1 + c];
       },
       x, F, xn, vn, Cn, Fn);
-  if (uses_material_path(p)) lane_return_map<T, D>(p, in, lb, Fn, F_trial, Jp_out);
+  if (grouped) {
+    if (F_trial != nullptr) scatter_lanes(F_trial, lb.i, Fn);
+  } else if (uses_material_path(p)) {
+    lane_return_map<T, D>(p, in, lb, Fn, F_trial, Jp_out);
+  }
   scatter_lanes(xo, lb.i, xn);
   scatter_lanes(vo, lb.i, vn);
   scatter_lanes(Co, lb.i, Cn);
@@ -168,7 +197,8 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
   const PlaneChunks ch = plane_chunks<T, D>(p, bins);
   T* grid = workspace<T>(kGrid, p.batch * p.n_nodes * W);
   zero_touched<T, D, W>(p, bins, rows, grid);
-  p2g<T, D, W, kViscous>(p, bins, ch, in, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
+  const ModelGrouping<T, D> grouping(p, in);
+  p2g<T, D, W, kViscous>(p, bins, ch, in, grouping.P, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
   const ColliderTable<T, D> colliders(p);
   auto cull = colliders.row_cull(p.batch * chunks_per_batch(bins.n_rows));
   // Grid update, colliders and walls (step 5, the colliders, step 6): (m, p) ->
@@ -197,8 +227,9 @@ void forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in
   });
   // G2P (step 7), kLanes particles at a time.
   for_each_lane_batch<T, D>(p, bins, in.x, particle_grain<D>(), [&](const LaneBatch<T, D>& lb) {
-    g2p_lanes<T, D, W>(p, in, lb, grid + lb.b * p.n_nodes * W, xo, vo, Co, Fo, F_trial, Jp_out);
+    g2p_lanes<T, D, W>(p, in, lb, grid + lb.b * p.n_nodes * W, xo, vo, Co, Fo, F_trial, Jp_out, grouping.active);
   });
+  if (grouping.active) grouped_return_map<T, D>(p, in, grouping.groups, Fo, Jp_out);
 }
 
 // The particle backward of one lane batch (supplement eqs 72-101 and the
@@ -208,7 +239,7 @@ template <typename T, int D, int W, bool kViscous>
 void backward_lanes(const StepParams<T>& p, const GradMask& need, const Inputs<T>& in, const LaneBatch<T, D>& lb,
                     const T* grid_b, const T* P_sorted, const T* gxo, const T* gvo, const T* gCo, const T* gFo,
                     T* gx, T* gv, T* gC, T* gF, T* gmass, T* gvol, T* gmu, T* glam, T* gS, T* geta,
-                    const MaterialGradArrays<T>& ga) {
+                    const MaterialGradArrays<T>& ga, T* gP_grouped = nullptr) {
   constexpr int L = kLanes<T>;
   using V = Lanes<T, L>;
   const LaneIndex<L> base = lb.base * W;
@@ -237,7 +268,10 @@ void backward_lanes(const StepParams<T>& p, const GradMask& need, const Inputs<T
         gm = rec[4];
       },
       t, g, gP, eta, g_eta);
-  if (uses_material_path(p)) {
+  const bool grouped = gP_grouped != nullptr;
+  if (grouped) {
+    scatter_lanes(gP_grouped, lb.i, gP);  // the stress VJPs follow, grouped by model (ModelGrouping)
+  } else if (uses_material_path(p)) {
     if (need.F || need.mu || need.lam || need.plastic || need.Jp)
       lane_material_pk1_vjp<T, D>(p, need, in, lb, t.F, gP, g, ga);
   } else if (need.F || need.mu || need.lam) {
@@ -249,8 +283,8 @@ void backward_lanes(const StepParams<T>& p, const GradMask& need, const Inputs<T
   if (need.F) scatter_lanes(gF, lb.i, g.F);
   if (need.mass) scatter(gmass, lb.i, g.mass);
   if (need.volume) scatter(gvol, lb.i, g.volume);
-  if (need.mu) scatter(gmu, lb.i, g.mu);
-  if (need.lam) scatter(glam, lb.i, g.lam);
+  if (need.mu && !grouped) scatter(gmu, lb.i, g.mu);
+  if (need.lam && !grouped) scatter(glam, lb.i, g.lam);
   if (need.actuation) scatter_lanes(gS, lb.i, g.S);
   if constexpr (kViscous)
     if (need.viscosity) scatter(geta, lb.i, g_eta);
@@ -274,9 +308,10 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
   T* grid = workspace<T>(kGrid, p.batch * p.n_nodes * W);
   T* P_sorted = workspace<T>(kStress, bins.size * D * D);
   zero_touched<T, D, W>(p, bins, rows, grid);
+  const ModelGrouping<T, D> grouping(p, in);
   // One scatter: P2G and the backward of G2P onto the grid,
   // dL/dv*_i = sum_p N (gv_tot + c4 gC_tot dpos).
-  p2g<T, D, W, kViscous>(p, bins, ch, in, grid, P_sorted, gxo, gvo, gCo, gFo);
+  p2g<T, D, W, kViscous>(p, bins, ch, in, grouping.P, grid, P_sorted, gxo, gvo, gCo, gFo);
   // Grid update, colliders and walls, and their VJP (supplement D, E, L):
   // (m, p | 0, dL/dv*) -> (m, v* | dL/dm, dL/dp). The collider pose/velocity
   // cotangents are summed per fixed chunk of nodes into cgrad (the caller adds
@@ -330,8 +365,11 @@ void backward_impl(const StepParams<T>& p, const StepArgs& a, const GradMask& ne
 
   for_each_lane_batch<T, D>(p, bins, in.x, backward_lane_grain<D>(), [&](const LaneBatch<T, D>& lb) {
     backward_lanes<T, D, W, kViscous>(p, need, in, lb, grid + lb.b * p.n_nodes * W, P_sorted, gxo, gvo, gCo, gFo,
-                                      gx, gv, gC, gF, gmass, gvol, gmu, glam, gS, geta, ga);
+                                      gx, gv, gC, gF, gmass, gvol, gmu, glam, gS, geta, ga,
+                                      grouping.active ? grouping.P : nullptr);
   });
+  if (grouping.active && grouping.needs_stress_vjp(need))
+    grouped_pk1_vjp<T, D>(p, need, in, grouping.groups, grouping.P, gF, ga);
 }
 
 // The step of the whole batch: forward_impl's passes over all elements, or with
