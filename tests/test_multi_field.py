@@ -19,8 +19,21 @@ import torchmpm
 from torchmpm import reference
 
 f64 = torch.float64
+
+
+def _reference_step(*args, **kwargs):
+    """The reference step on one thread: its many small tensor operations run several times faster so
+    on the 2-core test machines than split over threads."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return reference.mpm_step(*args, **kwargs)
+    finally:
+        torch.set_num_threads(threads)
+
+
 #: The steps the physics checks run on: the reference, and the kernels where they are built.
-STEPS = [pytest.param(reference.mpm_step, id="reference"),
+STEPS = [pytest.param(_reference_step, id="reference"),
          pytest.param(torchmpm.mpm_step, id="kernels",
                       marks=pytest.mark.skipif(not torchmpm.available(), reason="needs the compiled extension"))]
 

@@ -11,6 +11,8 @@ bitwise; bad arguments are refused naming them.
 """
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 import torch
 
@@ -72,6 +74,23 @@ def rollout(step, state, params, steps, **kw):
     return state
 
 
+@contextlib.contextmanager
+def one_thread():
+    """The reference's many small tensor operations on one thread: on the 2-core test machines
+    several times faster than split over threads (the kernels choose their own)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def reference_rollout(state, params, steps, **kw):
+    with one_thread():
+        return rollout(reference.mpm_step, state, params, steps, **kw)
+
+
 def rel(a: torch.Tensor, b: torch.Tensor) -> float:
     a, b = a.detach(), b.detach()
     return float((a - b).norm() / b.norm().clamp_min(1e-300))
@@ -89,17 +108,13 @@ def shared_nodes(x: torch.Tensor, field: torch.Tensor, dx: float, K: int) -> int
     return len(set.intersection(*sets))
 
 
-#: (dim, K, c, h): every combination in 2D; in 3D (where the reference is slow) each K with
-#: both kinds of c and both kinds of h.
-FORWARD_CASES = [(2, K, c, h) for K in (2, 3) for c in (0.4, INF) for h in (None, INF)] + [
-    (3, 2, 0.4, None), (3, 2, INF, INF), (3, 3, INF, None), (3, 3, 0.4, INF)]
-
-
-@pytest.mark.parametrize("dim, K, c, h", FORWARD_CASES)
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("K", [2, 3])
+@pytest.mark.parametrize("c, h", [(0.4, None), (INF, None), (0.4, INF), (INF, INF)])
 def test_forward_matches_the_reference_over_50_steps(dim, K, c, h):
     state, params, field = contact_scene(dim, K)
     kw = dict(field=field, field_friction=c, field_contact_distance=h)
-    want = rollout(reference.mpm_step, state, params, 50, **kw)
+    want = reference_rollout(state, params, 50, **kw)
     got = rollout(torchmpm.mpm_step, state, params, 50, **kw)
     alone = rollout(torchmpm.mpm_step, state, params, 50)
     for name, a, b in zip("xvCF", got, want):
@@ -118,7 +133,7 @@ def test_float32_follows_the_float64_reference(dim):
     kw = dict(field=field, field_friction=0.4)
     got = rollout(torchmpm.mpm_step, state, params, 10, **kw)
     ref_params = {k: (t.double() if isinstance(t, torch.Tensor) else t) for k, t in params.items()}
-    want = rollout(reference.mpm_step, tuple(t.double() for t in state), ref_params, 10, **kw)
+    want = reference_rollout(tuple(t.double() for t in state), ref_params, 10, **kw)
     for name, a, b in zip("xvCF", got, want):
         assert rel(a.double(), b) < 1e-4, (name, rel(a.double(), b))
 
@@ -147,11 +162,12 @@ def _grads(step, state, params, field, friction, steps, colliders=None, h=None):
 @pytest.mark.parametrize("sticky", [False, True])
 def test_gradients_match_the_reference_autograd(dim, K, sticky):
     state, params, field = contact_scene(dim, K)
-    state = rollout(reference.mpm_step, state, params, 12, field=field, field_friction=0.4)  # in contact
+    state = reference_rollout(state, params, 12, field=field, field_friction=0.4)  # in contact
     c = torch.tensor([[0.0, 0.3, 0.5], [0.3, 0.0, INF if sticky else 0.7], [0.5, INF if sticky else 0.7, 0.0]],
                      dtype=f64)[:K, :K]
     friction = c.clone().requires_grad_(not sticky)
-    want = _grads(reference.mpm_step, state, params, field, friction, 3)
+    with one_thread():
+        want = _grads(reference.mpm_step, state, params, field, friction, 3)
     got = _grads(torchmpm.mpm_step, state, params, field, friction, 3)
     for i, (a, b) in enumerate(zip(got, want)):
         assert rel(a, b) < 1e-9, (i, rel(a, b))
@@ -163,7 +179,7 @@ def test_gradients_match_the_reference_autograd(dim, K, sticky):
 def test_gradients_with_a_collider_and_its_impulses_match_the_reference():
     dim, K = 2, 2
     state, params, field = contact_scene(dim, K, B=1)
-    state = rollout(reference.mpm_step, state, params, 10, field=field, field_friction=0.4)
+    state = reference_rollout(state, params, 10, field=field, field_friction=0.4)
     position = torch.tensor([0.47, 0.2], dtype=f64, requires_grad=True)
     ball = Sphere(0.08, position=position, friction=0.5, velocity=torch.tensor([0.0, 0.5], dtype=f64))
     friction = torch.tensor(0.4, dtype=f64, requires_grad=True)
@@ -209,7 +225,7 @@ def test_a_prepared_step_with_fields_is_mpm_step_bitwise():
 @pytest.mark.parametrize("dim", [2, 3])
 def test_gradcheck_velocities_and_a_pair_coefficient(dim):
     state, params, field = contact_scene(dim, 2, B=1, h=1 / 16)
-    state = rollout(reference.mpm_step, state, params, 10, field=field, field_friction=0.4)
+    state = reference_rollout(state, params, 10, field=field, field_friction=0.4)
     x, v, C, F = state
 
     def f(v, c):
@@ -223,7 +239,7 @@ def test_gradcheck_velocities_and_a_pair_coefficient(dim):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_gradcheck_positions_and_the_friction_matrix(dim):
     state, params, field = contact_scene(dim, 3, B=1, h=1 / 16)
-    state = rollout(reference.mpm_step, state, params, 10, field=field, field_friction=0.4)
+    state = reference_rollout(state, params, 10, field=field, field_friction=0.4)
     x, v, C, F = state
     pairs = torch.triu_indices(3, 3, 1)
 
