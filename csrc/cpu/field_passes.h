@@ -5,7 +5,9 @@
 // Field k of batch element b is grid element e = b K + k of B K elements
 // (field_grids): binning groups the particles by element, so the P2G scatter,
 // the touched rows and G2P run as for a batch of B K grids, each particle on its
-// own field's. The mass moments a^k go to a second grid in a second scatter.
+// own field's. The mass moments a^k ride in the forward's P2G (lanes 5.. of an
+// 8-wide node), and in the backward, whose nodes are full, go to a second grid
+// in a second scatter.
 // The node pass walks each batch element's nodes once with all its fields at
 // hand: grid update per field, the contact between fields (multi_field.h), then
 // colliders and walls per field. Its backward does the same and the VJPs in
@@ -32,8 +34,11 @@ struct FieldInputs {
   FieldContact<T> contact;
 };
 
-// A moment grid node: (unused, a^k); later (unused, dL/da^k).
+// A moment grid node of the backward: (unused, a^k); later (unused, dL/da^k).
 constexpr int kMomentW = 4;
+// The forward's field grid node: (m, p or v*, | 0, a^k) (p2g with kMoments).
+constexpr int kFieldFwdW = kBwdW;
+constexpr int kFwdMomentAt = 5;
 
 // dL/dc_kl summed per (batch element, node chunk): row(chunk, k K + l).
 using CoefficientGradRows = ChunkRows<1>;
@@ -66,8 +71,8 @@ Bins bin_fields_or_throw(const StepParams<T>& p, const StepArgs& a, const T* x, 
 }
 
 // The mass moments a_i^k += N_ip m_p dpos of every particle on its field's grid
-// g ([B K n_nodes][kMomentW], zero on the touched nodes): the affine records of
-// P2G with M = m I (dpos = (o - fx) dx folded in, as for the momentum).
+// g ([B K n_nodes][kMomentW], zero on the touched nodes): set_moment_records,
+// the records the forward's P2G adds too (the same numbers, the same order).
 template <typename T, int D>
 void scatter_moments(const StepParams<T>& g, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in,
                      T* grid_a) {
@@ -75,10 +80,7 @@ void scatter_moments(const StepParams<T>& g, const Bins& bins, const PlaneChunks
   using V = Lanes<T, L>;
   scatter_to_grid<T, D, kMomentW>(
       g, bins, ch, in.x, grid_a, [&](const LaneBatch<T, D>& lb, ScatterRecord<T, D, kMomentW>* rec) {
-        const V m = gather(in.mass, lb.i);
-        Mat<V, D> M = Mat<V, D>::zero();
-        for (int d = 0; d < D; ++d) M(d, d) = m;
-        set_affine_records<T, D, kMomentW>(lb, rec, 0, V(T(0)), Vec<V, D>::zero(), M, g.dx);
+        set_moment_records<T, D, kMomentW>(lb, rec, 0, gather(in.mass, lb.i), g.dx);
       });
 }
 
@@ -125,11 +127,12 @@ void for_each_field_node(const StepParams<T>& p, int K, const Bins& bins, const 
 }
 
 // The fields with mass at a node (local index `local` of batch element b) from
-// the grid (m, p) and the moment grid, with their v_pre (the grid update) and
-// v_hat = p / m. Field grids holding the node without mass get v* = 0 there.
+// the W-wide grid (m, p) and the moments (a^k of grid node i at moments[i stride]),
+// with their v_pre (the grid update) and v_hat = p / m. Field grids holding the
+// node without mass get v* = 0 there.
 template <typename T, int D, int W>
-void gather_node_fields(const StepParams<T>& p, int K, T* grid, const T* grid_a, int64_t b, int64_t local,
-                        uint32_t in_fields, NodeFields<T, D>& f, Vec<T, D>* vhat) {
+void gather_node_fields(const StepParams<T>& p, int K, T* grid, const T* moments, int stride, int64_t b,
+                        int64_t local, uint32_t in_fields, NodeFields<T, D>& f, Vec<T, D>* vhat) {
   f.n = 0;
   for (int k = 0; k < K; ++k) {
     if (!((in_fields >> k) & 1u)) continue;
@@ -145,7 +148,7 @@ void gather_node_fields(const StepParams<T>& p, int K, T* grid, const T* grid_a,
     f.id[f.n] = k;
     f.m[f.n] = m;
     f.v[f.n] = node_velocity<T, D>(p, vh);
-    f.a[f.n] = Vec<T, D>::load(grid_a + lin * kMomentW + 1);
+    f.a[f.n] = Vec<T, D>::load(moments + lin * stride);
     ++f.n;
   }
 }
@@ -156,18 +159,15 @@ void gather_node_fields(const StepParams<T>& p, int K, T* grid, const T* grid_a,
 template <typename T, int D, bool kViscous>
 void fields_forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs<T>& in, const FieldInputs<T>& fi,
                          T* xo, T* vo, T* Co, T* Fo, T* F_trial, T* Jp_out, const ImpulseRows& imp) {
-  constexpr int W = kFwdW;
+  constexpr int W = kFieldFwdW;
   const int K = fi.contact.count;
   const StepParams<T> g = field_grids(p, K);
   const Bins bins = bin_fields_or_throw<T, D>(p, a, in.x, fi.field, K);
   const NodeRows rows = touched_rows<T, D>(g, bins);
   const PlaneChunks ch = plane_chunks<T, D>(g, bins);
   T* grid = workspace<T>(kGrid, g.batch * g.n_nodes * W);
-  T* grid_a = workspace<T>(kMoments, g.batch * g.n_nodes * kMomentW);
   zero_touched<T, D, W>(g, bins, rows, grid);
-  zero_touched<T, D, kMomentW>(g, bins, rows, grid_a);
-  p2g<T, D, W, kViscous>(g, bins, ch, in, nullptr, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
-  scatter_moments<T, D>(g, bins, ch, in, grid_a);
+  p2g<T, D, W, kViscous, true>(g, bins, ch, in, nullptr, grid, nullptr, nullptr, nullptr, nullptr, nullptr);
   const ColliderTable<T, D> colliders(p);
   const int64_t per_batch = chunks_per_batch(bins.n_rows);
   auto cull = colliders.row_cull(g.batch * per_batch);
@@ -176,7 +176,7 @@ void fields_forward_impl(const StepParams<T>& p, const StepArgs& a, const Inputs
                                                    uint32_t in_fields) {
     NodeFields<T, D> f;
     Vec<T, D> vhat[kMaxFields];
-    gather_node_fields<T, D, W>(p, K, grid, grid_a, b, local, in_fields, f, vhat);
+    gather_node_fields<T, D, W>(p, K, grid, grid + kFwdMomentAt, W, b, local, in_fields, f, vhat);
     contact_fields(fi.contact, f);
     for (int j = 0; j < f.n; ++j) {
       const int64_t e = b * K + f.id[j], fchunk = e * per_batch + chunk;
@@ -270,7 +270,7 @@ void fields_backward_impl(const StepParams<T>& p, const StepArgs& a, const GradM
       for (int c = 4; c < W; ++c) grid[lin * W + c] = T(0);
       for (int d = 0; d < D; ++d) grid_a[lin * kMomentW + 1 + d] = T(0);
     }
-    gather_node_fields<T, D, W>(p, K, grid, grid_a, b, local, in_fields, f, vhat);
+    gather_node_fields<T, D, W>(p, K, grid, grid_a + 1, kMomentW, b, local, in_fields, f, vhat);
     NodeFields<T, D> post;  // after the contact; a node of one field keeps f's velocities
     const Vec<T, D>* v_post = f.v;
     if (f.n >= 2) {

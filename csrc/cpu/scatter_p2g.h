@@ -86,6 +86,16 @@ void set_affine_records(const LaneBatch<T, D>& lb, ScatterRecord<T, D, W>* rec, 
   }
 }
 
+// The mass moment a_i += N m dpos of multi-field contact (multi_field.h) into
+// node lanes [lane0 + 1, lane0 + 1 + D) of the batch's records, lane0 itself 0:
+// the affine form with a = 0, M = m I.
+template <typename T, int D, int W, typename V>
+void set_moment_records(const LaneBatch<T, D>& lb, ScatterRecord<T, D, W>* rec, int lane0, const V& m, T dx) {
+  Mat<V, D> M = Mat<V, D>::zero();
+  for (int d = 0; d < D; ++d) M(d, d) = m;
+  set_affine_records<T, D, W>(lb, rec, lane0, V(T(0)), Vec<V, D>::zero(), M, dx);
+}
+
 // Chunk c of the sorted particles is [start[c], start[c + 1]).
 // phase[c] is c's index within its batch element, mod 2: the scatter runs all
 // phase-0 chunks, then all phase-1 ones.

@@ -91,8 +91,9 @@ void gather_state(const Inputs<T>& in, const LaneIndex<L>& i, ParticleTape<Lanes
 // stress P ([B*N, D, D], sorted order) and scatters the G2P cotangent
 // N (0, gv_tot + c4 gC_tot dpos) into lanes [4, 5 + D). kViscous: G with the
 // viscous stress of in.viscosity (docs/physics.md); without, the code is the
-// elastic step's own.
-template <typename T, int D, int W, bool kViscous>
+// elastic step's own. kMoments (the forward with fields, W = kBwdW): the mass
+// moments (set_moment_records) into lanes [4, 5 + D) instead of the cotangent.
+template <typename T, int D, int W, bool kViscous, bool kMoments = false>
 void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in, const T* P_grouped,
          T* grid, T* P_out, const T* gxo, const T* gvo, const T* gCo, const T* gFo) {
   constexpr int L = kLanes<T>;
@@ -113,7 +114,9 @@ void p2g(const StepParams<T>& p, const Bins& bins, const PlaneChunks& ch, const 
     Vec<V, D> mv;
     for (int d = 0; d < D; ++d) mv[d] = st.m * st.v[d];
     set_affine_records<T, D, W>(lb, rec, 0, st.m, mv, G, p.dx);
-    if constexpr (W == kBwdW) {
+    if constexpr (kMoments) {
+      set_moment_records<T, D, W>(lb, rec, 4, st.m, p.dx);
+    } else if constexpr (W == kBwdW) {
       scatter_lanes(P_out, lb.j, P);
       Vec<V, D> gx, gv, gv_tot;
       Mat<V, D> gC, gF, gC_tot;
