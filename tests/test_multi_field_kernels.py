@@ -345,6 +345,21 @@ def test_bad_field_arguments_are_refused_naming_them(kwargs, error, match):
         _bad(**kwargs)
 
 
+def test_fields_changed_in_place_are_checked_again():
+    # The checks are cached per tensor version (torchmpm/ops/field_args.py): a change is seen.
+    state, params, field = contact_scene(2, 2, B=1)
+    field = field.clone()
+    c = torch.tensor(0.4, dtype=f64)
+    torchmpm.mpm_step(*state, **params, field=field, field_friction=c)
+    field[0] = -1
+    with pytest.raises(ValueError, match="indices >= 0"):
+        torchmpm.mpm_step(*state, **params, field=field, field_friction=c)
+    field[0] = 0
+    c.fill_(-1.0)
+    with pytest.raises(ValueError, match="coefficients >= 0"):
+        torchmpm.mpm_step(*state, **params, field=field, field_friction=c)
+
+
 def test_the_op_refuses_bad_fields_naming_them():
     state, params, field = contact_scene(2, 2, B=1)
     N = state[0].shape[1]

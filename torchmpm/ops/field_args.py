@@ -5,15 +5,20 @@ checked once for both backends (docs/physics.md, "Multi-field contact").
 (:mod:`torchmpm.reference.multi_field` uses them); :func:`normalize_fields` adds what the
 kernels take: ``field`` as ``[B, N]`` int32, the pair coefficients as a contiguous ``[K, K]``
 matrix (a 0-dim tensor expanded, so its gradient sums over the pairs) and the gap distance,
-or None where one field makes the single-field step.
+or None where one field makes the single-field step. Its checks read values back (the field
+indices' range, the coefficients' signs and symmetry): they are cached per tensor version, as
+the plastic parameters' are (:mod:`torchmpm.materials.step_args`), so a rollout over the same
+fields pays for them once.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Optional, Tuple, Union
 
 import torch
 
+from ..materials.step_args import _checked, _key, _remember
 from .validate import _shape
 
 #: The most fields the kernels take (``kMaxFields`` in csrc/include/torchmpm/multi_field.h).
@@ -147,11 +152,38 @@ def normalize_fields(field: Optional[torch.Tensor], field_friction: Union[torch.
         if field_friction is not None or field_contact_distance is not None:
             raise ValueError("field_friction and field_contact_distance need field (a field index per particle)")
         return None
-    field, K, friction = check_fields(field, field_friction, x)
+    key = _cache_key(field, field_friction, field_contact_distance, x, dx)
+    if key is not None and key in _checked:
+        fields = _checked[key][1]
+        if fields is not None and isinstance(field_friction, torch.Tensor) and field_friction.requires_grad:
+            # The checks hold; the matrix is made anew so that this step's graph reaches the argument.
+            mat = field_friction.expand(fields.count, fields.count) if field_friction.dim() == 0 else field_friction
+            fields = dataclasses.replace(fields, friction=mat.contiguous())
+        return fields
+    field_long, K, friction = check_fields(field, field_friction, x)
     distance = check_contact_distance(field_contact_distance, dx)
-    if K == 1:
-        return None
+    fields = None
     if K > MAX_FIELDS:
         raise ValueError(f"field: {K} fields, but the kernels take at most {MAX_FIELDS} "
                          "(torchmpm.reference.mpm_step takes any number)")
-    return KernelFields(field.to(torch.int32).contiguous(), friction.contiguous(), distance, K)
+    if K > 1:
+        fields = KernelFields(field_long.to(torch.int32).contiguous(), friction.contiguous(), distance, K)
+    if key is not None:
+        _remember(key, (field, field_friction), fields)
+    return fields
+
+
+def _cache_key(field, field_friction, distance, x: torch.Tensor, dx: float) -> Optional[tuple]:
+    """What a checked call of :func:`normalize_fields` depends on, or None when it is not a tensor call."""
+    def number(a) -> bool:
+        return isinstance(a, (int, float)) and not isinstance(a, bool)
+
+    if not isinstance(field, torch.Tensor) or not (distance is None or number(distance)):
+        return None
+    if isinstance(field_friction, torch.Tensor):
+        friction = _key(field_friction)
+    elif field_friction is None or number(field_friction):
+        friction = ("number", field_friction)
+    else:
+        return None
+    return ("fields",) + _key(field) + friction + (distance, float(dx), tuple(x.shape), x.dtype, str(x.device))
