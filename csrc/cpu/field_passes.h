@@ -72,7 +72,8 @@ Bins bin_fields_or_throw(const StepParams<T>& p, const StepArgs& a, const T* x, 
 
 // The mass moments a_i^k += N_ip m_p dpos of every particle on its field's grid
 // g ([B K n_nodes][kMomentW], zero on the touched nodes): set_moment_records,
-// the records the forward's P2G adds too (the same numbers, the same order).
+// the records the forward's P2G adds too, in the same order (the recomputed
+// moments are the forward's, so the backward sees the same pairs in contact).
 template <typename T, int D>
 void scatter_moments(const StepParams<T>& g, const Bins& bins, const PlaneChunks& ch, const Inputs<T>& in,
                      T* grid_a) {
