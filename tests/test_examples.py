@@ -34,6 +34,7 @@ RUNS = {
     "walker_terrain": TINY,
     "crawler_terrain": TINY,
     "walker_sand": ["--iters", "2", "--steps", "30", "--frames", "4"],
+    "walker_sand_friction": ["--iters", "2", "--steps", "30", "--frames", "4"],
 }
 OUTPUTS = {"walker2d_min": ("loss_curve.png",)}
 

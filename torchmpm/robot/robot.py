@@ -66,6 +66,27 @@ def _per_particle(name: str, value: ArrayLike, n: int) -> torch.Tensor:
     return out
 
 
+def _field_indices(field: Optional[ArrayLike], n: int) -> torch.Tensor:
+    """``field`` as ``[n]`` int64 contact-field indices ``>= 0`` (all 0 when None)."""
+    if field is None:
+        return torch.zeros(n, dtype=torch.long)
+    if isinstance(field, torch.Tensor):
+        field = field.detach().cpu().numpy()
+    raw = np.asarray(field)
+    if raw.ndim == 0:
+        raw = np.full(n, raw)
+    if raw.shape != (n,):
+        raise ValueError(f"field must be an int or have shape [{n}] (one field index per particle), "
+                         f"got {_shape_str(raw.shape)}")
+    if raw.dtype.kind not in "iu" and not (raw.dtype.kind == "f" and np.all(raw == np.round(raw))):
+        raise TypeError(f"field must hold integer field indices, got dtype {raw.dtype}")
+    out = raw.astype(np.int64)
+    if (out < 0).any():
+        i = int(np.flatnonzero(out < 0)[0])
+        raise ValueError(f"field must hold field indices >= 0, got field[{i}] = {out[i]}")
+    return torch.from_numpy(out.copy())
+
+
 def _batch(batch_size) -> int:
     if not isinstance(batch_size, int) or isinstance(batch_size, bool) or batch_size < 1:
         raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
@@ -173,6 +194,11 @@ class Robot:
         fixed: ``[N]`` bool, particles the scene should hold in place (e.g. a
             clamped base). The robot only records it; a simulator decides how to
             enforce it (for instance by resetting their velocity every step).
+        field: ``[N]`` int64 contact field (body) of each particle: particles of
+            different fields meet through multi-field contact, each field with a grid
+            velocity field of its own (docs/physics.md, "Multi-field contact"); all 0
+            (one body, the single-field step) unless given or made by
+            ``Robot.combine(..., separate_fields=True)``.
     """
 
     #: What the out-of-domain message of :meth:`check_inside` adds for this robot
@@ -198,6 +224,7 @@ class Robot:
         theta_s: Optional[ArrayLike] = None,
         xi: Optional[ArrayLike] = None,
         Jp: Optional[ArrayLike] = None,
+        field: Optional[ArrayLike] = None,
     ) -> None:
         """Build and validate a robot.
 
@@ -220,6 +247,8 @@ class Robot:
                 (in ``[0, 1)``) and stretch and hardening (``>= 0``); docs/physics.md's
                 defaults when None.
             Jp: a number or ``[N]``; snow's initial plastic volume ratio (> 0), default 1.
+            field: ``[N]`` ints ``>= 0``, the contact field (body) of each particle;
+                default all 0.
             A parameter may hold anything (NaN included) at particles whose model
             does not read it.
 
@@ -294,6 +323,7 @@ class Robot:
                 raise ValueError(f"fixed must be a bool or have shape [{n}], got {_shape_str(fx.shape)}")
             fx = fx.astype(bool)
         self.fixed = torch.from_numpy(fx.copy())
+        self.field = _field_indices(field, n)
         self._index_cache: Dict[str, tuple] = {}
 
     # ------------------------------------------------------------------ sizes
@@ -375,6 +405,11 @@ class Robot:
         """Particles per group name, in id order (passive particles are not included)."""
         counts = torch.bincount(self.group[self.group >= 0], minlength=self.n_groups)
         return {g.name: int(c) for g, c in zip(self.groups, counts)}
+
+    @property
+    def n_fields(self) -> int:
+        """The number of contact fields (bodies), ``max(field) + 1``; 1 for a single body."""
+        return int(self.field.max()) + 1
 
     @property
     def n_passive(self) -> int:
@@ -518,7 +553,7 @@ class Robot:
     def _replace(self, **changes) -> "Robot":
         fields = dict(positions=self.positions, particle_volume=self.particle_volume, E=self.E, nu=self.nu,
                       density=self.density, group=self.group, groups=list(self.groups),
-                      material=self.material_id, fixed=self.fixed,
+                      material=self.material_id, fixed=self.fixed, field=self.field,
                       **{k: getattr(self, k) for k in _PER_PARTICLE_FLOATS})
         fields.update(changes)
         out = Robot(fields.pop("positions"), **fields)
@@ -580,7 +615,8 @@ class Robot:
 
     # ---------------------------------------------------------- combination
     @staticmethod
-    def combine(*robots: Union["Robot", Sequence["Robot"]], merge_groups: bool = False) -> "Robot":
+    def combine(*robots: Union["Robot", Sequence["Robot"]], merge_groups: bool = False,
+                separate_fields: bool = False) -> "Robot":
         """Concatenate robots (and passive parts: a sand bed, a water block) into one scene.
 
         ``Robot.combine(walker, bed)`` or ``Robot.combine([walker, bed])``. Particles
@@ -591,6 +627,13 @@ class Robot:
         passive. A group name that was already used gets a ``_1``, ``_2``... suffix,
         unless ``merge_groups`` is true: then groups with the same name become one
         group (their kind and fibre must agree). All parts must share ``dim``.
+
+        ``separate_fields``: each part becomes a contact field (body) of its own (its
+        fields are numbered after the previous parts'), so that the parts meet through
+        multi-field contact (docs/physics.md, "Multi-field contact": they can slip and
+        separate, with a pair friction ``Simulator(field_friction=...)``); false (the
+        default) keeps each particle's ``field`` as it is, so parts of one field share
+        one grid velocity field.
         """
         if len(robots) == 1 and not isinstance(robots[0], Robot):
             robots = tuple(robots[0])
@@ -627,9 +670,16 @@ class Robot:
             table = torch.tensor(remap + [-1], dtype=torch.long)  # index -1 -> passive
             ids.append(table[r.group])
         cat = lambda attr: torch.cat([getattr(r, attr) for r in robots])  # noqa: E731
+        field = cat("field")
+        if separate_fields:
+            offsets, base = [], 0
+            for r in robots:
+                offsets.append(torch.full((r.n_particles,), base, dtype=torch.long))
+                base += int(r.field.max()) + 1
+            field = field + torch.cat(offsets)
         out = Robot(cat("positions"), particle_volume=cat("particle_volume"), E=cat("E"), nu=cat("nu"),
                     density=cat("density"), group=torch.cat(ids), groups=groups, material=cat("material_id"),
-                    fixed=cat("fixed"), **{k: cat(k) for k in _PER_PARTICLE_FLOATS})
+                    fixed=cat("fixed"), field=field, **{k: cat(k) for k in _PER_PARTICLE_FLOATS})
         out.placement_hint = "; ".join(dict.fromkeys(r.placement_hint for r in robots if r.placement_hint)) or None
         return out
 
@@ -663,7 +713,7 @@ class Robot:
             positions=self.positions.numpy(),
             E=self.E.numpy(), nu=self.nu.numpy(), density=self.density.numpy(),
             particle_volume=self.particle_volume.numpy(),
-            group=self.group.numpy(), fixed=self.fixed.numpy(),
+            group=self.group.numpy(), fixed=self.fixed.numpy(), field=self.field.numpy(),
             group_names=np.array([g.name for g in self.groups], dtype=str),
             group_kinds=np.array([g.kind for g in self.groups], dtype=str),
             group_fibers=np.array([g.fiber for g in self.groups], dtype=np.float64).reshape(G, self.dim),
@@ -694,9 +744,10 @@ class Robot:
             # Version 1 wrote one material name and no plastic state.
             material = str(data["material"]) if data["material"].ndim == 0 else data["material"]
             plastic = {k: data[k] for k in _PER_PARTICLE_FLOATS if k in data.files}
+            field = data["field"] if "field" in data.files else None  # files before contact fields: one body
             return cls(data["positions"], particle_volume=data["particle_volume"], E=data["E"], nu=data["nu"],
                        density=data["density"], group=data["group"], groups=groups,
-                       material=material, fixed=data["fixed"], **plastic)
+                       material=material, fixed=data["fixed"], field=field, **plastic)
 
     # ------------------------------------------------------------- builders
     #: A 3D robot filling a mesh: :func:`torchmpm.robot.mesh.from_mesh` itself.
@@ -713,7 +764,8 @@ class Robot:
         mats = ", ".join(f"{MATERIALS[i]} {int(counts[i])}" for i in range(len(MATERIALS)) if counts[i])
         lines = [f"{self.n_particles} particles, dim {self.dim}, materials {{{mats}}}, "
                  f"{self.n_groups} actuator groups ({self.n_actuators} channels), "
-                 f"{self.n_passive} passive, {int(self.fixed.sum())} fixed",
+                 f"{self.n_passive} passive, {int(self.fixed.sum())} fixed"
+                 + (f", {self.n_fields} contact fields" if self.n_fields > 1 else ""),
                  f"bounding box {fmt(lo)} .. {fmt(hi)}, total mass {float(self.mass.sum()):.6g}, "
                  f"total volume {float(self.particle_volume.sum()):.6g}"]
         for g, (name, c) in zip(self.groups, self.group_counts().items()):

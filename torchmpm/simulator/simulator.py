@@ -24,6 +24,7 @@ import warnings
 from typing import Callable, Dict, Iterable, Optional, Sequence, Tuple, Union
 
 import torch
+from torch import nn
 
 from ..ops import actuation_op
 from .. import actuation as act
@@ -220,6 +221,17 @@ class Simulator(ParticleQuantities):
             (``state.bodies``, set by :meth:`initial_state`; checkpointed rollouts carry it); the
             observation adds each body's pose and velocity. A mass that is an ``nn.Parameter``
             becomes a parameter of the simulator (``body_mass_<k>``).
+        field: ``[N]`` integer contact field (body) per particle, for multi-field contact
+            (docs/physics.md, "Multi-field contact"; :func:`torchmpm.mpm_step`): particles of
+            different fields each get a grid velocity field and meet through a Coulomb contact
+            at the nodes they share, so they slip and separate instead of moving as one
+            (``Robot.combine(walker, bed, separate_fields=True)``; ``from_robot`` uses
+            ``robot.field``). None or one field: the single-field step, bitwise.
+        field_friction: the pairs' friction coefficients ``>= 0`` (``inf``: sticky): a number,
+            a 0-dim or a symmetric ``[K, K]`` tensor (an ``nn.Parameter`` becomes the simulator's
+            parameter ``field_friction``), or None (frictionless). Learnable in its log with
+            ``make_parameter("field_friction")``.
+        field_contact_distance: the gap criterion's distance (default ``dx``; ``inf``: none).
         dtype, device: of the stored tensors (default: torch's default dtype).
     """
 
@@ -243,6 +255,8 @@ class Simulator(ParticleQuantities):
                  E_bounds: Bounds = None, nu_bounds: Bounds = (-0.999, 0.499), density_bounds: Bounds = None,
                  cfl_limit: Optional[float] = DEFAULT_CFL_LIMIT, step_fn: Optional[StepFn] = None,
                  colliders=None, bodies: Optional[RigidBodies] = None,
+                 field: Optional[TensorLike] = None, field_friction: Optional[TensorLike] = None,
+                 field_contact_distance: Optional[float] = None,
                  dtype: Optional[torch.dtype] = None, device: Optional[Union[str, torch.device]] = None,
                  **deprecated) -> None:
         # **deprecated: dx, grid_res, bound, friction and the plastic keywords (scene.LEGACY_KEYWORDS),
@@ -275,15 +289,15 @@ class Simulator(ParticleQuantities):
                                 f"{', '.join(sorted(legacy))} cannot be given beside it")
             if len(material) != N:
                 raise ValueError(f"material is a MaterialField of {len(material)} particles, but positions has {N}")
-            field = material
+            mfield = material
         else:
-            field = pm.MaterialField.of(material, N, **legacy)
-        material_id = field.ids
+            mfield = pm.MaterialField.of(material, N, **legacy)
+        material_id = mfield.ids
         spec = pm.material_spec(material_id)
         cfg = validate.check_config(dim, 1, N, dx=grid.dx, dt=dt, grid_res=res, gravity=gravity, bound=walls.bound,
                                      friction=walls.friction, material=spec if isinstance(spec, str) else None)
-        plastic, readers = _plastic_values(material_id, field.params)
-        jp0 = field.Jp if "snow" in pm.present_models(material_id) else None
+        plastic, readers = _plastic_values(material_id, mfield.params)
+        jp0 = mfield.Jp if "snow" in pm.present_models(material_id) else None
         if not (isinstance(strength, (int, float)) and math.isfinite(strength) and strength >= 0):
             raise ValueError(f"strength must be a finite number >= 0, got {strength!r}")
         if cfl_limit is not None and not (isinstance(cfl_limit, (int, float)) and 0 < cfl_limit < math.inf):
@@ -346,6 +360,7 @@ class Simulator(ParticleQuantities):
             fixed_mask = fixed_mask.bool().clone()
         self.register_buffer("fixed", fixed_mask)
         self.n_fixed = int(fixed_mask.sum())
+        self._init_fields(field, field_friction, field_contact_distance, dtype, device)
 
         for name in parameters:
             self.make_parameter(name)
@@ -369,7 +384,8 @@ class Simulator(ParticleQuantities):
 
         The robot's ``positions``, ``E``, ``nu``, ``density``, ``particle_volume``,
         material (its ``material_field``: model ids, plastic parameters, initial
-        ``Jp``), ``group``, ``fixed`` and actuation model are used unless
+        ``Jp``), ``group``, ``fixed``, contact ``field`` (when it has two or more) and
+        actuation model are used unless
         overridden: pass ``mu``/``lam`` to give Lamé parameters directly (then the
         robot's E/nu are ignored), ``mass`` to give masses directly (then its density
         is ignored), ``volume``, ``material`` (a material value for all particles, whose
@@ -407,6 +423,8 @@ class Simulator(ParticleQuantities):
         if getattr(robot, "placement_hint", None) and grid is not None:  # check_grid's rule, the robot's advice
             robot.check_inside(grid.dx, grid.res, bound=None)
         kwargs.setdefault("fixed", getattr(robot, "fixed", None))
+        if getattr(robot, "n_fields", 1) > 1:  # its parts meet through multi-field contact
+            kwargs.setdefault("field", robot.field)
         if getattr(robot, "viscosity", None) is not None:
             kwargs.setdefault("viscosity", robot.viscosity)
         return cls(positions, grid=grid, walls=walls, dt=dt, gravity=gravity,
@@ -446,6 +464,83 @@ class Simulator(ParticleQuantities):
         # The wave speed of params where they are the kept step_kwargs (computed on first use), else None.
         kept = getattr(self, "_kept_step_kwargs", None)
         return kept.wave_speed() if kept is not None and kept.holds(params) else None
+
+    def _init_fields(self, field, friction, distance, dtype: torch.dtype, device) -> None:
+        # The contact fields, checked here once by the step's own rules (ops.field_args).
+        from ..ops.field_args import check_contact_distance, check_fields
+
+        self.n_fields = 1
+        self.field_contact_distance = distance
+        self._field_friction = None
+        if field is None:
+            if friction is not None or distance is not None:
+                raise ValueError("field_friction and field_contact_distance need field (a contact field index per "
+                                 "particle; Robot.combine(..., separate_fields=True) makes one per part)")
+            self.register_buffer("field", None)
+            return
+        field = torch.as_tensor(field, device=device)
+        if isinstance(friction, torch.Tensor) and not isinstance(friction, nn.Parameter):
+            friction = friction.to(dtype=dtype, device=device)
+        x = self.positions.detach().to(dtype).unsqueeze(0)
+        field, K, _ = check_fields(field, friction, x)
+        check_contact_distance(distance, self.dx)
+        self.register_buffer("field", field[0].clone())
+        self.n_fields = K
+        if isinstance(friction, nn.Parameter):  # the optimiser of the simulator sees it
+            self.register_parameter("field_friction_param", friction)
+        else:
+            self._field_friction = friction
+
+    @property
+    def field_friction(self) -> Union[torch.Tensor, float, None]:
+        """The pairs' friction coefficients the step gets (a number, a tensor or None; see ``field_friction=``)."""
+        raw = getattr(self, "raw_field_friction", None)
+        if raw is not None:
+            return torch.exp(raw)
+        param = getattr(self, "field_friction_param", None)
+        return param if param is not None else self._field_friction
+
+    def field_kwargs(self) -> Dict[str, object]:
+        """The step's multi-field arguments ``dict(field, field_friction, field_contact_distance)``.
+
+        ``field`` is ``[N]`` int64; empty with one field (the single-field step).
+        """
+        if self.n_fields < 2:
+            return {}
+        return {"field": self.field, "field_friction": self.field_friction,
+                "field_contact_distance": self.field_contact_distance}
+
+    def make_parameter(self, name: str, *, shared: bool = False, bounds: Bounds = None) -> nn.Parameter:
+        """As :meth:`ParticleQuantities.make_parameter`; also ``"field_friction"``.
+
+        ``"field_friction"`` (a scene with two or more contact fields and finite coefficients
+        ``> 0``) becomes ``raw_field_friction``, the logarithm of the coefficient (0-dim for a
+        number, ``[K, K]`` for a matrix), so it stays positive under any update.
+        """
+        if name != "field_friction":
+            return super().make_parameter(name, shared=shared, bounds=bounds)
+        if self.n_fields < 2:
+            raise ValueError("make_parameter('field_friction'): this scene has one contact field; give field= "
+                             "(a field index per particle) with two or more fields")
+        if shared or bounds is not None:
+            raise ValueError("make_parameter('field_friction') takes neither shared nor bounds: the coefficient "
+                             "is learned in its log (positive under any update)")
+        value = self.field_friction
+        dtype = self.positions.dtype if not isinstance(value, torch.Tensor) else value.dtype
+        t = torch.as_tensor(0.0 if value is None else value, dtype=dtype, device=self.positions.device).detach()
+        off = ~torch.eye(self.n_fields, dtype=torch.bool, device=t.device) if t.dim() == 2 else None
+        check = t[off] if off is not None else t
+        if not bool(torch.isfinite(check).all()) or not bool((check > 0).all()):
+            raise ValueError(f"make_parameter('field_friction'): the coefficients must be finite and > 0 to be "
+                             f"learned in their log, got {t.tolist()}")
+        if off is not None:  # the diagonal is unused: any finite value keeps the log finite
+            t = torch.where(off, t, torch.ones_like(t))
+        if hasattr(self, "field_friction_param"):
+            del self.field_friction_param
+        self._field_friction = None
+        param = nn.Parameter(torch.log(t).clone())
+        self.register_parameter("raw_field_friction", param)
+        return param
 
     @property
     def material(self) -> pm.MaterialSpec:
@@ -588,7 +683,7 @@ class Simulator(ParticleQuantities):
         from ..step import mpm_step, prepare_step  # at call time: torchmpm imports this module
 
         scene = self.scene_kwargs()
-        plastic = {**self.plastic_kwargs(), **self.viscosity_kwargs()}
+        plastic = {**self.plastic_kwargs(), **self.viscosity_kwargs(), **self.field_kwargs()}
         # With free bodies the step must return the colliders' impulses, which mpm_step does not: its
         # prepared form does, with bitwise the same results.
         if self.step_fn is mpm_step and (once or self.bodies is not None):
