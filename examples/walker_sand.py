@@ -22,6 +22,7 @@ Run: ``python examples/walker_sand.py --out out/walker_sand``; quick look:
 import math
 import os
 import sys
+from typing import Dict, Optional
 
 import torch
 
@@ -38,15 +39,39 @@ DX = 1.0 / RES
 BED_DEPTH, FRICTION_ANGLE = 0.04, 30.0
 
 
-def build(device, dtype=torch.float32) -> Simulator:
-    """The walker on the sand bed (the scene above); the walker's particles come first."""
+def build(device, dtype=torch.float32, field_friction: Optional[float] = None) -> Simulator:
+    """The walker on the sand bed (the scene above); the walker's particles come first.
+
+    ``field_friction``: None, one body (the walker and the sand share the grid's velocity field);
+    a number, the walker (field 0) and the sand (field 1) as two contact fields with that pair
+    friction (walker_sand_friction.py).
+    """
     floor = BOUND * DX
     bed = sand_bed((floor, floor), (1.0 - floor, floor + BED_DEPTH), friction_angle=FRICTION_ANGLE, dx=DX)
     walker = walker2d(dx=DX, offset=(0.1, floor + BED_DEPTH + 0.5 * DX))
-    scene = Robot.combine(walker, bed)
+    scene = Robot.combine(walker, bed, separate_fields=field_friction is not None)
+    fields = {} if field_friction is None else {"field_friction": field_friction}
     return Simulator.from_robot(scene, grid=Grid(DX, RES), walls=Walls(bound=BOUND, friction=float("inf")), dt=1e-3,
                                 gravity=-3.8, mu=10.0, lam=10.0, mass=1.0, volume=1.0, strength=4.0,
-                                dtype=dtype, device=device)
+                                dtype=dtype, device=device, **fields)
+
+
+def finish(run: Run, sim: Simulator, ctrl, walker: torch.Tensor, steps: int, frames: int, loss_of,
+           extra: Optional[Dict[str, object]] = None) -> None:
+    """The trained controller's rollout, its video and the metrics (``extra`` before the distance)."""
+    res, xs, acts = final_rollout(sim, ctrl, steps, frames)
+    final = float(loss_of(res.state))
+    pictures = frames_2d(xs, groups=sim.group.cpu(), activations=acts, materials=sim.material_id.cpu(),
+                         domain=((0.0, 1.0), (0.0, 0.36)), floor=BOUND * DX, resolution=(230, 640), radius=2.0)
+    start = float(sim.positions[walker, 0].mean())
+    spi = run.seconds_per_iteration()
+    metrics = {"particles (walker, sand)": [int(walker.sum()), int((~walker).sum())],
+               "loss at iteration 0": run.losses[0] if run.losses else math.nan,
+               "loss at the last iteration": run.losses[-1] if run.losses else math.nan,
+               **(extra or {}),
+               "walker mean x travelled": -final - start,
+               "s/iteration (wall)": spi.get("wall_mean", math.nan)}
+    run.finish(final, pictures, metrics)
 
 
 def main() -> None:
@@ -63,19 +88,7 @@ def main() -> None:
         return -state.x[0, walker, 0].mean()
 
     train_forward(run, sim, ctrl, opt, args.steps, loss_of)
-
-    res, xs, acts = final_rollout(sim, ctrl, args.steps, args.frames)
-    final = float(loss_of(res.state))
-    frames = frames_2d(xs, groups=sim.group.cpu(), activations=acts, materials=sim.material_id.cpu(),
-                       domain=((0.0, 1.0), (0.0, 0.36)), floor=BOUND * DX, resolution=(230, 640), radius=2.0)
-    start = float(sim.positions[walker, 0].mean())
-    spi = run.seconds_per_iteration()
-    metrics = {"particles (walker, sand)": [int(walker.sum()), int((~walker).sum())],
-               "loss at iteration 0": run.losses[0] if run.losses else math.nan,
-               "loss at the last iteration": run.losses[-1] if run.losses else math.nan,
-               "walker mean x travelled": -final - start,
-               "s/iteration (wall)": spi.get("wall_mean", math.nan)}
-    run.finish(final, frames, metrics)
+    finish(run, sim, ctrl, walker, args.steps, args.frames, loss_of)
 
 
 if __name__ == "__main__":

@@ -21,31 +21,17 @@ small a share for one SGD rate), from ``--friction`` (default 0.3).
 Run: ``python examples/walker_sand_friction.py --out out/walker_sand_friction``;
 quick look: ``--iters 2 --steps 50``.
 """
-import math
 import os
 import sys
 
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import Run, final_rollout, frames_2d, parser  # noqa: E402
+from _common import Run, parser  # noqa: E402
 
 from torchmpm.controllers import SinusoidController  # noqa: E402
-from torchmpm.robot import Robot, sand_bed, walker2d  # noqa: E402
-from torchmpm.simulator import Grid, Simulator, Walls  # noqa: E402
 
-from walker_sand import BED_DEPTH, BOUND, DX, FRICTION_ANGLE, RES  # noqa: E402
-
-
-def build(device, friction: float, dtype=torch.float32) -> Simulator:
-    """The walker (field 0) on the sand bed (field 1), pair friction ``friction``; the walker comes first."""
-    floor = BOUND * DX
-    bed = sand_bed((floor, floor), (1.0 - floor, floor + BED_DEPTH), friction_angle=FRICTION_ANGLE, dx=DX)
-    walker = walker2d(dx=DX, offset=(0.1, floor + BED_DEPTH + 0.5 * DX))
-    scene = Robot.combine(walker, bed, separate_fields=True)
-    return Simulator.from_robot(scene, grid=Grid(DX, RES), walls=Walls(bound=BOUND, friction=float("inf")), dt=1e-3,
-                                gravity=-3.8, mu=10.0, lam=10.0, mass=1.0, volume=1.0, strength=4.0,
-                                field_friction=friction, dtype=dtype, device=device)
+from walker_sand import build, finish  # noqa: E402
 
 
 def main() -> None:
@@ -54,7 +40,7 @@ def main() -> None:
     p.add_argument("--friction-lr", type=float, default=0.05, help="Adam's learning rate for log c (default 0.05)")
     args = p.parse_args()
     run = Run(args, "walker_sand_friction")
-    sim = build(run.device, args.friction)
+    sim = build(run.device, field_friction=args.friction)
     walker = sim.field == 0
     raw_c = sim.make_parameter("field_friction")
     ctrl = SinusoidController(sim.n_actuators, dt=sim.dt, n_sin=4, omega=20.0, init_scale=0.01,
@@ -65,31 +51,19 @@ def main() -> None:
     def loss_of(state):
         return -state.x[0, walker, 0].mean()
 
-    frictions = []
     for it in run.iterations():
         opt.zero_grad()
         opt_c.zero_grad()
         loss = loss_of(sim.rollout(None, args.steps, ctrl).state)
         loss.backward()
-        frictions.append(float(sim.field_friction.detach()))
-        run.print(f"iteration {it}: c = {frictions[-1]:.4f}, dloss/dlog c = {float(raw_c.grad):+.4g}")
+        run.print(f"iteration {it}: c = {float(sim.field_friction.detach()):.4f}, "
+                  f"dloss/dlog c = {float(raw_c.grad):+.4g}")
         opt.step()
         opt_c.step()
         run.log(it, loss)
 
-    res, xs, acts = final_rollout(sim, ctrl, args.steps, args.frames)
-    final = float(loss_of(res.state))
-    frames = frames_2d(xs, groups=sim.group.cpu(), activations=acts, materials=sim.material_id.cpu(),
-                       domain=((0.0, 1.0), (0.0, 0.36)), floor=BOUND * DX, resolution=(230, 640), radius=2.0)
-    start = float(sim.positions[walker, 0].mean())
-    spi = run.seconds_per_iteration()
-    metrics = {"particles (walker, sand)": [int(walker.sum()), int((~walker).sum())],
-               "loss at iteration 0": run.losses[0] if run.losses else math.nan,
-               "loss at the last iteration": run.losses[-1] if run.losses else math.nan,
-               "foot-sand friction c, initial -> learned": [args.friction, float(sim.field_friction.detach())],
-               "walker mean x travelled": -final - start,
-               "s/iteration (wall)": spi.get("wall_mean", math.nan)}
-    run.finish(final, frames, metrics)
+    finish(run, sim, ctrl, walker, args.steps, args.frames, loss_of,
+           {"foot-sand friction c, initial -> learned": [args.friction, float(sim.field_friction.detach())]})
 
 
 if __name__ == "__main__":

@@ -80,9 +80,11 @@ class RigidBodies:
             exchange with the grid: their outline as the grid sees it is the shape grown by
             ``grid_skin * dx`` (a sphere's or capsule's radius, a box's half extents, a sampled
             distance lowered). 0 (the default) is the scheme of docs/physics.md; the particles
-            next to a body reach about a cell into its outline, and 0.5 makes a floating body's
-            displaced volume match Archimedes (docs/benchmarks.md). Mass, inertia and the
-            contact with walls, colliders and bodies always use the true shape.
+            next to a body reach about a cell into its outline and the body carries the fluid
+            mass they put on its nodes, so a floating body sits about a cell too deep; 0.5
+            brings its depth within 5% of Archimedes' once it is 10 cells in radius
+            (docs/benchmarks.md, "Free rigid bodies"). Mass, inertia and the contact with
+            walls, colliders and bodies always use the true shape.
     """
 
     def __init__(self, bodies: Sequence[RigidBody], *, contact: ContactSettings = ContactSettings(),
