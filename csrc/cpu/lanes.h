@@ -348,6 +348,16 @@ inline void load_rows_transposed(Mat<Lanes<double, 4>, 2>& r, const double* src,
 }
 #endif
 
+// Whether every lane holds the same index (a lane batch whose particles share one
+// stencil base: a lattice of 2^D particles per cell, as robots and the benchmark
+// bodies start).
+template <int L>
+inline bool all_lanes_equal(const LaneIndex<L>& a) {
+  bool same = true;
+  for (int l = 1; l < L; ++l) same &= a.v[l] == a.v[0];
+  return same;
+}
+
 // Records of W values at per-lane element offsets (grid nodes: W = 4 in the
 // forward, 8 in the backward), transposed into lanes: out[c][l] = base[off[l] + c].
 // On AVX2 each lane's record is one or two vector loads and the lanes come from

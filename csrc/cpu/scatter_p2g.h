@@ -155,6 +155,31 @@ void scatter_to_grid(const StepParams<T>& p, const Bins& bins, const PlaneChunks
       load_lane_batch<T, D>(p, bins, x, lb);
       init_records<T, D, W>(p, lb, rec);
       make_records(lb, rec);
+      if (all_lanes_equal(lb.base)) {
+        // Every particle of the batch has the same stencil (a lattice of 2^D per cell): each node is
+        // read and written once, its particles' shares added in a register in the same order as below.
+        T* g0 = grid + rec[0].node * W;
+        stencil_row_offsets<D>(p.res, [&](int oi, int oj, int64_t off) {
+          NL u[L];
+          T wij[L];
+          for (int l = 0; l < lb.n; ++l) {
+            u[l] = rec[l].q[0] + NL(T(oj)) * rec[l].q[D - 1];
+            if constexpr (D == 3) u[l] += NL(T(oi)) * rec[l].q[1];
+            wij[l] = row_weight<T, D>(rec[l], oi, oj);
+          }
+          T* g = g0 + off * W;
+          TMPM_UNROLL
+          for (int k = 0; k < 3; ++k) {
+            NL node = load_node<T, W>(g + k * W);
+            for (int l = 0; l < lb.n; ++l) {
+              const NL add = NL(wij[l] * rec[l].w[k][D - 1]) * (u[l] + NL(T(k)) * rec[l].q[D]);
+              node = node + add;
+            }
+            store_node<T, W>(g + k * W, node);
+          }
+        });
+        continue;
+      }
       for (int l = 0; l < lb.n; ++l) {
         const ScatterRecord<T, D, W>& r = rec[l];
         T* g0 = grid + r.node * W;

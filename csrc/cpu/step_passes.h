@@ -170,14 +170,20 @@ void g2p_lanes(const StepParams<T>& p, const Inputs<T>& in, const LaneBatch<T, D
   Mat<V, D> F, Cn, Fn;
   gather_lanes(x, in.x, lb.i);
   gather_lanes(F, in.F, lb.i);
-  g2p_gather<T, V, D>(
-      p, lb.s,
-      [&](int64_t off, V (&v)[D]) {
-        V rec[W];  // (m, v*) of each lane's node
-        load_records<W>(grid_b, base + static_cast<int32_t>(off * W), rec);
-        for (int c = 0; c < D; ++c) v[c] = rec[1 + c];
-      },
-      x, F, xn, vn, Cn, Fn);
+  auto gather_grid = [&](auto&& load_v) { g2p_gather<T, V, D>(p, lb.s, load_v, x, F, xn, vn, Cn, Fn); };
+  if (all_lanes_equal(lb.base)) {
+    // One stencil for every lane: each node's v* once, broadcast (the same bits as the transpose).
+    const T* node0 = grid_b + static_cast<int64_t>(lb.base.v[0]) * W;
+    gather_grid([&](int64_t off, V (&v)[D]) {
+      for (int c = 0; c < D; ++c) v[c] = V(node0[off * W + 1 + c]);
+    });
+  } else {
+    gather_grid([&](int64_t off, V (&v)[D]) {
+      V rec[W];  // (m, v*) of each lane's node
+      load_records<W>(grid_b, base + static_cast<int32_t>(off * W), rec);
+      for (int c = 0; c < D; ++c) v[c] = rec[1 + c];
+    });
+  }
   if (grouped) {
     if (F_trial != nullptr) scatter_lanes(F_trial, lb.i, Fn);
   } else if (uses_material_path(p)) {
@@ -259,18 +265,31 @@ void backward_lanes(const StepParams<T>& p, const GradMask& need, const Inputs<T
   Mat<V, D> gP;
   V eta = V(T(0)), g_eta = V(T(0));
   if constexpr (kViscous) eta = gather(in.viscosity, lb.i);
-  particle_backward_stencil<T, V, D, kViscous>(
-      p, need, lb.s,
-      [&](int64_t off, V (&v)[D], V (&gp)[D], V& gm) {
-        V rec[W];  // (m, v*, pad | dL/dm, dL/dp, pad) of each lane's node
-        load_records<W>(grid_b, at(off), rec);
-        for (int c = 0; c < D; ++c) {
-          v[c] = rec[1 + c];
-          gp[c] = rec[5 + c];
-        }
-        gm = rec[4];
-      },
-      t, g, gP, eta, g_eta);
+  auto stencil_backward = [&](auto&& load_node) {
+    particle_backward_stencil<T, V, D, kViscous>(p, need, lb.s, load_node, t, g, gP, eta, g_eta);
+  };
+  if (all_lanes_equal(lb.base)) {
+    // One stencil for every lane (as in g2p_lanes): each node's record once, broadcast.
+    const T* node0 = grid_b + static_cast<int64_t>(lb.base.v[0]) * W;
+    stencil_backward([&](int64_t off, V (&v)[D], V (&gp)[D], V& gm) {
+      const T* r = node0 + off * W;
+      for (int c = 0; c < D; ++c) {
+        v[c] = V(r[1 + c]);
+        gp[c] = V(r[5 + c]);
+      }
+      gm = V(r[4]);
+    });
+  } else {
+    stencil_backward([&](int64_t off, V (&v)[D], V (&gp)[D], V& gm) {
+      V rec[W];  // (m, v*, pad | dL/dm, dL/dp, pad) of each lane's node
+      load_records<W>(grid_b, at(off), rec);
+      for (int c = 0; c < D; ++c) {
+        v[c] = rec[1 + c];
+        gp[c] = rec[5 + c];
+      }
+      gm = rec[4];
+    });
+  }
   const bool grouped = gP_grouped != nullptr;
   if (grouped) {
     scatter_lanes(gP_grouped, lb.i, gP);  // the stress VJPs follow, grouped by model (ModelGrouping)
