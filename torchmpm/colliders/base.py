@@ -186,6 +186,7 @@ class Collider:
                                          ("w", angular_velocity)) if not isinstance(v, torch.Tensor)}
         self.batch = next(iter(batches.values())) if batches else None
         self._cast_cache = {}  # reset with every pose: a with_pose copy starts its own
+        self._packed_row_cache = {}  # likewise the packed row of a pose of plain numbers (packing.py)
 
     def with_pose(self, position: Optional[TensorLike] = None, rotation: Optional[TensorLike] = None,
                   velocity: Optional[TensorLike] = None, angular_velocity: Optional[TensorLike] = None,

@@ -141,7 +141,22 @@ def row_constants(c: Collider, data_offset: int, dtype, device) -> Tuple[torch.T
 
 
 def _packed_row(c: Collider, data_offset: int, dtype, device) -> torch.Tensor:
-    """``[Bc, PACKED_STRIDE]`` row of one collider, differentiable in its pose and velocity."""
+    """``[Bc, PACKED_STRIDE]`` row of one collider, differentiable in its pose and velocity.
+
+    A collider whose pose and velocity were all given as plain numbers (a static wall, a floor) has
+    the same row at every step: it is made once per dtype, device and data offset.
+    """
+    static = all(getattr(c, f) is not None and f in c._flexible for f in ("t", "Q", "u", "w"))
+    if static:
+        cache = c.__dict__.setdefault("_packed_row_cache", {})  # emptied by every new pose (Collider._set_pose)
+        key = (dtype, str(device), data_offset, c.friction)
+        if key not in cache:
+            cache[key] = _make_packed_row(c, data_offset, dtype, device)
+        return cache[key]
+    return _make_packed_row(c, data_offset, dtype, device)
+
+
+def _make_packed_row(c: Collider, data_offset: int, dtype, device) -> torch.Tensor:
     d = c.dim
     t, Q, u, w = c.pose_tensors(dtype, device)
     Bc = t.shape[0]
