@@ -179,3 +179,34 @@ def test_real_steps_feed_their_scene_class():
     assert small["parallel_steps"] + small["serial_steps"] == 6
     assert small["decided_after"] == DECIDE_STEPS and small["mode"] in ("parallel", "serial")
     assert large["parallel_steps"] + large["serial_steps"] == 2 and large["mode"] == "deciding"
+
+
+def test_steps_of_two_models_in_turn_keep_separate_classes():
+    """Neo-Hookean and sand steps of one scene size, in turn, with 2 threads: one class per model, each
+    timing its own steps (a sand step costs 2-3 times a neo-Hookean one, so pooled times would compare
+    one model's serial steps with the other's parallel ones)."""
+    from helpers import random_inputs, step_kwargs
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        torchmpm.set_cpu_thread_policy("adaptive")
+        inp = random_inputs(3, B=1, N=5000, dtype=torch.float32, lo=0.3, hi=0.6, actuation=False, seed=3)
+        kw = step_kwargs(3, grid=32, dt=1e-4)
+        kw.pop("material", None)
+        state = tuple(inp[k] for k in ("x", "v", "C", "F"))
+        params = {k: inp[k] for k in ("mass", "volume", "mu", "lam")}
+        with torch.no_grad():
+            for _ in range(4):
+                for material in ("neo_hookean", "sand"):
+                    extra = {"friction_angle": 30.0} if material == "sand" else {}
+                    torchmpm.mpm_step(*state, **params, **kw, material=material, **extra)
+        rows = [r for r in torchmpm.cpu_thread_stats() if (r["pass"], r["dim"], r["dtype"]) == KIND]
+    finally:
+        torch.set_num_threads(before)
+        torchmpm.set_cpu_thread_policy("adaptive")
+    by_model = {r["material"]: r for r in rows}
+    assert sorted(by_model) == ["neo_hookean", "sand"], rows
+    for r in by_model.values():
+        assert r["parallel_steps"] + r["serial_steps"] == 3  # its own 4 steps, the first a warm-up
+        assert not r["viscous"] and not r["fields"]

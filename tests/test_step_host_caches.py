@@ -72,3 +72,19 @@ def test_half_space_walls_in_a_loop_give_the_step_of_fresh_colliders():
         free = torchmpm.mpm_step(*free, **kw)
     assert all(torch.equal(a, b) for a, b in zip(kept, fresh))
     assert float(free[0][0, :, 1].min()) < 0.36 < 0.39 < float(kept[0][0, :, 1].min())  # the floor acted
+
+
+def test_plastic_stack_is_kept_while_its_parameters_are_unchanged_and_remade_after_a_change():
+    x = torch.rand(1, 9, 3, dtype=torch.float64)
+    angle = torch.full((9,), 30.0, dtype=torch.float64)
+    first = normalize_materials("sand", x, per_particle, friction_angle=angle).plastic(x)
+    again = normalize_materials("sand", x, per_particle, friction_angle=angle).plastic(x)
+    assert again is first
+    with torch.no_grad():
+        angle[3] = 35.0  # in place: a new version, so a new stack
+    changed = normalize_materials("sand", x, per_particle, friction_angle=angle).plastic(x)
+    assert changed is not first and float(changed[0, 3].max()) == 35.0
+    learnable = angle.clone().requires_grad_()
+    stacked = normalize_materials("sand", x, per_particle, friction_angle=learnable).plastic(x)
+    grad, = torch.autograd.grad(stacked.sum(), learnable)  # made anew, in this call's graph
+    assert torch.equal(grad, torch.ones(9, dtype=torch.float64))

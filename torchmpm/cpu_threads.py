@@ -22,6 +22,7 @@ from typing import Dict, List
 
 import torch
 
+from .materials import MATERIALS
 from .ops import extension
 
 POLICIES = ("adaptive", "parallel", "serial")
@@ -29,7 +30,7 @@ POLICIES = ("adaptive", "parallel", "serial")
 _KINDS = [(p, d, t) for p in ("forward", "backward") for d in (2, 3) for t in ("float32", "float64")]
 # thread_choice_stats()'s numbers per scene class, in its order.
 _FIELDS = ("kind", "size_class", "threads", "serial", "decided_after", "parallel_steps", "serial_steps", "probes",
-           "switches", "parallel_ns_per_particle", "serial_ns_per_particle", "by_element_steps")
+           "switches", "parallel_ns_per_particle", "serial_ns_per_particle", "by_element_steps", "model")
 _COUNTS = ("size_class", "threads", "decided_after", "parallel_steps", "serial_steps", "probes", "switches",
            "by_element_steps")
 
@@ -69,8 +70,11 @@ def cpu_thread_stats() -> List[Dict[str, object]]:
     (re-measurements of the other mode), ``switches``,
     ``parallel_ns_per_particle`` / ``serial_ns_per_particle`` (median of the
     latest steps in each mode, NaN if none), and ``by_element_steps`` (steps
-    that ran element by element, timed or not). Forced policies time nothing,
-    so under them only classes with element-by-element steps appear.
+    that ran element by element, timed or not). A class is also kept per model:
+    ``material`` (the step's model name, or ``"per-particle"`` for a mixed scene),
+    ``viscous`` and ``fields`` (bools), since models differ in cost. Forced
+    policies time nothing, so under them only classes with element-by-element
+    steps appear.
     """
     extension.require("torchmpm.cpu_thread_stats")
     flat = torch.ops.torchmpm.cpu_thread_stats()
@@ -84,6 +88,10 @@ def cpu_thread_stats() -> List[Dict[str, object]]:
         deciding = row["decided_after"] < 0
         row["decided_after"] = None if deciding else row["decided_after"]
         row["serial"] = bool(row["serial"])
+        code = int(row.pop("model"))  # scene_model(): material * 4 + 2 viscous + fields
+        material = code // 4
+        row["material"] = MATERIALS[material] if 0 <= material < len(MATERIALS) else "per-particle"
+        row["viscous"], row["fields"] = bool(code & 2), bool(code & 1)
         c = row["size_class"]
         mode = "deciding" if deciding else ("serial" if row["serial"] else "parallel")
         out.append({"pass": pass_, "dim": dim, "dtype": dtype, "particles": (2 ** c, 2 ** (c + 1) - 1),

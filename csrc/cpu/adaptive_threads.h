@@ -58,14 +58,25 @@ inline int size_class(int64_t particles) {
   return c;
 }
 
-// What one choice is kept for: the step kind, the size class, and
-// torch.get_num_threads() (a new thread count decides afresh).
+// What one choice is kept for: the step kind, the size class,
+// torch.get_num_threads() (a new thread count decides afresh) and the step's
+// model (scene_model: a sand step costs 2-3 times a neo-Hookean one, so steps
+// of both in turn must not pool their times: the serial times of one were
+// compared with the parallel times of the other).
 struct SceneClass {
-  int kind, size, threads;
+  int kind, size, threads, model;
   bool operator<(const SceneClass& o) const {
-    return kind != o.kind ? kind < o.kind : size != o.size ? size < o.size : threads < o.threads;
+    if (kind != o.kind) return kind < o.kind;
+    if (size != o.size) return size < o.size;
+    return threads != o.threads ? threads < o.threads : model < o.model;
   }
 };
+
+// The model part of a SceneClass: the step's material (an id, or the code of
+// per-particle models), and whether it has a viscosity or fields.
+inline int scene_model(int64_t material, bool viscous, bool fields) {
+  return static_cast<int>(material) * 4 + (viscous ? 2 : 0) + (fields ? 1 : 0);
+}
 
 // The latest few step times of one mode, ns per particle.
 struct RecentTimes {
@@ -184,9 +195,9 @@ inline AdaptiveThreads& adaptive_threads() {
 // adaptive choice.
 class StepThreading {
  public:
-  StepThreading(int kind, int64_t batch, int64_t n_particles)
+  StepThreading(int kind, int64_t batch, int64_t n_particles, int model)
       : particles_(batch * n_particles),
-        key_{kind, size_class(batch * n_particles), static_cast<int>(at::get_num_threads())} {
+        key_{kind, size_class(batch * n_particles), static_cast<int>(at::get_num_threads()), model} {
     const int64_t particles = particles_;
     // A caller that already keeps its steps on this thread (an element of a
     // batch run element by element, csrc/cpu/open_loop_cpu.cpp) keeps this one there.
@@ -252,7 +263,7 @@ inline bool record_injected_step(int64_t kind, int64_t particles, int64_t thread
                     particles, " and ", threads);
   AdaptiveThreads& a = adaptive_threads();
   std::lock_guard<std::mutex> lock(a.mu);
-  ModeChoice& c = a.choices[SceneClass{int(kind), size_class(particles), int(threads)}];
+  ModeChoice& c = a.choices[SceneClass{int(kind), size_class(particles), int(threads), 0}];
   const bool serial = c.next_is_serial();
   c.record(serial, serial ? serial_ns : parallel_ns);
   return serial;
@@ -285,8 +296,9 @@ inline std::string thread_policy_name() {
 // (step_kind order), size class, threads, serial now (0/1), steps until the
 // decision (-1 while deciding), steps timed in parallel and in serial mode,
 // probes, switches, the recent median ns per particle of the parallel and the
-// serial mode (NaN if none), and the steps run element by element.
-constexpr int kThreadStatFields = 12;
+// serial mode (NaN if none), the steps run element by element, and the class's
+// scene_model.
+constexpr int kThreadStatFields = 13;
 inline std::vector<double> thread_choice_stats() {
   AdaptiveThreads& a = adaptive_threads();
   std::lock_guard<std::mutex> lock(a.mu);
@@ -294,7 +306,8 @@ inline std::vector<double> thread_choice_stats() {
   for (const auto& [key, k] : a.choices) {
     out.insert(out.end(), {double(key.kind), double(key.size), double(key.threads), double(k.serial),
                            double(k.decided_after), double(k.steps[0]), double(k.steps[1]), double(k.probes),
-                           double(k.switches), k.recent[0].median(), k.recent[1].median(), double(k.by_element)});
+                           double(k.switches), k.recent[0].median(), k.recent[1].median(), double(k.by_element),
+                           double(key.model)});
   }
   return out;
 }

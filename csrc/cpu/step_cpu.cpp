@@ -52,7 +52,8 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
       forward_outputs(x, v, C, F, dense.Jp, material_path(material), n_impulse, empty_output);
   if (x.size(1) == 0) return out;
   const bool has_act = actuation.has_value() && actuation->defined();
-  StepThreading threading(step_kind(false, D, x.scalar_type() == at::kDouble), x.size(0), x.size(1));
+  StepThreading threading(step_kind(false, D, x.scalar_type() == at::kDouble), x.size(0), x.size(1),
+                          scene_model(material, given(viscosity), false));
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_forward_cpu", [&] {
     auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
@@ -113,7 +114,8 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
              &glam = out[7], &gS = out[8], &gcol = out[9], &gq = out[10], &gJp = out[11], &geta = out[12];
   if (N == 0) return out;
   const bool with_grad_Jp = given(grad_Jp) && grad_Jp->numel() > 0;
-  StepThreading threading(step_kind(true, D, x.scalar_type() == at::kDouble), B, N);
+  StepThreading threading(step_kind(true, D, x.scalar_type() == at::kDouble), B, N,
+                          scene_model(material, given(viscosity), false));
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cpu", [&] {
     auto p = make_params<scalar_t>(a, D, B, N, has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);

@@ -56,6 +56,19 @@ class MaterialArgs:
         if all(p is None for p in params) and self.ids is None:
             return None
         B, N = like.shape[:2]
+        if not any(p is not None and p.requires_grad for p in params):
+            # Made once while the parameters stay the same tensors, unmodified: the stack is a PyTorch
+            # copy past its parallel grain at 64k particles, whose idle OpenMP threads then spin beside
+            # the step's own (a sand step at 2 threads took 26 ms instead of 16).
+            key = ("plastic", B, N, like.dtype, str(like.device)) + tuple(
+                None if p is None else _key(p) for p in params)
+            if key not in _checked:
+                _remember(key, tuple(p for p in params if p is not None), self._stack(params, B, N, like))
+            return _checked[key][1]
+        return self._stack(params, B, N, like)
+
+    @staticmethod
+    def _stack(params, B: int, N: int, like: torch.Tensor) -> torch.Tensor:
         if B > 1 and all(p is None or (p.stride(0) == 0 and not p.requires_grad) for p in params):
             # Shared by the batch (numbers, [N] parameters): one row stacked, expanded; the op makes
             # it dense itself. The [B, N, 5] stack would be PyTorch copies past their parallel
