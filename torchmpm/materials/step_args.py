@@ -175,27 +175,19 @@ def raise_first_bad(t: torch.Tensor, bad: torch.Tensor, what: str) -> None:
                      f"at {where})")
 
 
-# A plastic parameter given as a number, checked and broadcast once per (name, value, N, dtype,
-# device): (name, value) -> checked; the key -> the [1, N] tensor the steps read (never written).
-_valid_numbers: set = set()
-_number_tensors: Dict[tuple, torch.Tensor] = {}
-_MAX_NUMBER_TENSORS = 64
-
-
 def _number_param(name: str, value: float, model: str, param, per_particle, x: torch.Tensor) -> torch.Tensor:
-    """The number ``value`` of parameter ``name`` as ``[B, N]`` (an expanded view), checked by its rule."""
-    if (name, value) not in _valid_numbers:
+    """The number ``value`` of parameter ``name`` as ``[B, N]`` (an expanded view), checked by its rule.
+
+    Checked and broadcast once per (name, value, N, dtype, device), in the checks' cache; a bad value
+    is refused at every call.
+    """
+    B, N, _ = x.shape
+    key = ("number", name, value, N, x.dtype, str(x.device))
+    if key not in _checked:
         if not bool(param.valid(torch.tensor(value))):
             raise ValueError(f"{name} must be {param.expected} for {model} particles, got {value!r}")
-        _valid_numbers.add((name, value))
-    B, N, _ = x.shape
-    key = (name, value, N, x.dtype, str(x.device))
-    t = _number_tensors.get(key)
-    if t is None:
-        if len(_number_tensors) >= _MAX_NUMBER_TENSORS:  # a sweep over many values: keep the newest
-            _number_tensors.pop(next(iter(_number_tensors)))
-        t = _number_tensors[key] = per_particle(name, value, x[:1])
-    return t.expand(B, N)
+        _remember(key, (), per_particle(name, value, x[:1]))
+    return _checked[key][1].expand(B, N)
 
 
 def normalize_materials(material: Union[Material, type, str, int, torch.Tensor], x: torch.Tensor, per_particle, *,

@@ -229,7 +229,7 @@ class Simulator(ParticleQuantities):
             ``robot.field``). None or one field: the single-field step, bitwise.
         field_friction: the pairs' friction coefficients ``>= 0`` (``inf``: sticky): a number,
             a 0-dim or a symmetric ``[K, K]`` tensor (an ``nn.Parameter`` becomes the simulator's
-            parameter ``field_friction``), or None (frictionless). Learnable in its log with
+            parameter ``field_friction_param``, used as it is), or None (frictionless). Learnable in its log with
             ``make_parameter("field_friction")``.
         field_contact_distance: the gap criterion's distance (default ``dx``; ``inf``: none).
         dtype, device: of the stored tensors (default: torch's default dtype).
