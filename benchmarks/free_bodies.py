@@ -184,15 +184,18 @@ def cost(args) -> None:
     with torch.no_grad():
         plain(20), coupled(20)  # warm-up (thread policy, allocations)
         a, b = [], []
-        for _ in range(args.repeats):
+        for _ in range(args.repeats):  # short rounds in turn: the machine's drift hits both sides alike
             a.append(plain(args.steps))
             b.append(coupled(args.steps))
+    a, b = np.array(a), np.array(b)
     pa, pb = np.median(a) * 1e3, np.median(b) * 1e3
-    print(f"cube3d-64k, float32, {args.threads} threads, forward, {args.steps} steps x {args.repeats} interleaved")
-    print("| scene | ms/step (median) | ratio |")
-    print("|---|---|---|")
-    print(f"| the cube | {pa:.2f} | 1.00 |")
-    print(f"| the cube and a free sphere (r 0.1) falling into it | {pb:.2f} | {pb / pa:.3f} |")
+    print(f"cube3d-64k, float32, {args.threads} threads, forward, {args.repeats} interleaved rounds of {args.steps} "
+          f"steps each")
+    print("| scene | ms/step (median) | ratio of medians | median of the rounds' ratios |")
+    print("|---|---|---|---|")
+    print(f"| the cube | {pa:.2f} | 1.00 | 1.00 |")
+    print(f"| the cube and a free sphere (r 0.1) falling into it | {pb:.2f} | {pb / pa:.3f} | "
+          f"{np.median(b / a):.3f} |")
 
 
 def main() -> None:
@@ -208,8 +211,8 @@ def main() -> None:
     sub.add_parser("push")
     c = sub.add_parser("cost")
     c.add_argument("--threads", type=int, default=2)
-    c.add_argument("--steps", type=int, default=50)
-    c.add_argument("--repeats", type=int, default=5)
+    c.add_argument("--steps", type=int, default=10)
+    c.add_argument("--repeats", type=int, default=40)
     args = ap.parse_args()
     torch.set_default_dtype(torch.float64)
     {"archimedes": archimedes, "push": push, "cost": cost}[args.what](args)

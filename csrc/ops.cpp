@@ -86,6 +86,10 @@ TORCH_LIBRARY(torchmpm, m) {
   m.def(torchmpm::schema::kActuationStressBackward);
   m.def(torchmpm::schema::kOpenLoopRollout);
   m.def(torchmpm::schema::kOpenLoopRolloutBackward);
+  m.def(torchmpm::schema::kBodyPoseUpdate);
+  m.def(torchmpm::schema::kBodyPoseUpdateBackward);
+  m.def(torchmpm::schema::kBodyUpdate);
+  m.def(torchmpm::schema::kBodyUpdateBackward);
   m.def("build_hash() -> str", &build_hash);
   m.def("built_with_cuda() -> bool", &built_with_cuda);
   m.def("material_names() -> str[]", &material_names);

@@ -57,6 +57,34 @@ inline constexpr const char* kActuationStressBackward =
     "actuation_stress_backward(Tensor grad_stress, Tensor activation, Tensor channel, Tensor basis, "
     "float strength, bool[] needs_grad) -> Tensor[]";
 
+// A free body's pose update (include/torchmpm/rigid_body.h): (t', Q', w') from
+// the pose (t [B, nb, dim], Q [B, nb, dim, dim]), the new velocity u and world
+// angular momentum h ([B, nb, 1 or 3]) and the body-frame inverse inertia
+// ([nb, 1]: 2D or isotropic; [nb, 3, 3]). The backward returns the cotangents
+// of (t, Q, u, h, inv_inertia); an entry whose needs_grad is false is empty.
+inline constexpr const char* kBodyPoseUpdate =
+    "body_pose_update(Tensor t, Tensor Q, Tensor u, Tensor h, Tensor inv_inertia, float dt) -> (Tensor, Tensor, Tensor)";
+inline constexpr const char* kBodyPoseUpdateBackward =
+    "body_pose_update_backward(Tensor grad_t, Tensor grad_Q, Tensor grad_w, Tensor Q, Tensor h, "
+    "Tensor inv_inertia, float dt, bool[] needs_grad) -> Tensor[]";
+
+// A free body's velocities after the grid's impulse and gravity, the contact
+// cull, and the pose those velocities give (include/torchmpm/rigid_body.h):
+// (u*, h*, w*, keep, t', Q', w') from the pose, the velocities (u, w), impulse
+// [B, nb, 8] (J, L), mass [nb], inertia and inv_inertia ([nb, 1] or
+// [nb, 3, 3]), dt_gravity [dim], and for the cull radius [nb], the planes'
+// normals [P, dim] and offsets [1 or B, P], and plane_speed [B, nb, P] (None:
+// every plane at rest). keep [nb, P (+ nb)] is bool. The backward returns the
+// cotangents of (t, Q, u, w, impulse, mass, inertia, inv_inertia).
+inline constexpr const char* kBodyUpdate =
+    "body_update(Tensor t, Tensor Q, Tensor u, Tensor w, Tensor impulse, Tensor mass, Tensor inertia, "
+    "Tensor inv_inertia, Tensor dt_gravity, Tensor radius, Tensor normals, Tensor offsets, Tensor? plane_speed, "
+    "float slop, float dt) -> (Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor)";
+inline constexpr const char* kBodyUpdateBackward =
+    "body_update_backward(Tensor grad_u, Tensor grad_h, Tensor grad_w, Tensor grad_t_free, Tensor grad_Q_free, "
+    "Tensor grad_w_free, Tensor t, Tensor Q, Tensor u, Tensor w, Tensor impulse, Tensor mass, Tensor inertia, "
+    "Tensor inv_inertia, Tensor dt_gravity, float dt, bool[] needs_grad) -> Tensor[]";
+
 // An open-loop rollout of T steps as one call (torchmpm/simulator/open_loop.py):
 // step t takes the actuation stress of table[t] ([T, B, n_actuators]) and the
 // elastic step of one material, no colliders. Returns the final (x, v, C, F),

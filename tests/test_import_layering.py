@@ -16,7 +16,7 @@ Layers, bottom up:
 - the op wiring is one package, ``torchmpm.ops``, in two layers: its argument checks
   (``ops.validate``, ``ops.viscosity_arg``, ``ops.field_args``) and build config import only the material
   table, and the reference uses them; its extension loader and op modules
-  (``ops.extension``, ``ops.step_op``, ``ops.actuation_op``) import the reference, never
+  (``ops.extension``, ``ops.step_op``, ``ops.actuation_op``, ``ops.body_op``) import the reference, never
   the reverse. The whole package imports only what sits below it (the material table,
   the shared facts, ``geometry``, the collider shapes whose kernel layout the loader
   checks, the reference), never the public step, the simulator, robots or pictures;
@@ -176,7 +176,7 @@ def test_shared_facts_are_the_bottom_layer(name):
 OP_ARGUMENT_CHECKS = {"torchmpm.ops.validate", "torchmpm.ops.viscosity_arg", "torchmpm.ops.field_args",
                       "torchmpm.ops.build_config"}
 OP_MODULES = {"torchmpm.ops.extension", "torchmpm.ops.step_op", "torchmpm.ops.actuation_op",
-              "torchmpm.ops.open_loop_op"}
+              "torchmpm.ops.open_loop_op", "torchmpm.ops.body_op"}
 #: What the op wiring may import: the layers below it (and its own modules).
 BELOW_THE_OP_WIRING = ("torchmpm.materials", "torchmpm.physics", "torchmpm.domain", "torchmpm.actuation",
                        "torchmpm.geometry", "torchmpm.colliders", "torchmpm.reference", "torchmpm.ops")

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from ..colliders import Box, Capsule, Collider, MeshSDF, Sphere
+from ..reference.rigid_body import contact_cull
 from .dynamics import angular_cross, apply_inverse_inertia, cross
 
 
@@ -195,7 +196,7 @@ class PlaneSet:
 
     Attributes:
         planes: the :class:`Plane` values, in order (the candidate list's layout).
-        normals: ``[P, dim]`` unit normals (normals_T: transposed); offsets: ``[Bc, P]`` ``o . n`` per plane (``Bc`` 1 or the batch).
+        normals: ``[P, dim]`` unit normals; offsets: ``[Bc, P]`` ``o . n`` per plane (``Bc`` 1 or the batch).
         moving: indices of the planes that move with a collider's velocity.
     """
 
@@ -203,11 +204,12 @@ class PlaneSet:
         self.planes = list(planes)
         if self.planes:
             self.normals = torch.stack([pl.normal.to(dtype) for pl in self.planes])
-            self.normals_T = self.normals.T.contiguous()
             Bs = {pl.origin.shape[0] for pl in self.planes}
             B = max(Bs)
             origins = torch.stack([pl.origin.to(dtype).expand(B, -1) for pl in self.planes], 1)  # [Bc, P, dim]
             self.offsets = (origins * self.normals).sum(-1)
+        else:
+            self.normals = self.offsets = torch.zeros(0, 0, dtype=dtype, device=device)
         self.moving = [i for i, pl in enumerate(self.planes) if pl.velocity is not None]
 
     def __len__(self) -> int:
@@ -218,37 +220,57 @@ class PlaneSet:
         return self if not more else PlaneSet(self.planes + list(more), dtype, device)
 
 
-def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, planes: PlaneSet,
-                    obstacles: Sequence[Collider], settings: ContactSettings, slop: float,
-                    rad: torch.Tensor) -> Tuple[_Contacts, int]:
+def contact_slop(settings: ContactSettings, dx: float) -> float:
+    """The gap within which a contact counts (world units): the settings' slop, or a hundredth of a cell."""
+    return 0.01 * dx if settings.slop is None else float(settings.slop)
+
+
+def plane_speeds(planes: PlaneSet, t: torch.Tensor) -> Optional[torch.Tensor]:
+    """``[B, nb, P]`` the speed of each plane at each body's centre ``t`` ``[B, nb, dim]`` (the cull's), or None
+    when every plane is at rest."""
+    if not planes.moving:
+        return None
+    B, nb, _ = t.shape
+    speed = torch.zeros(B, nb, len(planes), dtype=t.dtype, device=t.device)
+    with torch.no_grad():
+        for i in planes.moving:
+            v_pl = torch.stack([_velocity_at(planes.planes[i].velocity, t[:, a].unsqueeze(1))[:, 0]
+                                for a in range(nb)], 1)  # [B, nb, dim]
+            speed[..., i] = v_pl.norm(dim=-1)
+    return speed
+
+
+def _group_sizes(body, settings: ContactSettings) -> Tuple[int, int]:
+    """``(P, P_plane)``: a body's contact points against an obstacle or another body (its surface samples)
+    and against a plane (those, or a sphere's / capsule's support points)."""
+    P = len(body.contact_samples(settings.max_points, torch.float64, "cpu"))
+    sup = _support_centres(body.shape)
+    return P, P if sup is None else len(sup[0])
+
+
+def candidate_count(bodies, n_planes: int, n_obstacles: int, settings: ContactSettings) -> int:
+    """The length of a step's full candidate list (:func:`gather_contacts`'s layout: per body, each plane,
+    each obstacle, each other body), the warm start's."""
+    total = 0
+    for body in bodies:
+        P, P_plane = _group_sizes(body, settings)
+        total += n_planes * P_plane + (n_obstacles + len(bodies) - 1) * P
+    return total
+
+
+def gather_contacts(bodies, state, planes: PlaneSet, obstacles: Sequence[Collider], settings: ContactSettings,
+                    keep: List[List[bool]]) -> Tuple[_Contacts, int]:
     """The candidate contacts of the bodies at ``state`` that may touch within the step, and the length of
     the full candidate list.
 
     The full list has a fixed layout (per body: each plane, each obstacle, each other body), so a step's
-    impulses warm-start the next. A group is gathered only where the bodies' bounding balls (radii ``rad``
-    ``[nb]``), moved by their velocities ``u``, ``w`` over ``dt``, come within ``slop`` of the other side
-    (half-spaces and other bodies; other obstacles are always gathered). The cull of every group is one
-    tensor expression and one read-back (a host synchronisation on a GPU).
+    impulses warm-start the next. A group is gathered only where ``keep[a][g]`` (the cull,
+    :func:`torchmpm.reference.rigid_body.contact_cull`: each plane, then each other body) says the body
+    may touch it within the step; other obstacles are always gathered.
     """
     B, nb, dim = state.t.shape
     dtype, device = state.t.dtype, state.t.device
     P_n = len(planes)
-    with torch.no_grad():  # how far each body's surface may move within the step, and each group's gap
-        # [B, nb] the bounding ball grown by the motion within the step and the slop: r + slop + dt (|u| + |w| r)
-        ball = torch.add(rad + slop, torch.addcmul(u.norm(dim=-1), w.norm(dim=-1), rad), alpha=dt)
-        parts = []
-        if P_n:
-            gap = state.t @ planes.normals_T - planes.offsets.unsqueeze(1) - ball.unsqueeze(-1)  # [B, nb, P]
-            for i in planes.moving:
-                v_pl = torch.stack([_velocity_at(planes.planes[i].velocity, state.t[:, a].unsqueeze(1))[:, 0]
-                                    for a in range(nb)], 1)  # [B, nb, dim]
-                gap[..., i] -= dt * v_pl.norm(dim=-1)
-            parts.append(gap)
-        if nb > 1:
-            dist = (state.t.unsqueeze(2) - state.t.unsqueeze(1)).norm(dim=-1)  # [B, nb, nb]
-            parts.append(dist - ball.unsqueeze(2) - ball.unsqueeze(1))
-        gaps = parts[0] if len(parts) == 1 else torch.cat(parts, -1) if parts else None
-        keep = (gaps <= 0).any(0).tolist() if parts else [[] for _ in range(nb)]
     cs = _Contacts()
     offset = 0
     world = {}
@@ -260,7 +282,7 @@ def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, 
         return world[a]
 
     for a, body in enumerate(bodies):
-        P = len(body.contact_samples(settings.max_points, dtype, device))
+        P, P_plane = _group_sizes(body, settings)
         sup = _support_centres(body.shape)
         for i, pl in enumerate(planes.planes):
             if keep[a][i]:
@@ -273,7 +295,7 @@ def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, 
                 phi = ((pts - _broadcast_batch(pl.origin.to(dtype), B).unsqueeze(1)) * n).sum(-1)
                 v_o = torch.zeros_like(pts) if pl.velocity is None else _velocity_at(pl.velocity, pts)
                 cs.add(pts, n, phi, v_o, a, nb, _pair_friction(body.contact_friction, pl.friction), offset)
-            offset += P if sup is None else len(sup[0])
+            offset += P_plane
         for c in obstacles:
             X = points(a)
             t, Q, _, _ = c.pose_tensors(dtype, device)
@@ -296,7 +318,8 @@ def gather_contacts(bodies, state, u: torch.Tensor, w: torch.Tensor, dt: float, 
 
 def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Tensor, Iinv, dt: float,
                    planes: PlaneSet, obstacles: Sequence[Collider], settings: ContactSettings,
-                   dx: float, rad: torch.Tensor, w: Optional[torch.Tensor] = None
+                   dx: float, rad: torch.Tensor, w: Optional[torch.Tensor] = None,
+                   keep: Optional[List[List[bool]]] = None
                    ) -> Tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
     """The velocities ``(u, h)`` after the contact impulses, and those impulses ``[B, Nc, 1 + dim]``
     (normal, tangential; None without candidates), the next step's warm start.
@@ -310,12 +333,18 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         planes, obstacles: walls / half-spaces (a :class:`PlaneSet`), and the other static or scripted colliders.
         rad: ``[nb]`` the bodies' bounding radii (the cull); w: ``Iinv h``, the angular velocities after the
             grid's impulses (computed here when None).
+        keep: the cull's result (``keep[a][g]``, :func:`gather_contacts`) when the caller has it; else
+            computed here by :func:`torchmpm.reference.rigid_body.contact_cull`.
     """
     B, nb, dim = state.t.shape
     dtype, device = u.dtype, u.device
-    slop = 0.01 * dx if settings.slop is None else float(settings.slop)
-    cs, n_full = gather_contacts(bodies, state, u, apply_inverse_inertia(Iinv, h) if w is None else w, dt, planes,
-                                 obstacles, settings, slop, rad)
+    slop = contact_slop(settings, dx)
+    if keep is None:
+        if w is None:
+            w = apply_inverse_inertia(Iinv() if callable(Iinv) else Iinv, h)
+        keep = contact_cull(state.t, u, w, rad, planes.normals, planes.offsets, plane_speeds(planes, state.t),
+                            slop, dt).tolist()
+    cs, n_full = gather_contacts(bodies, state, planes, obstacles, settings, keep)
     lam_full = torch.zeros(B, n_full, 1 + dim, dtype=dtype, device=device)
     if not cs.p:
         return u, h, lam_full

@@ -1,18 +1,21 @@
 """Newton-Euler integration of free bodies from the impulses of a step (docs/physics.md, "Free rigid bodies").
 
 Semi-implicit Euler: the velocities first (the grid's impulse ``J``, ``L`` and gravity,
-then the contact impulses of :mod:`torchmpm.bodies.contact`), the pose from the new
-velocities. In 3D the world angular momentum ``h = Q I_b Q^T w`` is what the impulses
+by :func:`torchmpm.ops.body_op.body_velocity_update`; then the contact impulses of
+:mod:`torchmpm.bodies.contact`), the pose from the new velocities. In 3D the world angular momentum ``h = Q I_b Q^T w`` is what the impulses
 change, so a spinning body keeps its angular momentum exactly whatever its inertia.
-Plain PyTorch on ``[B, nb, ...]`` tensors: autograd differentiates it.
+The velocity and pose updates are ops with hand-written backwards, or their references
+(:mod:`torchmpm.ops.body_op`, :mod:`torchmpm.reference.rigid_body`); the helpers here are plain
+PyTorch, differentiated by autograd.
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from typing import Optional
 
 import torch
 
-from ..colliders.rotations import rodrigues, rotation_2d
+from ..ops.body_op import body_pose_update
+from ..reference.rigid_body import world_angular_momentum
 from .state import BodyState
 
 
@@ -53,50 +56,24 @@ def angular_momentum(state: BodyState, I_b: torch.Tensor) -> torch.Tensor:
     """The world angular momentum about each centre of mass, ``h = Q I_b Q^T w`` (2D: ``I w``)."""
     if state.dim == 2:
         return I_b * state.w
-    return (state.Q @ I_b @ state.Q.transpose(-1, -2) @ state.w.unsqueeze(-1)).squeeze(-1)
+    return world_angular_momentum(state.Q, I_b, state.w)
 
 
-def velocity_update(state: BodyState, J: torch.Tensor, L: torch.Tensor, M: torch.Tensor, I_b: torch.Tensor,
-                    dt: float, gravity: Sequence[float],
-                    I_iso: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
-    """``(u*, h*)`` after the grid's impulses: ``u* = u + J / M + dt g``, ``h* = h + L``.
+def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, inv_inertia: torch.Tensor, dt: float,
+                    contact: Optional[torch.Tensor] = None, Iinv: Optional[torch.Tensor] = None,
+                    native: bool = True) -> BodyState:
+    """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
+    ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D and 3D bodies of isotropic inertia:
+    ``w' = w* = I^-1 h'``), by :func:`torchmpm.ops.body_op.body_pose_update` (the compiled op, or with
+    ``native`` False the reference).
 
     Args:
-        state: the bodies' state at the start of the step.
-        J: ``[B, nb, dim]``; L: ``[B, nb, 1 or 3]`` (about each centre of mass).
-        M: ``[nb]`` masses; I_b: ``[nb, 1]`` (2D) or ``[nb, 3, 3]`` body-frame inertias.
-        gravity: ``dim`` numbers, or the tensor ``dt g`` ``[dim]`` itself (made once per rollout).
-        I_iso: 3D, ``[nb, 1]`` when every ``I_b`` is that multiple of the identity: then ``h = I w``.
+        state: the bodies' state at the step's start; u, h: ``[B, nb, dim]``, ``[B, nb, 1 or 3]`` the
+            new velocities and world angular momenta.
+        inv_inertia: ``[nb, 1]`` (2D, or 3D isotropic: the inverse of that multiple of the identity) or
+            ``[nb, 3, 3]`` body-frame inverse inertias (:func:`inverse_inertia`).
+        contact: the step's contact impulses, kept as the next step's warm start.
+        Iinv: ``Q I_b^-1 Q^T`` at the state's ``Q`` when the caller has it (3D; the reference's).
     """
-    if isinstance(gravity, torch.Tensor):
-        dt_g = gravity  # dt g, made by the caller once
-    else:
-        dt_g = dt * torch.as_tensor(list(gravity), dtype=state.u.dtype, device=state.u.device)
-    u = state.u + J / M.view(1, -1, 1) + dt_g
-    h = (I_iso * state.w if I_iso is not None else angular_momentum(state, I_b)) + L
-    return u, h
-
-
-
-
-def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, I_b_inv: torch.Tensor, dt: float,
-                    contact: Optional[torch.Tensor] = None, Iinv: Optional[torch.Tensor] = None,
-                    I_iso_inv: Optional[torch.Tensor] = None) -> BodyState:
-    """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
-    ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D: ``w' = h' / I``); ``I_b_inv`` from
-    :func:`inverse_inertia`; ``Iinv``: ``Q I_b^-1 Q^T`` at the state's ``Q`` when the caller has it (3D);
-    ``I_iso_inv``: ``[nb, 1]``, 3D bodies of isotropic inertia, for which ``w' = w* = h' / I``."""
-    t = state.t + dt * u
-    if state.dim == 2:
-        w = h * I_b_inv
-        Q = rotation_2d(dt * w[..., 0]).to(state.Q.dtype) @ state.Q
-        return BodyState(t, Q, u, w, contact)
-    if I_iso_inv is not None:
-        w = h * I_iso_inv
-        return BodyState(t, rodrigues(dt * w) @ state.Q, u, w, contact)
-    if Iinv is None:
-        Iinv = world_inverse_inertia(state.Q, I_b_inv)
-    w_star = apply_inverse_inertia(Iinv, h)
-    Q = rodrigues(dt * w_star) @ state.Q
-    w = apply_inverse_inertia(world_inverse_inertia(Q, I_b_inv), h)
+    t, Q, w = body_pose_update(state.t, state.Q, u, h, inv_inertia, dt, native=native, Iinv=Iinv)
     return BodyState(t, Q, u, w, contact)

@@ -18,9 +18,10 @@ import torch
 from ..colliders import Box, Capsule, Collider, HalfSpace, PackedColliders, SDFGrid, Sphere, pack_colliders
 from ..colliders.packing import packed_rows, row_constants
 from .body import RigidBody
-from .contact import ContactSettings, Plane, PlaneSet, solve_contacts, wall_planes
-from .dynamics import (apply_inverse_inertia, inverse_inertia, position_update, velocity_update,
-                       world_inverse_inertia)
+from ..ops.body_op import body_update
+from .contact import (ContactSettings, Plane, PlaneSet, candidate_count, contact_slop, plane_speeds, solve_contacts,
+                      wall_planes)
+from .dynamics import inverse_inertia, position_update, world_inverse_inertia
 from .state import BodyState
 
 #: A body lighter than this many times the grid mass it touches in a step is warned about: the
@@ -107,7 +108,7 @@ class RigidBodies:
         self.grid_skin = float(grid_skin)
         self._grown: dict = {}
         self._constants: dict = {}  # (dtype, device) -> (key, BodyConstants, the tensors of the key)
-        self._walls: dict = {}  # the scene's walls as planes, per scene and dtype
+        self._walls: dict = {}  # per scene and dtype: the walls as planes, dt g, the warm start without contacts
         self._rows: dict = {}  # the bodies' packed-row constants, per dtype, device and dx
         # 3D, every body's inertia from its shape and a multiple of the identity (a sphere, a cube): a fact of the
         # shapes, decided once (not a read-back of the possibly learnable mass per step).
@@ -249,20 +250,19 @@ class RigidBodies:
 
     def advance(self, state: BodyState, impulse: torch.Tensor, *, dt: float, gravity: Sequence[float], dx: float,
                 grid_res: Sequence[int], bound: int, wall_friction: float,
-                obstacles: Sequence[Collider] = ()) -> BodyState:
+                obstacles: Sequence[Collider] = (), native: bool = True) -> BodyState:
         """The bodies' state after a step whose grid gave them ``impulse`` ``[B, nb, 8]`` (the step's
         impulse rows of these bodies: J at ``[0, dim)``, L at 3 (2D) or ``[3, 6)``, touched mass at 6).
 
         ``obstacles``: the step's other colliders (static or scripted), which the bodies touch too.
+        ``native``: the pose update by the compiled op where it runs (False: the pure-PyTorch reference,
+        :mod:`torchmpm.reference.rigid_body`).
         """
         d = self.dim
         dtype, device = state.t.dtype, state.t.device
         k = self.constants(dtype, device)
         if self.warn_light:
             self._warn_if_light(k.M, impulse)
-        J = impulse[..., :d]
-        L = impulse[..., 3:4] if d == 2 else impulse[..., 3:6]
-        u, h = velocity_update(state, J, L, k.M, k.I_b, dt, self._dt_gravity(dt, gravity, dtype, device), k.I_iso)
         planes = self.planes(dx, grid_res, bound, wall_friction, dtype, device)
         others, more = [], []
         for c in obstacles:
@@ -273,22 +273,36 @@ class RigidBodies:
             else:
                 others.append(c)
         planes = planes.extended(more, dtype, device)
-        if k.I_iso is not None:
-            # Isotropic inertia: w = h / I in any frame; the contact's world inverse inertia only when it needs it.
-            B, nb = state.t.shape[:2]
+        # 2D and 3D bodies of isotropic inertia: h = I w in any frame, one number per body.
+        I, I_inv = (k.I_iso, k.I_iso_inv) if k.I_iso is not None else (k.I_b, k.I_b_inv)
+        u, h, w, keep, t_free, Q_free, w_free = body_update(
+            state.t, state.Q, state.u, state.w, impulse, k.M, I, I_inv, self._dt_gravity(dt, gravity, dtype, device),
+            k.radius, planes.normals, planes.offsets, plane_speeds(planes, state.t), contact_slop(self.contact, dx),
+            dt, native=native)
+        B, nb = state.t.shape[:2]
+        if not others and not bool(keep.any()):
+            # No contact can be active: the pose the velocities give is the step's (no contact solve).
+            return BodyState(t_free, Q_free, u, w_free, self._no_contact(B, len(planes), dtype, device))
+        if I.dim() == 2 and d == 3:
+            # the contact's world inverse inertia, only when it needs it
             Iinv = lambda: (k.I_iso_inv.unsqueeze(-1) * torch.eye(3, dtype=dtype, device=device)  # noqa: E731
                             ).expand(B, nb, 3, 3)
-            u, h, lam = solve_contacts(self.bodies, state, u, h, k.M, Iinv, dt, planes, others, self.contact, dx,
-                                       k.radius, h * k.I_iso_inv)
-            return position_update(state, u, h, k.I_b_inv, dt, lam, I_iso_inv=k.I_iso_inv)
-        # The world inverse inertia at the step's start: the contact's, and the pose update's first rotation.
-        Iinv = world_inverse_inertia(state.Q, k.I_b_inv)
-        if d == 2:
-            Iinv = Iinv.unsqueeze(0).expand(state.batch_size, -1, -1)
-        w = apply_inverse_inertia(Iinv, h)
+        elif d == 2:
+            Iinv = k.I_b_inv.unsqueeze(0).expand(B, -1, -1)
+        else:
+            Iinv = lambda: world_inverse_inertia(state.Q, k.I_b_inv)  # noqa: E731
         u, h, lam = solve_contacts(self.bodies, state, u, h, k.M, Iinv, dt, planes, others, self.contact, dx,
-                                   k.radius, w)
-        return position_update(state, u, h, k.I_b_inv, dt, lam, Iinv)
+                                   k.radius, w, keep.tolist())
+        return position_update(state, u, h, I_inv, dt, lam, native=native)
+
+    def _no_contact(self, B: int, n_planes: int, dtype, device) -> torch.Tensor:
+        # The warm start of a step without contacts: zeros over the full candidate list, made once per size (never
+        # written to: a step's contact impulses are always a new tensor).
+        key = ("no_contact", B, n_planes, dtype, str(device))
+        if key not in self._walls:
+            n_full = candidate_count(self.bodies, n_planes, 0, self.contact)
+            self._walls[key] = torch.zeros(B, n_full, 1 + self.dim, dtype=dtype, device=device)
+        return self._walls[key]
 
     def _dt_gravity(self, dt: float, gravity: Sequence[float], dtype, device) -> torch.Tensor:
         # dt g as a tensor, made once per time step, gravity, dtype and device.
@@ -350,7 +364,7 @@ def coupled_step(step, x: torch.Tensor, v: torch.Tensor, C: torch.Tensor, F: tor
     particles, impulse = out[:-1], out[-1]
     new_bodies = bodies.advance(body_state, impulse[:, len(others):], dt=cfg.dt, gravity=cfg.gravity, dx=cfg.dx,
                                 grid_res=cfg.grid_res, bound=cfg.bound, wall_friction=cfg.friction,
-                                obstacles=others)
+                                obstacles=others, native=not getattr(step, "is_reference", False))
     return particles, new_bodies
 
 
@@ -364,6 +378,9 @@ class ReferenceStep:
             ``actuation``, ``colliders`` and ``Jp`` (mass, volume, mu, lam, dx, dt, grid_res, gravity,
             bound, friction, material, ...).
     """
+
+    #: :func:`coupled_step` advances the bodies by the reference formulas too.
+    is_reference = True
 
     def __init__(self, dim: int, batch: int, n_particles: int, **kwargs) -> None:
         from ..ops import validate

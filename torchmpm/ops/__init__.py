@@ -20,6 +20,8 @@ One module per job:
   and ``step_forward``, the library's call of the op.
 - :mod:`~torchmpm.ops.actuation_op`: the actuation-stress op with its autograd, and the
   choice between it and the reference.
+- :mod:`~torchmpm.ops.body_op`: the free-body pose-update op with its autograd, and the
+  choice between it and the reference.
 - :mod:`~torchmpm.ops.open_loop_op`: the fused open-loop rollout op as one autograd node
   (when the simulator uses it: :func:`torchmpm.simulator.open_loop.fused_rollout`).
 

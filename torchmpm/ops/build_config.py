@@ -19,7 +19,7 @@ CSRC = ROOT / "csrc"
 
 CPU_SOURCES = ["csrc/ops.cpp", "csrc/cpu/step_cpu.cpp", "csrc/cpu/step_cpu_viscous.cpp",
                "csrc/cpu/step_cpu_impulse.cpp", "csrc/cpu/step_cpu_fields.cpp", "csrc/cpu/actuation_cpu.cpp",
-               "csrc/cpu/open_loop_cpu.cpp"]
+               "csrc/cpu/open_loop_cpu.cpp", "csrc/cpu/rigid_body_cpu.cpp"]
 # step_cuda.cu: op glue and registration; the kernels, one file per dtype so
 # that nvcc compiles them in parallel (csrc/cuda/step_cuda.h).
 CUDA_SOURCES = ["csrc/cuda/step_cuda.cu", "csrc/cuda/step_cuda_float.cu", "csrc/cuda/step_cuda_double.cu"]
