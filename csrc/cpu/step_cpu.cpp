@@ -1,8 +1,8 @@
 // CPU forward and backward of one MLS-MPM step: the ops (argument checks,
 // outputs, dtype and dim dispatch) over the passes of step_passes.h; a step with
 // a viscosity runs their viscous instantiation (step_cpu_viscous.cpp), one with
-// impulses step_cpu_impulse.cpp's. A step with two fields or more (multi-field
-// contact) is handed whole to step_cpu_fields.cpp: out of line, so that this
+// impulses step_cpu_impulse.cpp's. The passes of a step with two fields or more
+// (multi-field contact) run in step_cpu_fields.cpp: out of line, so that this
 // unit's code, and the compiler's inlining in it, stay those of the step
 // without fields (with FMA contraction the inlining decides the rounding).
 #include <ATen/Dispatch.h>
@@ -37,10 +37,7 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
                                     const c10::optional<at::Tensor>& field,
                                     const c10::optional<at::Tensor>& field_friction,
                                     c10::optional<double> field_contact_distance) {
-  if (field_count(x, field, field_friction, field_contact_distance) > 1)
-    return fields_forward_cpu(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound, friction,
-                              material, collider_params, collider_data, material_id, plastic, Jp, viscosity,
-                              collider_impulse, *field, *field_friction, field_contact_distance);
+  const bool fields = field_count(x, field, field_friction, field_contact_distance) > 1;
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   check_material_inputs(x, material, material_id, plastic, Jp);
@@ -53,14 +50,19 @@ ForwardOutputs mpm_step_forward_cpu(const at::Tensor& x, const at::Tensor& v, co
   if (x.size(1) == 0) return out;
   const bool has_act = actuation.has_value() && actuation->defined();
   StepThreading threading(step_kind(false, D, x.scalar_type() == at::kDouble), x.size(0), x.size(1),
-                          scene_model(material, given(viscosity), false));
+                          scene_model(material, given(viscosity), fields));
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_forward_cpu", [&] {
     auto p = make_params<scalar_t>(a, D, x.size(0), x.size(1), has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
     const auto in = step_inputs<scalar_t>(x, v, C, F, dense.mass, dense.volume, dense.mu, dense.lam, actuation,
                                           dense.material_id, dense.plastic, dense.Jp, dense.viscosity);
     auto ptr = [](at::Tensor& t) { return t.numel() ? t.data_ptr<scalar_t>() : nullptr; };
-    if (n_impulse > 0) {
+    if (fields) {
+      fields_forward_batch<scalar_t>(D, p.has_viscosity, p, a, in, *field, *field_friction, field_contact_distance,
+                                     ptr(std::get<0>(out)), ptr(std::get<1>(out)), ptr(std::get<2>(out)),
+                                     ptr(std::get<3>(out)), ptr(std::get<5>(out)), ptr(std::get<4>(out)),
+                                     n_impulse > 0 ? ptr(std::get<6>(out)) : nullptr, threading.by_element());
+    } else if (n_impulse > 0) {
       impulse_forward_batch<scalar_t>(D, p.has_viscosity, p, a, in, ptr(std::get<0>(out)), ptr(std::get<1>(out)),
                                       ptr(std::get<2>(out)), ptr(std::get<3>(out)), ptr(std::get<5>(out)),
                                       ptr(std::get<4>(out)), ptr(std::get<6>(out)), threading.by_element());
@@ -91,11 +93,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse,
     const c10::optional<at::Tensor>& field, const c10::optional<at::Tensor>& field_friction,
     c10::optional<double> field_contact_distance) {
-  if (field_count(x, field, field_friction, field_contact_distance) > 1)
-    return fields_backward_cpu(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx, dt,
-                               grid_res, gravity, bound, friction, material, collider_params, collider_data,
-                               material_id, plastic, Jp, F_trial, grad_Jp, needs_grad, viscosity, grad_impulse, *field,
-                               *field_friction, field_contact_distance);
+  const bool fields = field_count(x, field, field_friction, field_contact_distance) > 1;
   const int D = check_step_inputs(x, v, C, F, mass, volume, mu, lam, actuation);
   check_colliders(collider_params, collider_data, x);
   const bool with_grad_impulse = check_grad_impulse(grad_impulse, collider_params, x);
@@ -115,7 +113,7 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
   if (N == 0) return out;
   const bool with_grad_Jp = given(grad_Jp) && grad_Jp->numel() > 0;
   StepThreading threading(step_kind(true, D, x.scalar_type() == at::kDouble), B, N,
-                          scene_model(material, given(viscosity), false));
+                          scene_model(material, given(viscosity), fields));
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "mpm_step_backward_cpu", [&] {
     auto p = make_params<scalar_t>(a, D, B, N, has_act, given(viscosity));
     p.colliders = collider_set<scalar_t>(collider_params, collider_data);
@@ -135,7 +133,14 @@ std::vector<at::Tensor> mpm_step_backward_cpu(
     } else if (need.Jp && with_grad_Jp) {
       copy_on_calling_thread(gJp, *grad_Jp);  // Jp' = Jp
     }
-    if (gimp != nullptr) {
+    if (fields) {
+      fields_backward_batch<scalar_t>(D, p.has_viscosity, p, a, need, in, *field, *field_friction,
+                                      field_contact_distance, grad_x.data_ptr<scalar_t>(),
+                                      grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(), gFo, ptr(gx), ptr(gv),
+                                      ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS), ptr(gcol),
+                                      ptr(gq), ptr(gJp), p.has_viscosity ? ptr(geta) : nullptr, gimp,
+                                      out.size() == 14 ? ptr(out[13]) : nullptr, threading.by_element());
+    } else if (gimp != nullptr) {
       impulse_backward_batch<scalar_t>(D, p.has_viscosity, p, a, need, in, grad_x.data_ptr<scalar_t>(),
                                        grad_v.data_ptr<scalar_t>(), grad_C.data_ptr<scalar_t>(), gFo, ptr(gx),
                                        ptr(gv), ptr(gC), ptr(gF), ptr(gm), ptr(gV), ptr(gmu), ptr(glam), ptr(gS),

@@ -77,11 +77,7 @@ __global__ void __launch_bounds__(kTileThreads)
       constexpr int IS = ImpulseLayout::kStride;
       const int NC = p.colliders.count;
       T* imp_node = nullptr;  // this node's impulse shares, when this tile owns it
-      if (imp.node != nullptr) {
-        T* row = imp.node + (int64_t(w) * NC * H + tid) * IS;
-        for (int k = 0; k < NC; ++k)
-          for (int c = 0; c < IS; ++c) row[int64_t(k) * H * IS + c] = T(0);
-      }
+      if (imp.node != nullptr) zero_node_shares(imp.node, w, NC, H, IS, tid);
       if (inside) {  // outside: no particle reaches the node
         NodeFields<T, D> f;
         Vec<T, D> vhat[kMaxFields];
@@ -90,41 +86,14 @@ __global__ void __launch_bounds__(kTileThreads)
                                           own_j, owner);
         if (own_j >= 0) {
           contact_fields(fc, f);
-          v = f.v[own_j];
           if (imp.node != nullptr && owner == tile) imp_node = imp.node + (int64_t(w) * NC * H + tid) * IS;
-          if (NC > 0) {
-            const ColliderLoader<T, D> get{p.colliders, b};
-            const Vec<T, D> xi = node_position<T, D>(node, p.dx);
-            if (imp_node == nullptr)
-              v = apply_colliders<T, D>(NC, get, xi, v);
-            else
-              v = apply_colliders_impulse<T, D>(NC, get, xi, v, f.m[own_j],
-                                                [&](int k) { return imp_node + int64_t(k) * H * IS; });
-          }
-          v = apply_boundary<T, D>(v, node, p.boundary);
+          v = node_colliders_and_walls<T, D>(p, b, node, f.v[own_j], f.m[own_j], imp_node, H);
         }
       }
       v.store(tile_v + tid * D);
     }
     __syncthreads();
-    if (imp.tile != nullptr)
-      tile_scratch_sums<T, H, ImpulseLayout::kStride>(imp, w, p.colliders.count, tid, blockDim.x);
-
-    const int j_end = bins.tile_start[tile + 1];
-    for (int j = bins.tile_start[tile] + tid; j < j_end; j += blockDim.x) {
-      const int64_t i = bins.order[j];
-      Stencil<T, D> s;
-      make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
-      for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
-      Vec<T, D> xn, vn;
-      Mat<T, D> Cn, Fn;
-      g2p<T, D>(pt, s, tile_v, Vec<T, D>::load(in.x + i * D), Mat<T, D>::load(in.F + i * D * D), xn, vn, Cn, Fn);
-      if (uses_material_path(p)) particle_return_map<T, D>(p, in, i, Fn, out.F_trial, out.Jp);
-      xn.store(out.x + i * D);
-      vn.store(out.v + i * D);
-      Cn.store(out.C + i * D * D);
-      Fn.store(out.F + i * D * D);
-    }
+    g2p_tile<T, D>(p, pt, in, out, bins, imp, w, tile, origin, tile_v, tid, blockDim.x);
     __syncthreads();  // before the next tile overwrites tile_v
   }
 }
@@ -174,11 +143,7 @@ __global__ void __launch_bounds__(kTileThreads)
       Vec<T, D> v = Vec<T, D>::zero(), gp = Vec<T, D>::zero(), ga = Vec<T, D>::zero();
       T gm = T(0);
       T* cg_node = nullptr;  // this node's collider cotangents, when this tile owns it
-      if (cg.node != nullptr) {
-        T* row = cg.node + (int64_t(w) * NC * H + tid) * S;
-        for (int k = 0; k < NC; ++k)
-          for (int c = 0; c < S; ++c) row[int64_t(k) * H * S + c] = T(0);
-      }
+      if (cg.node != nullptr) zero_node_shares(cg.node, w, NC, H, S, tid);
       T* gc_node = nullptr;  // this node's dL/dc_{own, l}, when this tile owns it
       if (gcs.node != nullptr)
         for (int l = 0; l < K; ++l) gcs.node[(int64_t(w) * H + tid) * K + l] = T(0);
@@ -200,31 +165,18 @@ __global__ void __launch_bounds__(kTileThreads)
             contact_fields(fc, post);
             v_post = post.v;
           }
-          const Vec<T, D> xi = node_position<T, D>(node, p.dx);
-          const ColliderLoader<T, D> get{p.colliders, b};
           Vec<T, D> g_v[kMaxFields], g_a[kMaxFields];
           T g_m[kMaxFields], gm_impulse = T(0);
           // Every field's colliders and walls, in reverse: the contact's VJP needs the
           // cotangents of all of them; only this tile's field adds to the colliders' gradients.
           for (int j = 0; j < f.n; ++j) {
             const bool mine = j == own_j;
-            const Vec<T, D> vc = v_post[j];
-            Vec<T, D> vcol = vc;
-            if (NC > 0) vcol = apply_colliders<T, D>(NC, get, xi, vc);
-            if (mine) v = apply_boundary<T, D>(vcol, node, p.boundary);
-            Vec<T, D> gvc = apply_boundary_vjp<T, D>(vcol, node, p.boundary, gvs[j]);
-            T* sink_row = mine ? cg_node : nullptr;
-            auto sink = [&](int k, const ColliderGrad<T, D>& c) {
-              add_collider_grad(sink_row + int64_t(k) * H * S, c);
-            };
+            Vec<T, D> v_j;
             T gmi = T(0);
-            if (NC > 0 && gimp != nullptr)
-              gvc = apply_colliders_impulse_vjp<T, D>(NC, get, xi, vc, gvc, sink_row != nullptr, sink,
-                                                      gimp + b * NC * ImpulseLayout::kStride, f.m[j], gmi);
-            else if (NC > 0)
-              gvc = apply_colliders_vjp<T, D>(NC, get, xi, vc, gvc, sink_row != nullptr, sink);
-            if (mine) gm_impulse = gmi;
-            g_v[j] = gvc;
+            g_v[j] = node_colliders_and_walls_vjp<T, D>(
+                p, b, node, v_post[j], f.m[j], gvs[j], mine ? cg_node : nullptr,
+                gimp != nullptr ? gimp + b * NC * ImpulseLayout::kStride : nullptr, H, v_j, gmi);
+            if (mine) v = v_j, gm_impulse = gmi;
             g_m[j] = T(0);
             g_a[j] = Vec<T, D>::zero();
           }
@@ -258,13 +210,7 @@ __global__ void __launch_bounds__(kTileThreads)
       for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
       ParticleGrads<T, D> g;
       T g_eta = T(0);
-      const MaterialGradArrays<T> mga{out.mu, out.lam, out.plastic, out.Jp};
-      if (p.has_viscosity)
-        particle_backward<T, D, true>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D,
-                                      gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D, mga, g, g_eta);
-      else
-        particle_backward<T, D, false>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D,
-                                       gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D, mga, g, g_eta);
+      tile_particle_backward<T, D>(pt, need, s, tile_v, tile_gp, tile_gm, in, gout, out, i, g, g_eta);
       if (need.x || need.mass) {
         const T* ga0 = tile_ga + node_index<D>(s.base, halo_res) * D;
         Vec<T, D> g_x = need.x ? g.x : Vec<T, D>::zero();
@@ -278,16 +224,7 @@ __global__ void __launch_bounds__(kTileThreads)
         g.x = g_x;
         g.mass = g_m;
       }
-      if (need.x) g.x.store(out.x + i * D);
-      if (need.v) g.v.store(out.v + i * D);
-      if (need.C) g.C.store(out.C + i * D * D);
-      if (need.F) g.F.store(out.F + i * D * D);
-      if (need.mass) out.mass[i] = g.mass;
-      if (need.volume) out.volume[i] = g.volume;
-      if (need.mu) out.mu[i] = g.mu;
-      if (need.lam) out.lam[i] = g.lam;
-      if (need.actuation) g.S.store(out.S + i * D * D);
-      if (need.viscosity) out.viscosity[i] = g_eta;
+      store_particle_grads<T, D>(need, out, i, g, g_eta);
     }
     __syncthreads();  // before the next tile overwrites the shared halo
   }

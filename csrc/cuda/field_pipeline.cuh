@@ -32,13 +32,8 @@ void run_forward_fields(Dev& dev, const StepParams<T>& p, const StepArgs& a, con
              b.view(), halo);
   constexpr int IS = ImpulseLayout::kStride;
   const int64_t NC = p.colliders.count;
-  at::Tensor imp_node_t, imp_tile_t;
-  ColliderGradScratch<T> imp{nullptr, nullptr};
-  if (io.impulse != nullptr) {
-    imp_node_t = at::empty({b.n_slots * NC * H * IS}, opts);
-    imp_tile_t = at::empty({b.n_slots * NC * IS}, opts.dtype(at::kDouble));
-    imp = ColliderGradScratch<T>{imp_node_t.data_ptr<T>(), imp_tile_t.data_ptr<double>()};
-  }
+  const NodeShareScratch<T> imp_scratch(io.impulse != nullptr, b.n_slots, NC, H, IS, opts);
+  const ColliderGradScratch<T> imp = imp_scratch.view;
   dev.launch(g2p_fields_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * D, p, tl, io.in, b.view(),
              static_cast<const T*>(halo), io.out, imp, io.fields.contact);
   if (io.impulse != nullptr) {
@@ -71,13 +66,9 @@ void run_backward_fields(Dev& dev, const StepParams<T>& p, const StepArgs& a, co
   dev.launch(p2g_kernel<T, D, true, true>, nb, kTileThreads, Stage::kBytes, p, tl, io.in, gout, b.view(), halo);
   constexpr int S = ColliderLayout::kStride;
   const int64_t NC = p.colliders.count;
-  at::Tensor cg_node_t, cg_tile_t, gc_node_t, gc_tile_t;
-  ColliderGradScratch<T> cg{nullptr, nullptr};
-  if (io.grads.colliders != nullptr) {
-    cg_node_t = at::empty({b.n_slots * NC * H * S}, opts);
-    cg_tile_t = at::empty({b.n_slots * NC * S}, opts.dtype(at::kDouble));
-    cg = ColliderGradScratch<T>{cg_node_t.data_ptr<T>(), cg_tile_t.data_ptr<double>()};
-  }
+  const NodeShareScratch<T> cg_scratch(io.grads.colliders != nullptr, b.n_slots, NC, H, S, opts);
+  const ColliderGradScratch<T> cg = cg_scratch.view;
+  at::Tensor gc_node_t, gc_tile_t;
   CoefficientGradScratch<T> gcs{nullptr, nullptr};
   if (io.g_friction != nullptr) {
     gc_node_t = at::empty({b.n_slots * H * K}, opts);

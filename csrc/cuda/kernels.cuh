@@ -370,6 +370,122 @@ TMPM_HD void tile_scratch_sums(const ColliderGradScratch<T>& sc, int w, int coun
   }
 }
 
+// Zeroes the shares of halo node `tid` of tile w in scratch rows [slot][count][H][S] (the node pass writes
+// only the nodes it owns; the tile sums read them all).
+template <typename T>
+TMPM_HD void zero_node_shares(T* scratch, int w, int count, int H, int S, int tid) {
+  T* row = scratch + (int64_t(w) * count * H + tid) * S;
+  for (int k = 0; k < count; ++k)
+    for (int f = 0; f < S; ++f) row[int64_t(k) * H * S + f] = T(0);
+}
+
+// A node's velocity after the colliders and the walls (steps 5-6 after the grid update), from v, the velocity
+// after the grid update, of a field (or the grid) of mass m at node `node` of batch element b; imp_node: this
+// node's impulse shares [count][H][ImpulseLayout::kStride] (null: none summed here).
+template <typename T, int D>
+TMPM_HD Vec<T, D> node_colliders_and_walls(const StepParams<T>& p, int64_t b, const int* node, Vec<T, D> v, T m,
+                                           T* imp_node, int H) {
+  const int NC = p.colliders.count;
+  if (NC > 0) {
+    constexpr int IS = ImpulseLayout::kStride;
+    const ColliderLoader<T, D> get{p.colliders, b};
+    const Vec<T, D> xi = node_position<T, D>(node, p.dx);
+    if (imp_node == nullptr)
+      v = apply_colliders<T, D>(NC, get, xi, v);
+    else
+      v = apply_colliders_impulse<T, D>(NC, get, xi, v, m, [&](int k) { return imp_node + int64_t(k) * H * IS; });
+  }
+  return apply_boundary<T, D>(v, node, p.boundary);
+}
+
+// The VJP of node_colliders_and_walls for the cotangent g_out of its result, at velocity vc: returns the
+// cotangent of vc, sets v_out (the result) and adds the impulses' share of dL/dm into gm_impulse; the
+// colliders' cotangents go to cg_row ([count][H][kStride], null: not wanted); gimp_b: the impulses'
+// cotangents of batch element b (null: none).
+template <typename T, int D>
+TMPM_HD Vec<T, D> node_colliders_and_walls_vjp(const StepParams<T>& p, int64_t b, const int* node,
+                                               const Vec<T, D>& vc, T m, const Vec<T, D>& g_out, T* cg_row,
+                                               const T* gimp_b, int H, Vec<T, D>& v_out, T& gm_impulse) {
+  constexpr int S = ColliderLayout::kStride;
+  const int NC = p.colliders.count;
+  const Vec<T, D> xi = node_position<T, D>(node, p.dx);
+  const ColliderLoader<T, D> get{p.colliders, b};
+  Vec<T, D> vcol = vc;
+  if (NC > 0) vcol = apply_colliders<T, D>(NC, get, xi, vc);
+  v_out = apply_boundary<T, D>(vcol, node, p.boundary);
+  Vec<T, D> gvc = apply_boundary_vjp<T, D>(vcol, node, p.boundary, g_out);
+  auto sink = [&](int k, const ColliderGrad<T, D>& c) { add_collider_grad(cg_row + int64_t(k) * H * S, c); };
+  if (NC > 0 && gimp_b != nullptr)
+    gvc = apply_colliders_impulse_vjp<T, D>(NC, get, xi, vc, gvc, cg_row != nullptr, sink, gimp_b, m, gm_impulse);
+  else if (NC > 0)
+    gvc = apply_colliders_vjp<T, D>(NC, get, xi, vc, gvc, cg_row != nullptr, sink);
+  return gvc;
+}
+
+// G2P (step 7) and the return map of particle i from the tile's shared velocities tile_v (origin: the tile's
+// first node; pt: tile_params).
+template <typename T, int D>
+TMPM_HD void tile_particle_g2p(const StepParams<T>& p, const StepParams<T>& pt, const ParticleIn<T>& in,
+                               const StateOut<T>& out, const int* origin, const T* tile_v, int64_t i) {
+  Stencil<T, D> s;
+  make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
+  for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
+  Vec<T, D> xn, vn;
+  Mat<T, D> Cn, Fn;
+  g2p<T, D>(pt, s, tile_v, Vec<T, D>::load(in.x + i * D), Mat<T, D>::load(in.F + i * D * D), xn, vn, Cn, Fn);
+  if (uses_material_path(p)) particle_return_map<T, D>(p, in, i, Fn, out.F_trial, out.Jp);
+  xn.store(out.x + i * D);
+  vn.store(out.v + i * D);
+  Cn.store(out.C + i * D * D);
+  Fn.store(out.F + i * D * D);
+}
+
+// After a tile's node pass (and the block's barrier): the tile's impulse sums (imp.tile null: none), then
+// G2P of its particles, thread tid of `threads`.
+template <typename T, int D>
+TMPM_HD void g2p_tile(const StepParams<T>& p, const StepParams<T>& pt, const ParticleIn<T>& in,
+                      const StateOut<T>& out, const BinView& bins, const ColliderGradScratch<T>& imp, int w,
+                      int tile, const int* origin, const T* tile_v, int tid, int threads) {
+  if (imp.tile != nullptr)
+    tile_scratch_sums<T, TileShape<D>::kHaloNodes, ImpulseLayout::kStride>(imp, w, p.colliders.count, tid,
+                                                                           threads);
+  const int j_end = bins.tile_start[tile + 1];
+  for (int j = bins.tile_start[tile] + tid; j < j_end; j += threads)
+    tile_particle_g2p<T, D>(p, pt, in, out, origin, tile_v, bins.order[j]);
+}
+
+// The particle backward of particle i from the tile's shared halo (tile_v, tile_gp, tile_gm), with its
+// stencil s relative to the tile's origin: its gradients g and dL/d eta.
+template <typename T, int D>
+TMPM_HD void tile_particle_backward(const StepParams<T>& pt, const GradMask& need, const Stencil<T, D>& s,
+                                    const T* tile_v, const T* tile_gp, const T* tile_gm, const ParticleIn<T>& in,
+                                    const Cotangents<T>& gout, const GradsOut<T>& out, int64_t i,
+                                    ParticleGrads<T, D>& g, T& g_eta) {
+  const MaterialGradArrays<T> ga{out.mu, out.lam, out.plastic, out.Jp};
+  if (pt.has_viscosity)
+    particle_backward<T, D, true>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D, gout.v + i * D,
+                                  gout.C + i * D * D, gout.F + i * D * D, ga, g, g_eta);
+  else
+    particle_backward<T, D, false>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D, gout.v + i * D,
+                                   gout.C + i * D * D, gout.F + i * D * D, ga, g, g_eta);
+}
+
+// Stores particle i's gradients (the ones wanted).
+template <typename T, int D>
+TMPM_HD void store_particle_grads(const GradMask& need, const GradsOut<T>& out, int64_t i,
+                                  const ParticleGrads<T, D>& g, T g_eta) {
+  if (need.x) g.x.store(out.x + i * D);
+  if (need.v) g.v.store(out.v + i * D);
+  if (need.C) g.C.store(out.C + i * D * D);
+  if (need.F) g.F.store(out.F + i * D * D);
+  if (need.mass) out.mass[i] = g.mass;
+  if (need.volume) out.volume[i] = g.volume;
+  if (need.mu) out.mu[i] = g.mu;
+  if (need.lam) out.lam[i] = g.lam;
+  if (need.actuation) g.S.store(out.S + i * D * D);
+  if (need.viscosity) out.viscosity[i] = g_eta;
+}
+
 // Grid update + boundary + G2P (steps 5-7) of the particles of each tile. With
 // imp.node, also the impulses the colliders receive, per owned node and per
 // tile (summed over the tiles by collider_grad_reduce_kernel).
@@ -397,11 +513,7 @@ __global__ void __launch_bounds__(kTileThreads)
       constexpr int IS = ImpulseLayout::kStride;
       const int NC = p.colliders.count;
       T* imp_node = nullptr;  // this node's impulse shares, when this tile owns it
-      if (imp.node != nullptr) {
-        T* row = imp.node + (int64_t(w) * NC * H + tid) * IS;
-        for (int k = 0; k < NC; ++k)
-          for (int f = 0; f < IS; ++f) row[int64_t(k) * H * IS + f] = T(0);
-      }
+      if (imp.node != nullptr) zero_node_shares(imp.node, w, NC, H, IS, tid);
       if (inside) {  // outside: no particle reaches the node
         T g[K];
         int owner = -1;
@@ -411,40 +523,13 @@ __global__ void __launch_bounds__(kTileThreads)
         if (m > T(0)) {
           Vec<T, D> vhat;
           for (int d = 0; d < D; ++d) vhat[d] = g[1 + d] / m;
-          v = node_velocity<T, D>(p, vhat);
-          if (NC > 0) {
-            const ColliderLoader<T, D> get{p.colliders, b};
-            const Vec<T, D> xi = node_position<T, D>(node, p.dx);
-            if (imp_node == nullptr)
-              v = apply_colliders<T, D>(NC, get, xi, v);
-            else
-              v = apply_colliders_impulse<T, D>(NC, get, xi, v, m,
-                                                [&](int k) { return imp_node + int64_t(k) * H * IS; });
-          }
-          v = apply_boundary<T, D>(v, node, p.boundary);
+          v = node_colliders_and_walls<T, D>(p, b, node, node_velocity<T, D>(p, vhat), m, imp_node, H);
         }
       }
       v.store(tile_v + tid * D);
     }
     __syncthreads();
-    if (imp.tile != nullptr)
-      tile_scratch_sums<T, H, ImpulseLayout::kStride>(imp, w, p.colliders.count, tid, blockDim.x);
-
-    const int j_end = bins.tile_start[tile + 1];
-    for (int j = bins.tile_start[tile] + tid; j < j_end; j += blockDim.x) {
-      const int64_t i = bins.order[j];
-      Stencil<T, D> s;
-      make_stencil<T, D>(in.x + i * D, p.inv_dx, p.res, s);
-      for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
-      Vec<T, D> xn, vn;
-      Mat<T, D> Cn, Fn;
-      g2p<T, D>(pt, s, tile_v, Vec<T, D>::load(in.x + i * D), Mat<T, D>::load(in.F + i * D * D), xn, vn, Cn, Fn);
-      if (uses_material_path(p)) particle_return_map<T, D>(p, in, i, Fn, out.F_trial, out.Jp);
-      xn.store(out.x + i * D);
-      vn.store(out.v + i * D);
-      Cn.store(out.C + i * D * D);
-      Fn.store(out.F + i * D * D);
-    }
+    g2p_tile<T, D>(p, pt, in, out, bins, imp, w, tile, origin, tile_v, tid, blockDim.x);
     __syncthreads();  // before the next tile overwrites tile_v
   }
 }
@@ -481,11 +566,7 @@ __global__ void __launch_bounds__(kTileThreads)
       Vec<T, D> v = Vec<T, D>::zero(), gp = Vec<T, D>::zero();
       T gm = T(0);
       T* cg_node = nullptr;  // this node's collider cotangents, when this tile owns it
-      if (cg.node != nullptr) {
-        T* row = cg.node + (int64_t(w) * NC * H + tid) * S;
-        for (int k = 0; k < NC; ++k)
-          for (int f = 0; f < S; ++f) row[int64_t(k) * H * S + f] = T(0);
-      }
+      if (cg.node != nullptr) zero_node_shares(cg.node, w, NC, H, S, tid);
       if (inside) {
         T g[K];
         int owner = -1;
@@ -495,20 +576,10 @@ __global__ void __launch_bounds__(kTileThreads)
         if (m > T(0)) {
           Vec<T, D> vhat;
           for (int d = 0; d < D; ++d) vhat[d] = g[1 + d] / m;
-          const Vec<T, D> vpre = node_velocity<T, D>(p, vhat);
-          Vec<T, D> vcol = vpre;
-          const Vec<T, D> xi = node_position<T, D>(node, p.dx);
-          const ColliderLoader<T, D> get{p.colliders, b};
-          if (NC > 0) vcol = apply_colliders<T, D>(NC, get, xi, vpre);
-          v = apply_boundary<T, D>(vcol, node, p.boundary);
-          Vec<T, D> gvpre = apply_boundary_vjp<T, D>(vcol, node, p.boundary, Vec<T, D>::load(g + 1 + D));
-          auto sink = [&](int k, const ColliderGrad<T, D>& c) { add_collider_grad(cg_node + int64_t(k) * H * S, c); };
           T gm_impulse = T(0);
-          if (NC > 0 && gimp != nullptr)
-            gvpre = apply_colliders_impulse_vjp<T, D>(NC, get, xi, vpre, gvpre, cg_node != nullptr, sink,
-                                                      gimp + b * NC * ImpulseLayout::kStride, m, gm_impulse);
-          else if (NC > 0)
-            gvpre = apply_colliders_vjp<T, D>(NC, get, xi, vpre, gvpre, cg_node != nullptr, sink);
+          const Vec<T, D> gvpre = node_colliders_and_walls_vjp<T, D>(
+              p, b, node, node_velocity<T, D>(p, vhat), m, Vec<T, D>::load(g + 1 + D), cg_node,
+              gimp != nullptr ? gimp + b * NC * ImpulseLayout::kStride : nullptr, H, v, gm_impulse);
           grid_update_vjp<T, D>(m, vhat, gvpre, gp, gm);
           gm += gm_impulse;
         }
@@ -528,23 +599,8 @@ __global__ void __launch_bounds__(kTileThreads)
       for (int d = 0; d < D; ++d) s.base[d] -= origin[d];
       ParticleGrads<T, D> g;
       T g_eta = T(0);
-      const MaterialGradArrays<T> ga{out.mu, out.lam, out.plastic, out.Jp};
-      if (p.has_viscosity)
-        particle_backward<T, D, true>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D,
-                                      gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D, ga, g, g_eta);
-      else
-        particle_backward<T, D, false>(pt, need, s, tile_v, tile_gp, tile_gm, in, i, gout.x + i * D,
-                                       gout.v + i * D, gout.C + i * D * D, gout.F + i * D * D, ga, g, g_eta);
-      if (need.x) g.x.store(out.x + i * D);
-      if (need.v) g.v.store(out.v + i * D);
-      if (need.C) g.C.store(out.C + i * D * D);
-      if (need.F) g.F.store(out.F + i * D * D);
-      if (need.mass) out.mass[i] = g.mass;
-      if (need.volume) out.volume[i] = g.volume;
-      if (need.mu) out.mu[i] = g.mu;
-      if (need.lam) out.lam[i] = g.lam;
-      if (need.actuation) g.S.store(out.S + i * D * D);
-      if (need.viscosity) out.viscosity[i] = g_eta;
+      tile_particle_backward<T, D>(pt, need, s, tile_v, tile_gp, tile_gm, in, gout, out, i, g, g_eta);
+      store_particle_grads<T, D>(need, out, i, g, g_eta);
     }
     __syncthreads();  // before the next tile overwrites the shared halo
   }

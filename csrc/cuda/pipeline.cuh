@@ -171,6 +171,23 @@ template <typename T, int D, typename Dev>
 void run_backward_fields(Dev& dev, const StepParams<T>& p, const StepArgs& a, const BackwardIO<T>& io,
                          const at::TensorOptions& opts);
 
+// Scratch of per-node shares and per-tile sums (ColliderGradScratch): `count` rows of `stride` values per
+// halo node and per tile of each of n_slots slots, allocated when wanted (the tensors hold it for the
+// launches; view is null pointers otherwise).
+template <typename T>
+struct NodeShareScratch {
+  at::Tensor node_t, tile_t;
+  ColliderGradScratch<T> view{nullptr, nullptr};
+
+  NodeShareScratch(bool wanted, int64_t n_slots, int64_t count, int64_t H, int64_t stride,
+                   const at::TensorOptions& opts) {
+    if (!wanted) return;
+    node_t = at::empty({n_slots * count * H * stride}, opts);
+    tile_t = at::empty({n_slots * count * stride}, opts.dtype(at::kDouble));
+    view = ColliderGradScratch<T>{node_t.data_ptr<T>(), tile_t.data_ptr<double>()};
+  }
+};
+
 template <typename T, int D, typename Dev>
 void run_forward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const ForwardIO<T>& io,
                  const at::TensorOptions& opts) {
@@ -189,13 +206,8 @@ void run_forward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Forw
   // tile order (collider_grad_reduce_kernel), as the backward's collider gradients.
   constexpr int IS = ImpulseLayout::kStride;
   const int64_t NC = p.colliders.count;
-  at::Tensor imp_node_t, imp_tile_t;
-  ColliderGradScratch<T> imp{nullptr, nullptr};
-  if (io.impulse != nullptr) {
-    imp_node_t = at::empty({b.n_slots * NC * H * IS}, opts);
-    imp_tile_t = at::empty({b.n_slots * NC * IS}, opts.dtype(at::kDouble));
-    imp = ColliderGradScratch<T>{imp_node_t.data_ptr<T>(), imp_tile_t.data_ptr<double>()};
-  }
+  const NodeShareScratch<T> imp_scratch(io.impulse != nullptr, b.n_slots, NC, H, IS, opts);
+  const ColliderGradScratch<T> imp = imp_scratch.view;
   dev.launch(g2p_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * D, p, tl, io.in, b.view(),
              static_cast<const T*>(halo), io.out, imp);
   if (io.impulse != nullptr) {
@@ -229,13 +241,8 @@ void run_backward(Dev& dev, const StepParams<T>& p, const StepArgs& a, const Bac
   // over the tiles in tile order (collider_grad_reduce_kernel).
   constexpr int S = ColliderLayout::kStride;
   const int64_t NC = p.colliders.count;
-  at::Tensor cg_node_t, cg_tile_t;
-  ColliderGradScratch<T> cg{nullptr, nullptr};
-  if (io.grads.colliders != nullptr) {
-    cg_node_t = at::empty({b.n_slots * NC * H * S}, opts);
-    cg_tile_t = at::empty({b.n_slots * NC * S}, opts.dtype(at::kDouble));
-    cg = ColliderGradScratch<T>{cg_node_t.data_ptr<T>(), cg_tile_t.data_ptr<double>()};
-  }
+  const NodeShareScratch<T> cg_scratch(io.grads.colliders != nullptr, b.n_slots, NC, H, S, opts);
+  const ColliderGradScratch<T> cg = cg_scratch.view;
   dev.launch(backward_kernel<T, D>, nb, kTileThreads, sizeof(T) * H * (2 * D + 1), p, tl, io.need, io.in, gout,
              b.view(), static_cast<const T*>(halo), io.grads, cg, io.g_impulse);
   if (io.grads.colliders != nullptr) {

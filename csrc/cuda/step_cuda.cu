@@ -41,49 +41,12 @@ struct CudaBackend {
   }
 };
 
-ForwardOutputs mpm_step_forward_cuda(const at::Tensor& x, const at::Tensor& v, const at::Tensor& C,
-                                     const at::Tensor& F, const at::Tensor& mass, const at::Tensor& volume,
-                                     const at::Tensor& mu, const at::Tensor& lam,
-                                     const c10::optional<at::Tensor>& actuation, double dx, double dt,
-                                     at::IntArrayRef grid_res, at::ArrayRef<double> gravity, int64_t bound,
-                                     double friction, int64_t material,
-                                     const c10::optional<at::Tensor>& collider_params,
-                                     const c10::optional<at::Tensor>& collider_data,
-                                     const c10::optional<at::Tensor>& material_id,
-                                     const c10::optional<at::Tensor>& plastic, const c10::optional<at::Tensor>& Jp,
-                                     const c10::optional<at::Tensor>& viscosity, bool collider_impulse,
-                                     const c10::optional<at::Tensor>& field,
-                                     const c10::optional<at::Tensor>& field_friction,
-                                     c10::optional<double> field_contact_distance) {
-  return step_forward<CudaBackend>(x, v, C, F, mass, volume, mu, lam, actuation, dx, dt, grid_res, gravity, bound,
-                                   friction, material, collider_params, collider_data, material_id, plastic, Jp,
-                                   viscosity, collider_impulse, field, field_friction, field_contact_distance);
-}
-
-std::vector<at::Tensor> mpm_step_backward_cuda(
-    const at::Tensor& grad_x, const at::Tensor& grad_v, const at::Tensor& grad_C, const at::Tensor& grad_F,
-    const at::Tensor& x, const at::Tensor& v, const at::Tensor& C, const at::Tensor& F, const at::Tensor& mass,
-    const at::Tensor& volume, const at::Tensor& mu, const at::Tensor& lam,
-    const c10::optional<at::Tensor>& actuation, double dx, double dt, at::IntArrayRef grid_res,
-    at::ArrayRef<double> gravity, int64_t bound, double friction, int64_t material,
-    const c10::optional<at::Tensor>& collider_params, const c10::optional<at::Tensor>& collider_data,
-    const c10::optional<at::Tensor>& material_id, const c10::optional<at::Tensor>& plastic,
-    const c10::optional<at::Tensor>& Jp, const c10::optional<at::Tensor>& F_trial,
-    const c10::optional<at::Tensor>& grad_Jp, const c10::List<bool>& needs_grad,
-    const c10::optional<at::Tensor>& viscosity, const c10::optional<at::Tensor>& grad_impulse,
-    const c10::optional<at::Tensor>& field, const c10::optional<at::Tensor>& field_friction,
-    c10::optional<double> field_contact_distance) {
-  return step_backward<CudaBackend>(grad_x, grad_v, grad_C, grad_F, x, v, C, F, mass, volume, mu, lam, actuation, dx,
-                                    dt, grid_res, gravity, bound, friction, material, collider_params, collider_data,
-                                    material_id, plastic, Jp, F_trial, grad_Jp, needs_grad, viscosity,
-                                    grad_impulse, field, field_friction, field_contact_distance);
-}
-
 }  // namespace
 }  // namespace gpu
 }  // namespace torchmpm
 
+// The glue's templates themselves are the kernels: their parameters are the schemas'.
 TORCH_LIBRARY_IMPL(torchmpm, CUDA, m) {
-  m.impl("mpm_step_forward", &torchmpm::gpu::mpm_step_forward_cuda);
-  m.impl("mpm_step_backward", &torchmpm::gpu::mpm_step_backward_cuda);
+  m.impl("mpm_step_forward", &torchmpm::gpu::step_forward<torchmpm::gpu::CudaBackend>);
+  m.impl("mpm_step_backward", &torchmpm::gpu::step_backward<torchmpm::gpu::CudaBackend>);
 }
