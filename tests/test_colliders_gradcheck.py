@@ -18,11 +18,12 @@ def _gradcheck(inp, kw, shape, dim, friction, p, wrt_state=STATE):
     leaves = [inp[k].detach().clone().requires_grad_() for k in wrt_state]
     leaves += [p[k].detach().clone().requires_grad_() for k in pose_keys]
     n_state = len(wrt_state)
+    base = make(shape, dim, friction, p)  # built once (a mesh's distance field takes a while); posed per call
 
     def f(*ts):
         d = dict(inp)
         d.update(zip(wrt_state, ts[:n_state]))
-        c = make(shape, dim, friction, dict(p, **dict(zip(pose_keys, ts[n_state:]))))
+        c = base.with_pose(**dict(zip(pose_keys, ts[n_state:])))
         return torchmpm.mpm_step(d["x"], d["v"], d["C"], d["F"], mass=d["mass"], volume=d["volume"], mu=d["mu"],
                                  lam=d["lam"], actuation=d["actuation"], colliders=[c], **kw)
 
