@@ -255,8 +255,8 @@ class RigidBodies:
         impulse rows of these bodies: J at ``[0, dim)``, L at 3 (2D) or ``[3, 6)``, touched mass at 6).
 
         ``obstacles``: the step's other colliders (static or scripted), which the bodies touch too.
-        ``native``: the pose update by the compiled op where it runs (False: the pure-PyTorch reference,
-        :mod:`torchmpm.reference.rigid_body`).
+        ``native``: the velocity and pose updates by the compiled ops where they run
+        (:mod:`torchmpm.ops.body_op`; False: their pure-PyTorch reference, :mod:`torchmpm.reference.rigid_body`).
         """
         d = self.dim
         dtype, device = state.t.dtype, state.t.device
