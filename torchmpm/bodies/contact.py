@@ -34,7 +34,6 @@ import numpy as np
 import torch
 
 from ..colliders import Box, Capsule, Collider, MeshSDF, Sphere
-from ..reference.rigid_body import contact_cull
 from .dynamics import angular_cross, apply_inverse_inertia, cross
 
 
@@ -317,10 +316,8 @@ def gather_contacts(bodies, state, planes: PlaneSet, obstacles: Sequence[Collide
 
 
 def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Tensor, Iinv, dt: float,
-                   planes: PlaneSet, obstacles: Sequence[Collider], settings: ContactSettings,
-                   dx: float, rad: torch.Tensor, w: Optional[torch.Tensor] = None,
-                   keep: Optional[List[List[bool]]] = None
-                   ) -> Tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
+                   planes: PlaneSet, obstacles: Sequence[Collider], settings: ContactSettings, dx: float,
+                   keep: List[List[bool]]) -> Tuple[torch.Tensor, torch.Tensor, Optional[torch.Tensor]]:
     """The velocities ``(u, h)`` after the contact impulses, and those impulses ``[B, Nc, 1 + dim]``
     (normal, tangential; None without candidates), the next step's warm start.
 
@@ -331,19 +328,12 @@ def solve_contacts(bodies, state, u: torch.Tensor, h: torch.Tensor, M: torch.Ten
         M: ``[nb]``; Iinv: ``[B, nb, 1]`` (2D) or ``[B, nb, 3, 3]`` world inverse inertias, or a function
             giving them (called only when some contact is a candidate).
         planes, obstacles: walls / half-spaces (a :class:`PlaneSet`), and the other static or scripted colliders.
-        rad: ``[nb]`` the bodies' bounding radii (the cull); w: ``Iinv h``, the angular velocities after the
-            grid's impulses (computed here when None).
-        keep: the cull's result (``keep[a][g]``, :func:`gather_contacts`) when the caller has it; else
-            computed here by :func:`torchmpm.reference.rigid_body.contact_cull`.
+        keep: the contact cull's result (``keep[a][g]``, :func:`gather_contacts`;
+            :func:`torchmpm.ops.body_op.body_update` gives it).
     """
     B, nb, dim = state.t.shape
     dtype, device = u.dtype, u.device
     slop = contact_slop(settings, dx)
-    if keep is None:
-        if w is None:
-            w = apply_inverse_inertia(Iinv() if callable(Iinv) else Iinv, h)
-        keep = contact_cull(state.t, u, w, rad, planes.normals, planes.offsets, plane_speeds(planes, state.t),
-                            slop, dt).tolist()
     cs, n_full = gather_contacts(bodies, state, planes, obstacles, settings, keep)
     lam_full = torch.zeros(B, n_full, 1 + dim, dtype=dtype, device=device)
     if not cs.p:

@@ -60,8 +60,7 @@ def angular_momentum(state: BodyState, I_b: torch.Tensor) -> torch.Tensor:
 
 
 def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, inv_inertia: torch.Tensor, dt: float,
-                    contact: Optional[torch.Tensor] = None, Iinv: Optional[torch.Tensor] = None,
-                    native: bool = True) -> BodyState:
+                    contact: Optional[torch.Tensor] = None, native: bool = True) -> BodyState:
     """The new state from the new velocities: ``t' = t + dt u'``, ``Q' = rot(dt w*) Q`` with
     ``w* = Q I_b^-1 Q^T h'``, and ``w' = Q' I_b^-1 Q'^T h'`` (2D and 3D bodies of isotropic inertia:
     ``w' = w* = I^-1 h'``), by :func:`torchmpm.ops.body_op.body_pose_update` (the compiled op, or with
@@ -73,7 +72,6 @@ def position_update(state: BodyState, u: torch.Tensor, h: torch.Tensor, inv_iner
         inv_inertia: ``[nb, 1]`` (2D, or 3D isotropic: the inverse of that multiple of the identity) or
             ``[nb, 3, 3]`` body-frame inverse inertias (:func:`inverse_inertia`).
         contact: the step's contact impulses, kept as the next step's warm start.
-        Iinv: ``Q I_b^-1 Q^T`` at the state's ``Q`` when the caller has it (3D; the reference's).
     """
-    t, Q, w = body_pose_update(state.t, state.Q, u, h, inv_inertia, dt, native=native, Iinv=Iinv)
+    t, Q, w = body_pose_update(state.t, state.Q, u, h, inv_inertia, dt, native=native)
     return BodyState(t, Q, u, w, contact)

@@ -275,7 +275,7 @@ class RigidBodies:
         planes = planes.extended(more, dtype, device)
         # 2D and 3D bodies of isotropic inertia: h = I w in any frame, one number per body.
         I, I_inv = (k.I_iso, k.I_iso_inv) if k.I_iso is not None else (k.I_b, k.I_b_inv)
-        u, h, w, keep, t_free, Q_free, w_free = body_update(
+        u, h, _, keep, t_free, Q_free, w_free = body_update(
             state.t, state.Q, state.u, state.w, impulse, k.M, I, I_inv, self._dt_gravity(dt, gravity, dtype, device),
             k.radius, planes.normals, planes.offsets, plane_speeds(planes, state.t), contact_slop(self.contact, dx),
             dt, native=native)
@@ -292,7 +292,7 @@ class RigidBodies:
         else:
             Iinv = lambda: world_inverse_inertia(state.Q, k.I_b_inv)  # noqa: E731
         u, h, lam = solve_contacts(self.bodies, state, u, h, k.M, Iinv, dt, planes, others, self.contact, dx,
-                                   k.radius, w, keep.tolist())
+                                   keep.tolist())
         return position_update(state, u, h, I_inv, dt, lam, native=native)
 
     def _no_contact(self, B: int, n_planes: int, dtype, device) -> torch.Tensor:

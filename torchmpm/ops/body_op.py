@@ -83,14 +83,13 @@ def available() -> bool:
 
 
 def body_pose_update(t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor, h: torch.Tensor,
-                     inv_inertia: torch.Tensor, dt: float, *, native: bool = True,
-                     Iinv: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                     inv_inertia: torch.Tensor, dt: float, *, native: bool = True
+                     ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(t', Q', w')`` of free bodies after a step (:func:`torchmpm.reference.rigid_body.body_pose_update`
     states the formula and the shapes).
 
     On the CPU (eager mode, extension built, ``native``) the compiled op computes it and its
-    gradient; elsewhere the reference does (``Iinv``, ``Q I_b^-1 Q^T`` when the caller has it,
-    only spares the reference a product).
+    gradient; elsewhere the reference does.
 
     Args:
         t, u: ``[B, nb, dim]``; Q: ``[B, nb, dim, dim]``; h: ``[B, nb, 1 or 3]``.
@@ -103,7 +102,7 @@ def body_pose_update(t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor, h: torch
     if (native and t.device.type == "cpu" and not torch.compiler.is_compiling()
             and not torch._C._are_functorch_transforms_active() and available()):
         return compiled_body_pose_update(t, Q, u, h, inv_inertia, dt)
-    return reference_body_pose_update(t, Q, u, h, inv_inertia, dt, Iinv)
+    return reference_body_pose_update(t, Q, u, h, inv_inertia, dt)
 
 
 def compiled_body_pose_update(t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor, h: torch.Tensor,

@@ -73,8 +73,7 @@ def contact_cull(t: torch.Tensor, u: torch.Tensor, w: torch.Tensor, radius: torc
 
 
 def body_pose_update(t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor, h: torch.Tensor,
-                     inv_inertia: torch.Tensor, dt: float,
-                     Iinv: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                     inv_inertia: torch.Tensor, dt: float) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(t', Q', w')``: ``t' = t + dt u``, ``Q' = rot(dt w*) Q`` and the new angular velocity.
 
     Args:
@@ -85,7 +84,6 @@ def body_pose_update(t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor, h: torch
             inertia (then ``w' = w* = inv_inertia h``), else ``[nb, 3, 3]`` (``w* = Q I_b^-1 Q^T h``,
             ``w' = Q' I_b^-1 Q'^T h``).
         dt: the time step.
-        Iinv: 3D, matrix inertia: ``Q I_b^-1 Q^T`` ``[B, nb, 3, 3]`` when the caller has it.
     Returns:
         ``t'`` ``[B, nb, dim]``, ``Q'`` ``[B, nb, dim, dim]``, ``w'`` ``[B, nb, 1 or 3]``.
     """
@@ -96,8 +94,5 @@ def body_pose_update(t: torch.Tensor, Q: torch.Tensor, u: torch.Tensor, h: torch
     if inv_inertia.dim() == 2:
         w = h * inv_inertia
         return t_new, rodrigues(dt * w) @ Q, w
-    if Iinv is None:
-        Iinv = Q @ inv_inertia @ Q.transpose(-1, -2)
-    w_star = (Iinv @ h.unsqueeze(-1)).squeeze(-1)  # Q I_b^-1 Q^T h
-    Q_new = rodrigues(dt * w_star) @ Q
+    Q_new = rodrigues(dt * world_angular_momentum(Q, inv_inertia, h)) @ Q  # w* = Q I_b^-1 Q^T h
     return t_new, Q_new, world_angular_momentum(Q_new, inv_inertia, h)
