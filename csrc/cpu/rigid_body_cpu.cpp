@@ -24,6 +24,11 @@ namespace {
 // bodies' columns of the step's impulse rows) without a call per tensor.
 at::Tensor dense(const at::Tensor& x) { return x.contiguous(); }
 
+// A backward's output: zeros shaped like `like` to add into when wanted, else an empty tensor.
+at::Tensor zeros_or_empty(bool want, const at::Tensor& like) {
+  return want ? at::zeros(like.sizes(), like.options()) : like.new_empty({0});
+}
+
 struct BodyShape {
   int64_t B, nb;
   int dim;
@@ -120,9 +125,6 @@ std::vector<at::Tensor> body_pose_update_backward_cpu(const at::Tensor& grad_t_i
                      "must have Q's dtype ", Q.scalar_type(), ", got ", x->scalar_type());
     TORCH_CHECK(x->device().is_cpu(), "torchmpm.body_pose_update_backward: grad_Q and grad_w must be CPU tensors");
   }
-  auto zeros_or_empty = [&](bool want, const at::Tensor& like) {
-    return want ? at::zeros(like.sizes(), like.options()) : like.new_empty({0});
-  };
   at::Tensor gt = zeros_or_empty(needs_grad[0], grad_t), gQ = zeros_or_empty(needs_grad[1], Q),
              gu = zeros_or_empty(needs_grad[2], grad_t), gh = zeros_or_empty(needs_grad[3], h),
              gA = zeros_or_empty(needs_grad[4], inv_inertia);
@@ -292,9 +294,6 @@ std::vector<at::Tensor> body_update_backward_cpu(
                      Q.scalar_type(), ", got ", x->scalar_type());
     TORCH_CHECK(x->device().is_cpu(), "torchmpm.", op, ": every input must be on the CPU");
   }
-  auto zeros_or_empty = [&](bool want, const at::Tensor& like) {
-    return want ? at::zeros(like.sizes(), like.options()) : like.new_empty({0});
-  };
   at::Tensor gt = zeros_or_empty(needs_grad[0], t), gQ = zeros_or_empty(needs_grad[1], Q),
              gu = zeros_or_empty(needs_grad[2], u), gw = zeros_or_empty(needs_grad[3], w),
              gimp = zeros_or_empty(needs_grad[4], impulse), gM = zeros_or_empty(needs_grad[5], mass),
